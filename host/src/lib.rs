@@ -1,0 +1,5 @@
+//! egograsp-host: the tooling that makes the device's models (synthetic rig, calibration,
+//! annotation, datasets, training, evaluation, export). Shares every definition with the
+//! device through the `egograsp` library.
+
+pub mod tables;

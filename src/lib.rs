@@ -1,0 +1,13 @@
+//! egograsp: egocentric hand pose and grasp events on a head-mounted camera board.
+//!
+//! The shared part (skeleton, taxonomy, contract, heatmap, metrics) does no IO and has no
+//! hardware or training dependency; the host tooling (`egograsp-host`) uses the very same code.
+
+pub mod app;
+pub mod board;
+pub mod build_info;
+pub mod contract;
+pub mod heatmap;
+pub mod metrics;
+pub mod skeleton;
+pub mod taxonomy;
