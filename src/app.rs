@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use crate::board::BoardProfile;
 use crate::build_info;
-use crate::contract::{CardError, ModelCard};
+use crate::model::{ModelError, load_card};
 
 /// The board profile that plain `egograsp` uses.
 pub const DEFAULT_BOARD: &str = "generic-aarch64";
@@ -16,10 +16,8 @@ pub enum AppError {
     Profile { origin: String, message: String },
     #[error("unknown board `{name}`: known boards are {known}; or pass a path to a board.toml")]
     UnknownBoard { name: String, known: String },
-    #[error("model {}: not found. {hint}", path.display())]
-    MissingModel { path: PathBuf, hint: &'static str },
-    #[error("model card {}: {source}", path.display())]
-    Card { path: PathBuf, source: CardError },
+    #[error(transparent)]
+    Model(#[from] ModelError),
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
     #[error("camera {device}: {reason}")]
@@ -32,7 +30,7 @@ impl AppError {
     pub fn exit_code(&self) -> i32 {
         match self {
             AppError::Profile { .. } | AppError::UnknownBoard { .. } => 3,
-            AppError::MissingModel { .. } | AppError::Card { .. } => 4,
+            AppError::Model(_) => 4,
             AppError::Camera { .. } => 5,
             AppError::Io { .. } => 6,
         }
@@ -72,35 +70,6 @@ pub fn install_root(explicit: Option<&Path>) -> PathBuf {
         .ok()
         .and_then(|exe| exe.parent().and_then(Path::parent).map(Path::to_path_buf))
         .unwrap_or_else(|| PathBuf::from("."))
-}
-
-/// The card beside a model: `models/edge-int8.onnx` → `models/edge-int8.json`.
-pub fn card_path(model: &Path) -> PathBuf {
-    model.with_extension("json")
-}
-
-/// Reads and validates the card of `model`, checking that the card names this file.
-pub fn load_card(model: &Path) -> Result<ModelCard, AppError> {
-    if !model.is_file() {
-        return Err(AppError::MissingModel {
-            path: model.to_path_buf(),
-            hint: "Train and export one with `egograsp-host export` (docs/models.md); no model is shipped yet.",
-        });
-    }
-    let path = card_path(model);
-    let text = std::fs::read_to_string(&path).map_err(|source| AppError::Io { path: path.clone(), source })?;
-    let card = ModelCard::from_json(&text).map_err(|source| AppError::Card { path: path.clone(), source })?;
-    let file_name = model.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    if card.file != file_name {
-        return Err(AppError::Card {
-            path,
-            source: CardError::Field {
-                field: "file",
-                reason: format!("names `{}` but sits beside `{file_name}`", card.file),
-            },
-        });
-    }
-    Ok(card)
 }
 
 /// `egograsp check`: validates a profile, its models and its camera; returns a report.

@@ -9,5 +9,6 @@ pub mod build_info;
 pub mod contract;
 pub mod heatmap;
 pub mod metrics;
+pub mod model;
 pub mod skeleton;
 pub mod taxonomy;

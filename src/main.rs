@@ -58,7 +58,7 @@ fn run(cli: Cli) -> Result<(), AppError> {
             // The bundled defaults: the default board's models on the bundled replay clip.
             let profile = app::load_board(app::DEFAULT_BOARD)?;
             for rel in [&profile.model.keypoints, &profile.model.grasp] {
-                app::load_card(&root.join(rel))?;
+                egograsp::model::load_card(&root.join(rel))?;
             }
             println!("models found; the replay pipeline is not built yet (issue 5)");
         }

@@ -2,4 +2,6 @@
 //! annotation, datasets, training, evaluation, export). Shares every definition with the
 //! device through the `egograsp` library.
 
+pub mod fixtures;
+pub mod onnx;
 pub mod tables;

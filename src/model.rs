@@ -1,0 +1,151 @@
+//! ONNX models loaded with tract once, checked against their cards, run frame after frame.
+//!
+//! The device and the host's evaluation both run models through this module, so an exported
+//! model is measured with exactly the code that ships.
+
+use std::path::{Path, PathBuf};
+
+use tract_onnx::prelude::*;
+
+use crate::contract::{CardError, ModelCard, OutputRole};
+
+/// A model that cannot be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model {}: not found. {hint}", path.display())]
+    Missing { path: PathBuf, hint: &'static str },
+    #[error("model card {}: {source}", path.display())]
+    Card { path: PathBuf, source: CardError },
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("model {}: tract cannot load it: {message}", path.display())]
+    Load { path: PathBuf, message: String },
+    #[error("model {}: {what} does not match its card: the card says {card}, the model has {model}", path.display())]
+    Mismatch { path: PathBuf, what: String, card: String, model: String },
+    #[error("model {name}: inference failed: {message}")]
+    Run { name: String, message: String },
+}
+
+/// The card beside a model: `models/edge-int8.onnx` → `models/edge-int8.json`.
+pub fn card_path(model: &Path) -> PathBuf {
+    model.with_extension("json")
+}
+
+/// Reads and validates the card of `model`, checking that the card names this file.
+pub fn load_card(model: &Path) -> Result<ModelCard, ModelError> {
+    if !model.is_file() {
+        return Err(ModelError::Missing {
+            path: model.to_path_buf(),
+            hint: "Train and export one with `egograsp-host export` (docs/models.md).",
+        });
+    }
+    let path = card_path(model);
+    let text = std::fs::read_to_string(&path).map_err(|source| ModelError::Io { path: path.clone(), source })?;
+    let card = ModelCard::from_json(&text).map_err(|source| ModelError::Card { path: path.clone(), source })?;
+    let file_name = model.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    if card.file != file_name {
+        return Err(ModelError::Card {
+            path,
+            source: CardError::Field {
+                field: "file",
+                reason: format!("names `{}` but sits beside `{file_name}`", card.file),
+            },
+        });
+    }
+    Ok(card)
+}
+
+type Plan = TypedSimplePlan;
+
+/// A model optimised for its card's input shape, with the output order resolved by role.
+pub struct LoadedModel {
+    pub card: ModelCard,
+    pub path: PathBuf,
+    state: TypedSimpleState,
+    /// Position of each card output in tract's output list.
+    output_slots: Vec<usize>,
+}
+
+impl std::fmt::Debug for LoadedModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedModel").field("path", &self.path).field("card", &self.card.name).finish()
+    }
+}
+
+impl LoadedModel {
+    /// Loads `model` and its card, fixes the input shape to the card's, optimises once and
+    /// checks every output's shape against the card.
+    pub fn load(model: &Path) -> Result<Self, ModelError> {
+        let card = load_card(model)?;
+        Self::load_with_card(model, card)
+    }
+
+    pub fn load_with_card(model: &Path, card: ModelCard) -> Result<Self, ModelError> {
+        let path = model.to_path_buf();
+        let load = |e: TractError| ModelError::Load { path: path.clone(), message: format!("{e:#}") };
+        let mut graph = tract_onnx::onnx().model_for_path(model).map_err(load)?;
+        graph.set_input_fact(0, f32::fact(&card.input.shape).into()).map_err(load)?;
+        let typed = graph.into_optimized().map_err(load)?;
+
+        let inputs = typed.input_outlets().map_err(load)?;
+        if inputs.len() != 1 {
+            return Err(mismatch(&path, "the number of inputs", "1", inputs.len()));
+        }
+        let in_name = &typed.node(inputs[0].node).name;
+        if *in_name != card.input.name {
+            return Err(mismatch(&path, "the input name", &card.input.name, in_name));
+        }
+        let outlets = typed.output_outlets().map_err(load)?.to_vec();
+        let names: Vec<String> = outlets
+            .iter()
+            .map(|o| typed.outlet_label(*o).map(str::to_string).unwrap_or_else(|| typed.node(o.node).name.clone()))
+            .collect();
+        let mut output_slots = Vec::with_capacity(card.outputs.len());
+        for spec in &card.outputs {
+            let Some(slot) = names.iter().position(|n| *n == spec.name) else {
+                return Err(mismatch(&path, "the outputs", &spec.name, format!("{names:?}")));
+            };
+            let fact = typed.outlet_fact(outlets[slot]).map_err(load)?;
+            let shape: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());
+            if shape.as_deref() != Some(spec.shape.as_slice()) {
+                return Err(mismatch(
+                    &path,
+                    &format!("output `{}` shape", spec.name),
+                    format!("{:?}", spec.shape),
+                    format!("{:?}", fact.shape),
+                ));
+            }
+            output_slots.push(slot);
+        }
+        let plan = Plan::new(typed).map_err(load)?;
+        let state = plan.spawn().map_err(load)?;
+        Ok(LoadedModel { card, path, state, output_slots })
+    }
+
+    /// Runs the model on `input` (the card's input shape) and returns the outputs in card order.
+    pub fn run(&mut self, input: Tensor) -> Result<TVec<TValue>, ModelError> {
+        let run = |e: TractError| ModelError::Run { name: self.card.name.clone(), message: format!("{e:#}") };
+        let mut out = self.state.run(tvec!(input.into_tvalue())).map_err(run)?;
+        let mut ordered = TVec::with_capacity(self.output_slots.len());
+        for &slot in &self.output_slots {
+            // Each slot appears once; taking leaves a cheap placeholder behind.
+            ordered.push(std::mem::replace(&mut out[slot], Tensor::default().into_tvalue()));
+        }
+        Ok(ordered)
+    }
+
+    /// Index in [`LoadedModel::run`]'s outputs of the output with `role`.
+    pub fn output_index(&self, role: OutputRole) -> Option<usize> {
+        self.card.outputs.iter().position(|o| o.role == role)
+    }
+}
+
+fn mismatch(path: &Path, what: &str, card: impl ToString, model: impl std::fmt::Debug) -> ModelError {
+    let model = format!("{model:?}");
+    ModelError::Mismatch {
+        path: path.to_path_buf(),
+        what: what.to_string(),
+        card: card.to_string(),
+        model: model.trim_matches('"').to_string(),
+    }
+}
