@@ -53,7 +53,7 @@ pub fn write_tiny_keypoint_model(dir: &Path, name: &str) -> std::io::Result<Path
     g.input_f32("image", &[1, 3, 128, 128]);
     let w: Vec<f32> = (0..NUM_JOINTS * 3 * 16).map(|_| next()).collect();
     let w = g.const_f32("w", &[NUM_JOINTS, 3, 4, 4], &w);
-    let b = g.const_f32("b", &[NUM_JOINTS], &vec![0.0; NUM_JOINTS]);
+    let b = g.const_f32("b", &[NUM_JOINTS], &[0.0; NUM_JOINTS]);
     g.node(
         "Conv",
         &["image", &w, &b],
@@ -64,7 +64,7 @@ pub fn write_tiny_keypoint_model(dir: &Path, name: &str) -> std::io::Result<Path
     let flat = g.op("Flatten", &[&pooled], &[Attr::Int("axis", 1)]);
     let wp: Vec<f32> = (0..NUM_JOINTS * 3 * NUM_JOINTS).map(|_| next()).collect();
     let wp = g.const_f32("wp", &[NUM_JOINTS, 3 * NUM_JOINTS], &wp);
-    let bp = g.const_f32("bp", &[3 * NUM_JOINTS], &vec![0.0; 3 * NUM_JOINTS]);
+    let bp = g.const_f32("bp", &[3 * NUM_JOINTS], &[0.0; 3 * NUM_JOINTS]);
     g.node("Gemm", &[&flat, &wp, &bp], &["pose"], &[]);
     g.output_f32("heatmaps", &[1, NUM_JOINTS, 32, 32]);
     g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
