@@ -2,6 +2,7 @@
 //! annotation, datasets, training, evaluation, export). Shares every definition with the
 //! device through the `egograsp` library.
 
+pub mod aruco;
 pub mod fixtures;
 pub mod onnx;
 pub mod tables;
