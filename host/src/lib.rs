@@ -4,5 +4,6 @@
 
 pub mod aruco;
 pub mod fixtures;
+pub mod hand;
 pub mod onnx;
 pub mod tables;
