@@ -244,9 +244,7 @@ mod tests {
         // Wrist to middle fingertip, straight fingers: 93 + 45 + 27 + 20.
         assert!((j[12].distance(j[0]) - 185.0).abs() < 0.5, "{}", j[12].distance(j[0]));
         // Straight fingers lie in the palm plane.
-        for k in 5..21 {
-            assert!(j[k].z.abs() < 1e-9);
-        }
+        assert!(j[5..].iter().all(|p| p.z.abs() < 1e-9));
         // The thumb sits on the -x side and is shorter than the index.
         assert!(j[4].x < j[5].x);
         // Bone lengths scale with γ.

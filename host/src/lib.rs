@@ -3,7 +3,10 @@
 //! device through the `egograsp` library.
 
 pub mod aruco;
+pub mod camera;
 pub mod fixtures;
 pub mod hand;
 pub mod onnx;
+pub mod render;
+pub mod rng;
 pub mod tables;

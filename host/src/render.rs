@@ -1,0 +1,583 @@
+//! Ray casting over analytic primitives: the synthetic rig's renderer.
+//!
+//! Primitives (spheres, capsules, ellipsoids, capped cylinders, boxes, the textured ArUco
+//! cube) are given in the world frame. For each camera they are moved into the camera frame,
+//! each is intersected only with the rays of the pixels its projected bounding box covers
+//! (a z-buffer), and the nearest hit is shaded Lambert plus ambient. Every pixel's ray is
+//! computed once per camera, distortion included, so projection and rendering agree exactly.
+
+use std::sync::Arc;
+
+use glam::{DMat3, DVec2, DVec3};
+
+use crate::aruco::ArucoCube;
+use crate::camera::Camera;
+
+/// Geometry of a primitive (world frame, mm).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    Sphere {
+        centre: DVec3,
+        radius: f64,
+    },
+    /// Segment `a`–`b` swept by a sphere.
+    Capsule {
+        a: DVec3,
+        b: DVec3,
+        radius: f64,
+    },
+    /// Columns of `axes` are the (orthogonal) semi-axis vectors.
+    Ellipsoid {
+        centre: DVec3,
+        axes: DMat3,
+    },
+    /// Capped cylinder from `a` to `b`.
+    Cylinder {
+        a: DVec3,
+        b: DVec3,
+        radius: f64,
+    },
+    /// Box: columns of `rotation` are its axes in the world, `half_mm` its half extents.
+    Cuboid {
+        centre: DVec3,
+        rotation: DMat3,
+        half_mm: DVec3,
+    },
+}
+
+/// What a surface looks like.
+#[derive(Debug, Clone)]
+pub enum Surface {
+    Solid([f32; 3]),
+    /// Two colours in a 3-D checker of `cell_mm`.
+    Checker {
+        a: [f32; 3],
+        b: [f32; 3],
+        cell_mm: f64,
+    },
+    /// The ArUco cube's printed faces; the primitive is the cube's box. `cube_from_world`
+    /// maps world points into the cube's corner frame.
+    Aruco {
+        cube: Arc<ArucoCube>,
+        rotation: DMat3,
+        translation_mm: DVec3,
+    },
+}
+
+/// What a pixel shows, for the masks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Label {
+    /// Part of the hand (or forearm); `joints` are the joints it is attached to (255 = none).
+    Hand {
+        joints: [u8; 3],
+    },
+    Object,
+    Cube,
+    Scenery,
+}
+
+#[derive(Debug, Clone)]
+pub struct Primitive {
+    pub shape: Shape,
+    pub surface: Surface,
+    pub label: Label,
+}
+
+/// Background of the rays that hit nothing.
+#[derive(Debug, Clone)]
+pub enum Background {
+    /// A flat colour, e.g. the green screen.
+    Colour([f32; 3]),
+    /// Smooth procedural clutter from a seed.
+    Procedural { seed: u64, base: [f32; 3] },
+    /// An image stretched over the frame.
+    Image(Arc<image::RgbImage>),
+}
+
+#[derive(Debug, Clone)]
+pub struct Light {
+    /// Direction the light travels (world frame).
+    pub direction: DVec3,
+    pub ambient: f32,
+    pub diffuse: f32,
+}
+
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub primitives: Vec<Primitive>,
+    pub light: Light,
+    pub background: Background,
+}
+
+/// One rendered view.
+#[derive(Debug, Clone)]
+pub struct Render {
+    pub rgb: image::RgbImage,
+    /// 255 where the hand is the nearest surface.
+    pub hand_mask: image::GrayImage,
+    /// 255 where the object is.
+    pub object_mask: image::GrayImage,
+    /// Camera-frame z (mm) of the nearest surface, 0 for none.
+    pub depth_mm: Vec<f32>,
+    /// Index of the nearest primitive, u32::MAX for none.
+    pub primitive: Vec<u32>,
+}
+
+/// A camera with its per-pixel rays.
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    pub camera: Camera,
+    rays: Vec<DVec3>,
+}
+
+/// Camera-frame form of a primitive used while tracing.
+#[derive(Debug, Clone)]
+enum Local {
+    Sphere { c: DVec3, r: f64 },
+    Capsule { a: DVec3, b: DVec3, r: f64 },
+    Ellipsoid { c: DVec3, inv: DMat3 },
+    Cylinder { a: DVec3, b: DVec3, r: f64 },
+    Cuboid { c: DVec3, rot_t: DMat3, half: DVec3 },
+}
+
+fn to_local(shape: &Shape, rot: DMat3, t: DVec3) -> (Local, DVec3, f64) {
+    let m = |p: DVec3| rot * p + t;
+    match *shape {
+        Shape::Sphere { centre, radius } => (Local::Sphere { c: m(centre), r: radius }, m(centre), radius),
+        Shape::Capsule { a, b, radius } => {
+            let (a, b) = (m(a), m(b));
+            (Local::Capsule { a, b, r: radius }, 0.5 * (a + b), 0.5 * a.distance(b) + radius)
+        }
+        Shape::Ellipsoid { centre, axes } => {
+            let axes_c = rot * axes;
+            let bound = axes.x_axis.length().max(axes.y_axis.length()).max(axes.z_axis.length());
+            (Local::Ellipsoid { c: m(centre), inv: axes_c.inverse() }, m(centre), bound)
+        }
+        Shape::Cylinder { a, b, radius } => {
+            let (a, b) = (m(a), m(b));
+            (
+                Local::Cylinder { a, b, r: radius },
+                0.5 * (a + b),
+                (0.25 * a.distance_squared(b) + radius * radius).sqrt(),
+            )
+        }
+        Shape::Cuboid { centre, rotation, half_mm } => {
+            let rc = rot * rotation;
+            (Local::Cuboid { c: m(centre), rot_t: rc.transpose(), half: half_mm }, m(centre), half_mm.length())
+        }
+    }
+}
+
+/// Nearest positive ray parameter of a ray from the origin along unit `d`, with the normal.
+fn intersect(l: &Local, d: DVec3) -> Option<(f64, DVec3)> {
+    const EPS: f64 = 1e-9;
+    match *l {
+        Local::Sphere { c, r } => sphere(DVec3::ZERO, d, c, r).map(|t| (t, (d * t - c) / r)),
+        Local::Capsule { a, b, r } => {
+            // Inigo Quilez's capsule intersection.
+            let ba = b - a;
+            let oa = -a;
+            let baba = ba.dot(ba);
+            let bard = ba.dot(d);
+            let baoa = ba.dot(oa);
+            let rdoa = d.dot(oa);
+            let oaoa = oa.dot(oa);
+            let qa = baba - bard * bard;
+            let qb = baba * rdoa - baoa * bard;
+            let qc = baba * oaoa - baoa * baoa - r * r * baba;
+            let h = qb * qb - qa * qc;
+            if h >= 0.0 && qa > EPS {
+                let t = (-qb - h.sqrt()) / qa;
+                let y = baoa + t * bard;
+                if y > 0.0 && y < baba && t > EPS {
+                    let p = d * t;
+                    let s = (p - a).dot(ba) / baba;
+                    return Some((t, (p - (a + ba * s)) / r));
+                }
+            }
+            // The caps.
+            let ta = sphere(DVec3::ZERO, d, a, r);
+            let tb = sphere(DVec3::ZERO, d, b, r);
+            match (ta, tb) {
+                (Some(x), Some(y)) if y < x => Some((y, (d * y - b) / r)),
+                (Some(x), _) => Some((x, (d * x - a) / r)),
+                (None, Some(y)) => Some((y, (d * y - b) / r)),
+                _ => None,
+            }
+        }
+        Local::Ellipsoid { c, inv } => {
+            let o = inv * (-c);
+            let dd = inv * d;
+            let a = dd.dot(dd);
+            let b = o.dot(dd);
+            let cc = o.dot(o) - 1.0;
+            let h = b * b - a * cc;
+            if h < 0.0 {
+                return None;
+            }
+            let t = (-b - h.sqrt()) / a;
+            if t <= EPS {
+                return None;
+            }
+            let q = o + dd * t;
+            Some((t, (inv.transpose() * q).normalize()))
+        }
+        Local::Cylinder { a, b, r } => {
+            // Inigo Quilez's capped cylinder.
+            let ba = b - a;
+            let oc = -a;
+            let baba = ba.dot(ba);
+            let bard = ba.dot(d);
+            let baoc = ba.dot(oc);
+            let k2 = baba - bard * bard;
+            let k1 = baba * oc.dot(d) - baoc * bard;
+            let k0 = baba * oc.dot(oc) - baoc * baoc - r * r * baba;
+            let h = k1 * k1 - k2 * k0;
+            if h < 0.0 || k2.abs() < EPS {
+                // Parallel to the axis: only the caps can be hit.
+                if k2.abs() < EPS && k0 < 0.0 {
+                    let t = (if bard > 0.0 { -baoc } else { baba - baoc }) / bard;
+                    if t > EPS {
+                        return Some((t, ba.normalize() * -bard.signum()));
+                    }
+                }
+                return None;
+            }
+            let hs = h.sqrt();
+            let t = (-k1 - hs) / k2;
+            let y = baoc + t * bard;
+            if y > 0.0 && y < baba && t > EPS {
+                let p = d * t;
+                let axis_pt = a + ba * ((p - a).dot(ba) / baba);
+                return Some((t, (p - axis_pt) / r));
+            }
+            let t = ((if y < 0.0 { 0.0 } else { baba }) - baoc) / bard;
+            if t > EPS && (k1 + k2 * t).abs() < hs {
+                return Some((t, ba.normalize() * y.signum()));
+            }
+            None
+        }
+        Local::Cuboid { c, rot_t, half } => {
+            let o = rot_t * (-c);
+            let dd = rot_t * d;
+            let mut t_near = f64::NEG_INFINITY;
+            let mut t_far = f64::INFINITY;
+            let mut axis = 0;
+            for k in 0..3 {
+                if dd[k].abs() < 1e-15 {
+                    if o[k].abs() > half[k] {
+                        return None;
+                    }
+                    continue;
+                }
+                let t1 = (-half[k] - o[k]) / dd[k];
+                let t2 = (half[k] - o[k]) / dd[k];
+                let (lo, hi) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
+                if lo > t_near {
+                    t_near = lo;
+                    axis = k;
+                }
+                t_far = t_far.min(hi);
+            }
+            if t_near > t_far || t_near <= EPS {
+                return None;
+            }
+            let mut n = DVec3::ZERO;
+            n[axis] = -dd[axis].signum();
+            Some((t_near, rot_t.transpose() * n))
+        }
+    }
+}
+
+fn sphere(o: DVec3, d: DVec3, c: DVec3, r: f64) -> Option<f64> {
+    let oc = o - c;
+    let b = oc.dot(d);
+    let cc = oc.dot(oc) - r * r;
+    let h = b * b - cc;
+    if h < 0.0 {
+        return None;
+    }
+    let t = -b - h.sqrt();
+    (t > 1e-9).then_some(t)
+}
+
+impl Renderer {
+    pub fn new(camera: Camera) -> Self {
+        let k = camera.intrinsics;
+        let mut rays = Vec::with_capacity((k.width * k.height) as usize);
+        for y in 0..k.height {
+            for x in 0..k.width {
+                rays.push(camera.ray_camera(DVec2::new(x as f64, y as f64)));
+            }
+        }
+        Renderer { camera, rays }
+    }
+
+    pub fn width(&self) -> u32 {
+        self.camera.intrinsics.width
+    }
+    pub fn height(&self) -> u32 {
+        self.camera.intrinsics.height
+    }
+
+    fn locals(&self, scene: &Scene) -> Vec<(Local, [u32; 4])> {
+        let rot = self.camera.rotation();
+        let t = self.camera.translation_mm();
+        let (w, h) = (self.width(), self.height());
+        scene
+            .primitives
+            .iter()
+            .map(|p| {
+                let (local, c, r) = to_local(&p.shape, rot, t);
+                (local, self.screen_box(c, r, w, h))
+            })
+            .collect()
+    }
+
+    /// Pixel box `[x0, y0, x1, y1)` that a camera-frame bounding sphere can cover.
+    fn screen_box(&self, c: DVec3, r: f64, w: u32, h: u32) -> [u32; 4] {
+        if c.z - r <= 1.0 {
+            return if c.z + r <= 0.0 { [0, 0, 0, 0] } else { [0, 0, w, h] };
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for i in 0..8 {
+            let corner = c + DVec3::new(
+                if i & 1 == 0 { -r } else { r },
+                if i & 2 == 0 { -r } else { r },
+                if i & 4 == 0 { -r } else { r },
+            );
+            let Some(p) = self.camera.project_camera(corner) else { return [0, 0, w, h] };
+            x0 = x0.min(p.x);
+            y0 = y0.min(p.y);
+            x1 = x1.max(p.x);
+            y1 = y1.max(p.y);
+        }
+        let clamp = |v: f64, hi: u32| v.clamp(0.0, hi as f64) as u32;
+        [clamp(x0 - 2.0, w), clamp(y0 - 2.0, h), clamp(x1 + 3.0, w), clamp(y1 + 3.0, h)]
+    }
+
+    /// Nearest hit along the camera-frame ray `d`: (ray parameter mm, primitive index, normal).
+    pub fn trace(&self, scene: &Scene, d: DVec3) -> Option<(f64, usize, DVec3)> {
+        let rot = self.camera.rotation();
+        let t = self.camera.translation_mm();
+        let mut best: Option<(f64, usize, DVec3)> = None;
+        for (i, p) in scene.primitives.iter().enumerate() {
+            let (local, _, _) = to_local(&p.shape, rot, t);
+            if let Some((tt, n)) = intersect(&local, d)
+                && best.is_none_or(|(bt, _, _)| tt < bt)
+            {
+                best = Some((tt, i, n));
+            }
+        }
+        best
+    }
+
+    /// Renders `scene` into a new [`Render`].
+    pub fn render(&self, scene: &Scene) -> Render {
+        let (w, h) = (self.width(), self.height());
+        let n = (w * h) as usize;
+        let mut t_buf = vec![f64::INFINITY; n];
+        let mut id_buf = vec![u32::MAX; n];
+        let mut normals = vec![DVec3::ZERO; n];
+        let locals = self.locals(scene);
+        for (i, (local, bx)) in locals.iter().enumerate() {
+            for y in bx[1]..bx[3] {
+                let row = (y * w) as usize;
+                for x in bx[0]..bx[2] {
+                    let k = row + x as usize;
+                    if let Some((t, nrm)) = intersect(local, self.rays[k])
+                        && t < t_buf[k]
+                    {
+                        t_buf[k] = t;
+                        id_buf[k] = i as u32;
+                        normals[k] = nrm;
+                    }
+                }
+            }
+        }
+        let rot = self.camera.rotation();
+        let rot_t = rot.transpose();
+        let centre = self.camera.centre_mm();
+        let light_c = (rot * scene.light.direction).normalize();
+        let mut out = Render {
+            rgb: image::RgbImage::new(w, h),
+            hand_mask: image::GrayImage::new(w, h),
+            object_mask: image::GrayImage::new(w, h),
+            depth_mm: vec![0.0; n],
+            primitive: id_buf.clone(),
+        };
+        for k in 0..n {
+            let (x, y) = ((k as u32) % w, (k as u32) / w);
+            let colour = if id_buf[k] == u32::MAX {
+                background(&scene.background, x, y, w, h)
+            } else {
+                let prim = &scene.primitives[id_buf[k] as usize];
+                let p_cam = self.rays[k] * t_buf[k];
+                out.depth_mm[k] = p_cam.z as f32;
+                match prim.label {
+                    Label::Hand { .. } => out.hand_mask.put_pixel(x, y, image::Luma([255])),
+                    Label::Object => out.object_mask.put_pixel(x, y, image::Luma([255])),
+                    _ => {}
+                }
+                let p_world = rot_t * p_cam + centre;
+                let albedo = albedo(&prim.surface, p_world);
+                let mut nrm = normals[k];
+                if nrm.dot(self.rays[k]) > 0.0 {
+                    nrm = -nrm;
+                }
+                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
+                let s = scene.light.ambient + scene.light.diffuse * lambert;
+                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
+            };
+            out.rgb.put_pixel(x, y, image::Rgb(colour.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
+        }
+        out
+    }
+}
+
+fn albedo(surface: &Surface, p_world: DVec3) -> [f32; 3] {
+    match surface {
+        Surface::Solid(c) => *c,
+        Surface::Checker { a, b, cell_mm } => {
+            let q = (p_world / *cell_mm).floor();
+            if (q.x + q.y + q.z).rem_euclid(2.0) < 1.0 { *a } else { *b }
+        }
+        Surface::Aruco { cube, rotation, translation_mm } => {
+            let p = *rotation * p_world + *translation_mm;
+            if aruco_white(cube, p) { [0.92, 0.92, 0.9] } else { [0.04, 0.04, 0.05] }
+        }
+    }
+}
+
+/// Whether the cube is white at cube-frame point `p` (on its surface).
+pub fn aruco_white(cube: &ArucoCube, p: DVec3) -> bool {
+    let dict = cube.dictionary.dictionary();
+    let cells = (dict.size + 2) as f64;
+    for m in &cube.markers {
+        let n = DVec3::from_array(m.face.normal());
+        let on_face = if n.max_element() > 0.0 { cube.edge_mm } else { 0.0 };
+        let k = if n.x != 0.0 {
+            0
+        } else if n.y != 0.0 {
+            1
+        } else {
+            2
+        };
+        if (p[k] - on_face).abs() > 0.05 * cube.edge_mm {
+            continue;
+        }
+        let tl = DVec3::from_array(m.corners_mm[0]);
+        let u = (DVec3::from_array(m.corners_mm[1]) - tl) / cube.marker_mm;
+        let v = (DVec3::from_array(m.corners_mm[3]) - tl) / cube.marker_mm;
+        let a = (p - tl).dot(u) / cube.marker_mm;
+        let b = (p - tl).dot(v) / cube.marker_mm;
+        if (0.0..1.0).contains(&a) && (0.0..1.0).contains(&b) {
+            let Some(bits) = dict.bits(m.id) else { return true };
+            return dict.cell_is_white(&bits, (b * cells) as usize, (a * cells) as usize);
+        }
+    }
+    true
+}
+
+fn background(bg: &Background, x: u32, y: u32, w: u32, h: u32) -> [f32; 3] {
+    match bg {
+        Background::Colour(c) => *c,
+        Background::Procedural { seed, base } => {
+            // A few smooth waves with seeded phases: cheap, deterministic clutter.
+            let s = *seed as f64;
+            let (fx, fy) = (x as f64 / w.max(1) as f64, y as f64 / h.max(1) as f64);
+            let v1 = (fx * 7.3 + s.sin() * 3.0).sin() * (fy * 5.1 + s.cos() * 2.0).cos();
+            let v2 = ((fx + fy) * 13.7 + s * 0.37).sin();
+            let g = (0.5 + 0.25 * v1 + 0.15 * v2) as f32;
+            [base[0] * (0.5 + g), base[1] * (0.6 + 0.8 * g), base[2] * (1.2 - 0.6 * g)]
+        }
+        Background::Image(img) => {
+            let (iw, ih) = img.dimensions();
+            let px = img.get_pixel(
+                ((x as u64 * iw as u64) / w.max(1) as u64).min(iw as u64 - 1) as u32,
+                ((y as u64 * ih as u64) / h.max(1) as u64).min(ih as u64 - 1) as u32,
+            );
+            [px[0] as f32 / 255.0, px[1] as f32 / 255.0, px[2] as f32 / 255.0]
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+
+    fn scene(prims: Vec<Primitive>) -> Scene {
+        Scene {
+            primitives: prims,
+            light: Light { direction: DVec3::new(0.0, 0.0, 1.0), ambient: 0.3, diffuse: 0.7 },
+            background: Background::Colour([0.0, 1.0, 0.0]),
+        }
+    }
+
+    fn cam() -> Camera {
+        Camera::look_at(Intrinsics::from_fov(64, 48, 1.0), DVec3::ZERO, DVec3::Z, DVec3::NEG_Y)
+    }
+
+    #[test]
+    fn every_shape_renders_at_its_depth() {
+        let r = Renderer::new(cam());
+        let shapes = [
+            Shape::Sphere { centre: DVec3::new(0.0, 0.0, 300.0), radius: 20.0 },
+            Shape::Capsule { a: DVec3::new(-30.0, 0.0, 300.0), b: DVec3::new(30.0, 0.0, 300.0), radius: 20.0 },
+            Shape::Ellipsoid {
+                centre: DVec3::new(0.0, 0.0, 300.0),
+                axes: DMat3::from_diagonal(DVec3::new(40.0, 30.0, 20.0)),
+            },
+            Shape::Cylinder { a: DVec3::new(0.0, 0.0, 280.0), b: DVec3::new(0.0, 0.0, 320.0), radius: 30.0 },
+            Shape::Cuboid {
+                centre: DVec3::new(0.0, 0.0, 300.0),
+                rotation: DMat3::IDENTITY,
+                half_mm: DVec3::splat(20.0),
+            },
+        ];
+        for shape in shapes {
+            let s = scene(vec![Primitive {
+                shape: shape.clone(),
+                surface: Surface::Solid([1.0; 3]),
+                label: Label::Object,
+            }]);
+            let out = r.render(&s);
+            // The centre pixels (31..33, 23..25) see the nearest surface 280 mm away.
+            let k = (24 * 64 + 32) as usize;
+            assert!((out.depth_mm[k] - 280.0).abs() < 0.5, "{shape:?}: depth {}", out.depth_mm[k]);
+            assert_eq!(out.object_mask.get_pixel(32, 24)[0], 255);
+            // Facing the light: fully lit.
+            assert!(out.rgb.get_pixel(32, 24)[0] > 240, "{shape:?}");
+            // A corner pixel sees the green background.
+            assert_eq!(out.rgb.get_pixel(0, 0).0, [0, 255, 0]);
+            assert_eq!(out.depth_mm[0], 0.0);
+        }
+    }
+
+    #[test]
+    fn nearer_primitive_wins_and_masks_follow_labels() {
+        let r = Renderer::new(cam());
+        let s = scene(vec![
+            Primitive {
+                shape: Shape::Sphere { centre: DVec3::new(0.0, 0.0, 400.0), radius: 60.0 },
+                surface: Surface::Solid([1.0, 0.0, 0.0]),
+                label: Label::Hand { joints: [0, 255, 255] },
+            },
+            Primitive {
+                shape: Shape::Sphere { centre: DVec3::new(0.0, 0.0, 250.0), radius: 10.0 },
+                surface: Surface::Solid([0.0, 0.0, 1.0]),
+                label: Label::Object,
+            },
+        ]);
+        let out = r.render(&s);
+        assert_eq!(out.object_mask.get_pixel(32, 24)[0], 255);
+        assert_eq!(out.hand_mask.get_pixel(32, 24)[0], 0);
+        assert!(out.rgb.get_pixel(32, 24)[2] > 200);
+        // Beside the small sphere, the big one shows.
+        assert_eq!(out.hand_mask.get_pixel(32 + 5, 24)[0], 255);
+        let hit = r.trace(&s, DVec3::Z).unwrap();
+        assert_eq!(hit.1, 1);
+        assert!((hit.0 - 240.0).abs() < 1e-9);
+    }
+}
