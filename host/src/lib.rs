@@ -9,4 +9,5 @@ pub mod hand;
 pub mod onnx;
 pub mod render;
 pub mod rng;
+pub mod synth;
 pub mod tables;
