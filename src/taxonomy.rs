@@ -128,6 +128,9 @@ pub struct GraspNumberError {
 }
 
 impl Feix {
+    /// Feix type 1.
+    pub const LARGE_DIAMETER: Feix = Feix(1);
+
     /// Every Feix type, in order.
     pub fn all() -> impl Iterator<Item = Feix> {
         (1..=NUM_FEIX as u8).map(Feix)

@@ -4,6 +4,7 @@
 
 pub mod aruco;
 pub mod camera;
+pub mod dataset;
 pub mod fixtures;
 pub mod hand;
 pub mod onnx;

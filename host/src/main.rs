@@ -1,7 +1,11 @@
 //! `egograsp-host`: the host tooling's command line.
 
+use std::path::PathBuf;
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use egograsp_host::synth::run::{SceneKind, SynthOptions, contact_sheet, synth};
+use egograsp_host::synth::scene::Visibility;
 
 #[derive(Parser)]
 #[command(name = "egograsp-host", version = egograsp::build_info::VERSION,
@@ -17,13 +21,127 @@ enum Command {
     Taxonomy,
     /// Print the canonical joint order.
     Joints,
+    /// Render a synthetic dataset (Ego-Siam format) with the synthetic capture rig.
+    Synth {
+        #[arg(long, value_enum)]
+        scene: SceneKind,
+        /// Number of frames (pairs count as one frame).
+        #[arg(long)]
+        count: usize,
+        /// Output folder (created; files in it are replaced).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Image size, WxH.
+        #[arg(long, default_value = "256x256", value_parser = parse_size)]
+        size: (u32, u32),
+        /// Also write DIR/preview.png, a contact sheet of the first frames.
+        #[arg(long)]
+        preview: bool,
+    },
+    /// Datasets: validation and statistics.
+    Dataset {
+        #[command(subcommand)]
+        command: DatasetCommand,
+    },
+    /// Rendering speed of the synthetic rig on one thread (medians).
+    SynthBench {
+        #[arg(long, default_value_t = 31)]
+        runs: usize,
+    },
 }
 
-fn main() -> Result<()> {
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Validate a dataset folder and print its statistics.
+    Check { dir: PathBuf },
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("`{s}` is not WxH, e.g. 256x256"))?;
+    let parse = |v: &str| v.trim().parse::<u32>().map_err(|_| format!("`{s}` is not WxH, e.g. 256x256"));
+    let (w, h) = (parse(w)?, parse(h)?);
+    if !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
+        return Err(format!("`{s}`: width and height must be in 16..=4096"));
+    }
+    Ok((w, h))
+}
+
+fn main() -> std::process::ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
-    match Cli::parse().command {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("egograsp-host: error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
+        Command::Synth { scene, count, out, seed, size, preview } => {
+            if count == 0 {
+                anyhow::bail!("--count must be at least 1");
+            }
+            let opts = SynthOptions { scene, count, out: out.clone(), seed, width: size.0, height: size.1 };
+            let bar = indicatif::ProgressBar::new(count as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let start = std::time::Instant::now();
+            synth(&opts, &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            if preview {
+                contact_sheet(&opts, &out.join("preview.png"))?;
+            }
+            println!(
+                "wrote {count} {} frames to {} in {:.1} s",
+                scene.name(),
+                out.display(),
+                start.elapsed().as_secs_f64()
+            );
+        }
+        Command::Dataset { command: DatasetCommand::Check { dir } } => {
+            let ds = egograsp_host::dataset::egosiam::read(&dir)?;
+            let mut per_class = [0usize; egograsp::taxonomy::NUM_FEIX];
+            let (mut seen, mut by_object, mut by_hand, mut total) = (0usize, 0usize, 0usize, 0usize);
+            for f in &ds.frames {
+                per_class[usize::from(f.feix) - 1] += 1;
+                for v in f.views.values() {
+                    for vis in &v.visibility {
+                        total += 1;
+                        match vis {
+                            Visibility::Visible => seen += 1,
+                            Visibility::OccludedByObject => by_object += 1,
+                            Visibility::OccludedByHand => by_hand += 1,
+                            Visibility::OutOfView => {}
+                        }
+                    }
+                }
+            }
+            let pct = |n: usize| 100.0 * n as f64 / total.max(1) as f64;
+            println!("{}: egosiam v{} scene {} seed {}", dir.display(), ds.info.version, ds.info.scene, ds.info.seed);
+            println!("frames: {}  size: {}x{}", ds.frames.len(), ds.info.width, ds.info.height);
+            println!(
+                "joints: {:.1} % visible, {:.1} % behind the object, {:.1} % behind the hand",
+                pct(seen),
+                pct(by_object),
+                pct(by_hand)
+            );
+            let used = per_class.iter().filter(|&&n| n > 0).count();
+            println!("grasp types present: {used} of 33");
+        }
+        Command::SynthBench { runs } => {
+            let crop = egograsp_host::synth::bench::median_render_secs(128, 128, true, runs);
+            let full = egograsp_host::synth::bench::median_render_secs(1280, 720, false, runs.min(11));
+            println!("128x128 hand crop (pair view): {:.3} ms median, {:.0} frames/s", crop * 1e3, 1.0 / crop);
+            println!("1280x720 egocentric view:     {:.1} ms median", full * 1e3);
+        }
     }
     Ok(())
 }

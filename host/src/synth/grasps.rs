@@ -12,7 +12,7 @@ use crate::render::Shape;
 use crate::rng::Rng;
 use crate::synth::hand_geometry::joint_radius_mm;
 use egograsp::skeleton::{FINGERTIPS, NUM_JOINTS};
-use egograsp::taxonomy::{FEIX, Feix, NUM_FEIX};
+use egograsp::taxonomy::{Feix, NUM_FEIX};
 
 /// The most a finger may sink into the held object.
 pub const MAX_PENETRATION_MM: f64 = 2.0;
@@ -515,9 +515,9 @@ pub fn sample_gamma(rng: &mut Rng) -> [f64; 5] {
 /// The canonical θ of every grasp differs from every other's (the classifier needs them apart).
 pub fn min_pairwise_theta_distance() -> f64 {
     let mut best = f64::MAX;
-    for i in 0..NUM_FEIX {
-        for j in i + 1..NUM_FEIX {
-            let d: f64 = GRASPS[i].theta.iter().zip(&GRASPS[j].theta).map(|(a, b)| (a - b) * (a - b)).sum();
+    for (i, a) in GRASPS.iter().enumerate() {
+        for b in &GRASPS[i + 1..] {
+            let d: f64 = a.theta.iter().zip(&b.theta).map(|(x, y)| (x - y) * (x - y)).sum();
             best = best.min(d.sqrt());
         }
     }
@@ -532,6 +532,7 @@ pub fn uses_fingertip(grasp: &GraspPose, finger: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use egograsp::taxonomy::FEIX;
 
     #[test]
     fn table_is_in_feix_order_and_poses_are_distinct_and_legal() {

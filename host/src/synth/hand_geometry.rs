@@ -29,8 +29,14 @@ fn hand(joints: [usize; 3]) -> Label {
 }
 
 /// Primitives for a hand with joints `joints_mm` (world frame), hand rotation `rotation`
-/// (hand frame → world, for the palm and forearm orientation) and skin colour `skin`.
-pub fn hand_primitives(joints_mm: &[DVec3; NUM_JOINTS], rotation: DMat3, skin: [f32; 3]) -> Vec<Primitive> {
+/// (hand frame → world, for the palm's orientation), skin colour `skin`, and the point the
+/// forearm runs toward (the elbow's side: below and right of a head-mounted camera).
+pub fn hand_primitives(
+    joints_mm: &[DVec3; NUM_JOINTS],
+    rotation: DMat3,
+    skin: [f32; 3],
+    elbow_mm: DVec3,
+) -> Vec<Primitive> {
     let mut out = Vec::with_capacity(32);
     let solid = Surface::Solid(skin);
     for f in 0..5 {
@@ -69,10 +75,10 @@ pub fn hand_primitives(joints_mm: &[DVec3; NUM_JOINTS], rotation: DMat3, skin: [
     let centre = rotation * DVec3::new(3.0, 50.0, -2.0) + wrist;
     let axes = rotation * DMat3::from_diagonal(DVec3::new(37.0, 46.0, 13.0));
     out.push(Primitive { shape: Shape::Ellipsoid { centre, axes }, surface: solid.clone(), label: hand([0, 9, 13]) });
-    // Forearm, leaving the frame toward the wearer.
-    let back = rotation * DVec3::new(0.0, -1.0, 0.0);
+    // Forearm, from the wrist toward the elbow.
+    let back = (elbow_mm - wrist).normalize_or(rotation * DVec3::NEG_Y);
     out.push(Primitive {
-        shape: Shape::Capsule { a: wrist + back * 10.0, b: wrist + back * 220.0, radius: 27.0 },
+        shape: Shape::Capsule { a: wrist + back * 12.0, b: wrist + back * 260.0, radius: 27.0 },
         surface: Surface::Solid([skin[0] * 0.95, skin[1] * 0.95, skin[2] * 0.95]),
         label: hand([0, 255, 255]),
     });

@@ -1,4 +1,7 @@
 //! The synthetic capture rig: hand surface, grasp postures and objects, scenes and their rendering.
 
+pub mod bench;
 pub mod grasps;
 pub mod hand_geometry;
+pub mod run;
+pub mod scene;

@@ -1,0 +1,162 @@
+//! `egograsp-host synth`: renders a scene type into an Ego-Siam dataset folder, deterministically.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use crate::dataset::DatasetError;
+use crate::dataset::egosiam::{self, DatasetInfo, FrameRecord, HandRecord, PairEntry, Writer};
+use crate::hand::HandGeometry;
+use crate::render::Renderer;
+use crate::rng::Rng;
+use crate::synth::scene::{self, View};
+use egograsp::skeleton::BONES;
+use egograsp::taxonomy::Feix;
+
+/// Scene types that `synth` renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneKind {
+    /// The paper's pairs: the same pose with and without the object (hand crops).
+    Pairs,
+    /// Labelled grasp samples, the 33 Feix types in turn (hand crops with the object).
+    Grasps,
+}
+
+impl SceneKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SceneKind::Pairs => "pairs",
+            SceneKind::Grasps => "grasps",
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct SynthOptions {
+    pub scene: SceneKind,
+    pub count: usize,
+    pub out: PathBuf,
+    pub seed: u64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Renders frame `index` of a run: the same (seed, index) always gives the same frame.
+pub fn render_frame(opts: &SynthOptions, index: usize) -> (scene::Moment, Vec<(&'static str, View)>) {
+    let geometry = HandGeometry::default();
+    let mut rng = Rng::derive(opts.seed, index as u64);
+    let feix = match opts.scene {
+        SceneKind::Grasps => Feix::all().nth(index % egograsp::taxonomy::NUM_FEIX),
+        SceneKind::Pairs => None,
+    };
+    let moment = scene::sample_moment(&geometry, feix, &mut rng);
+    let renderer = Renderer::new(moment.crop_camera(opts.width, opts.height));
+    let noise = rng.range(0.5, 4.0);
+    let blur = rng.f64() < 0.3;
+    let mut views = vec![("with_object", scene::render_view(&renderer, &moment.scene(true), &moment.joints_mm))];
+    if opts.scene == SceneKind::Pairs {
+        views.push(("without_object", scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm)));
+    }
+    for (_, v) in &mut views {
+        scene::degrade(&mut v.render.rgb, noise, blur, &mut rng);
+    }
+    (moment, views)
+}
+
+/// Renders the whole run into `opts.out`, calling `progress` once per frame written.
+pub fn synth(opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<DatasetInfo, DatasetError> {
+    let writer = Writer::create(&opts.out)?;
+    let pairs: Vec<Option<PairEntry>> = (0..opts.count)
+        .into_par_iter()
+        .map(|index| {
+            let (moment, views) = render_frame(opts, index);
+            let mut records = std::collections::BTreeMap::new();
+            for (name, view) in &views {
+                let stem = format!("{index:06}_{}", if *name == "with_object" { "obj" } else { "noobj" });
+                records.insert(name.to_string(), writer.write_view(&stem, view)?);
+            }
+            let frame = FrameRecord {
+                version: egosiam::FORMAT_VERSION,
+                index,
+                feix: moment.feix.number(),
+                feix_name: moment.feix.name().to_string(),
+                cutkosky: moment.feix.cutkosky().number(),
+                hand: HandRecord {
+                    theta: moment.params.theta.to_vec(),
+                    gamma: moment.params.gamma.to_vec(),
+                    phi: moment.params.phi.to_vec(),
+                },
+                ground_truth: if views.len() > 1 { "without_object" } else { "with_object" }.to_string(),
+                views: records,
+            };
+            let annotation = writer.write_frame(&frame)?;
+            progress();
+            Ok(frame.views.get("without_object").map(|wo| PairEntry {
+                index,
+                annotation,
+                with_object: frame.views["with_object"].rgb.clone(),
+                without_object: wo.rgb.clone(),
+            }))
+        })
+        .collect::<Result<_, DatasetError>>()?;
+    let pairs: Vec<PairEntry> = pairs.into_iter().flatten().collect();
+    let info = DatasetInfo {
+        format: egosiam::FORMAT.into(),
+        version: egosiam::FORMAT_VERSION,
+        scene: opts.scene.name().into(),
+        seed: opts.seed,
+        count: opts.count,
+        width: opts.width,
+        height: opts.height,
+        generator: format!("egograsp-host {} ({})", egograsp::build_info::VERSION, egograsp::build_info::GIT_DESCRIBE),
+    };
+    writer.finish(&info, &pairs)?;
+    Ok(info)
+}
+
+/// A contact sheet of the first frames (up to 16) with the skeleton drawn, for eyeballing.
+pub fn contact_sheet(opts: &SynthOptions, path: &Path) -> Result<(), DatasetError> {
+    let n = opts.count.min(16);
+    let per_row = 4usize;
+    let cols = if opts.scene == SceneKind::Pairs { 2 } else { 1 };
+    let (w, h) = (opts.width, opts.height);
+    let rows = n.div_ceil(per_row).max(1);
+    let mut sheet = image::RgbImage::new(w * (per_row * cols) as u32, h * rows as u32);
+    for i in 0..n {
+        let (_, views) = render_frame(opts, i);
+        for (k, (_, view)) in views.iter().enumerate() {
+            let mut img = view.render.rgb.clone();
+            draw_skeleton(&mut img, view);
+            let x0 = ((i % per_row) * cols + k) as u32 * w;
+            let y0 = (i / per_row) as u32 * h;
+            image::imageops::overlay(&mut sheet, &img, x0.into(), y0.into());
+        }
+    }
+    sheet.save(path).map_err(|e| DatasetError::Image { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// Draws bones (yellow) and joints (red where occluded, green where visible).
+pub fn draw_skeleton(img: &mut image::RgbImage, view: &View) {
+    let (w, h) = img.dimensions();
+    let put = |x: i64, y: i64, c: [u8; 3], img: &mut image::RgbImage| {
+        if x >= 0 && y >= 0 && (x as u32) < w && (y as u32) < h {
+            img.put_pixel(x as u32, y as u32, image::Rgb(c));
+        }
+    };
+    for &(a, b) in &BONES {
+        let (pa, pb) = (view.joints_2d_px[a], view.joints_2d_px[b]);
+        let steps = (pa - pb).length().ceil().max(1.0) as usize;
+        for s in 0..=steps {
+            let p = pa + (pb - pa) * (s as f64 / steps as f64);
+            put(p.x.round() as i64, p.y.round() as i64, [250, 220, 40], img);
+        }
+    }
+    for (j, p) in view.joints_2d_px.iter().enumerate() {
+        let c = if view.visibility[j] == scene::Visibility::Visible { [40, 230, 60] } else { [230, 40, 40] };
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                put(p.x.round() as i64 + dx, p.y.round() as i64 + dy, c, img);
+            }
+        }
+    }
+}

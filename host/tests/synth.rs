@@ -1,0 +1,112 @@
+//! The synthetic rig as a user runs it: deterministic output, annotations consistent with
+//! the written cameras, occlusion flags, and clear errors on malformed dataset files.
+
+use std::path::Path;
+
+use egograsp_host::dataset::egosiam;
+use egograsp_host::hand::{self, HandGeometry};
+use egograsp_host::render::{Label, Primitive, Renderer, Shape, Surface};
+use egograsp_host::rng::Rng;
+use egograsp_host::synth::run::{SceneKind, SynthOptions, synth};
+use egograsp_host::synth::scene::{self, Visibility};
+use glam::{DVec2, DVec3};
+
+fn opts(dir: &Path, scene: SceneKind, seed: u64) -> SynthOptions {
+    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96 }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in [dir.to_path_buf(), dir.join("frames")] {
+        for e in std::fs::read_dir(&sub).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_file() {
+                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_gives_byte_identical_datasets() {
+    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    synth(&opts(a.path(), SceneKind::Pairs, 5), &|| {}).unwrap();
+    synth(&opts(b.path(), SceneKind::Pairs, 5), &|| {}).unwrap();
+    synth(&opts(c.path(), SceneKind::Pairs, 6), &|| {}).unwrap();
+    let (fa, fb, fc) = (files(a.path()), files(b.path()), files(c.path()));
+    // dataset.json, pairs.json, and per frame 1 JSON + 2 views x 4 images.
+    assert_eq!(fa.len(), 2 + 3 * 9);
+    assert!(fa == fb, "same seed, different bytes");
+    let rgb = |f: &[(String, Vec<u8>)]| f.iter().find(|(n, _)| n == "frames/000000_obj.png").unwrap().1.clone();
+    assert_ne!(rgb(&fa), rgb(&fc), "another seed should give another image");
+}
+
+#[test]
+fn written_2d_joints_are_the_projection_of_the_3d_joints() {
+    let dir = tempfile::tempdir().unwrap();
+    synth(&opts(dir.path(), SceneKind::Pairs, 11), &|| {}).unwrap();
+    let ds = egosiam::read(dir.path()).unwrap();
+    assert_eq!(ds.frames.len(), 3);
+    let mut worst: f64 = 0.0;
+    for f in &ds.frames {
+        assert_eq!(f.ground_truth, "without_object");
+        assert_eq!(f.views.len(), 2);
+        for v in f.views.values() {
+            for (p3, p2) in v.joints_3d_mm.iter().zip(&v.joints_2d_px) {
+                let px = v.camera.project_camera(DVec3::from_array(*p3)).unwrap();
+                worst = worst.max((px - DVec2::from_array(*p2)).length());
+            }
+        }
+        // Pairs share their pose.
+        assert_eq!(f.views["with_object"].joints_3d_mm, f.views["without_object"].joints_3d_mm);
+    }
+    assert!(worst < 0.01, "{worst} px");
+}
+
+#[test]
+fn joints_behind_an_object_are_flagged() {
+    let geometry = HandGeometry::default();
+    let mut rng = Rng::new(2);
+    let moment = scene::sample_moment(&geometry, None, &mut rng);
+    let renderer = Renderer::new(moment.crop_camera(128, 128));
+    let bare = moment.scene(false);
+    let before = scene::joint_visibility(&renderer, &bare, &moment.joints_mm);
+    // A ball between the camera and the index fingertip.
+    let tip = moment.joints_mm[8];
+    let mut blocked = bare.clone();
+    blocked.primitives.push(Primitive {
+        shape: Shape::Sphere { centre: tip * 0.8, radius: 12.0 },
+        surface: Surface::Solid([0.2, 0.2, 0.9]),
+        label: Label::Object,
+    });
+    let after = scene::joint_visibility(&renderer, &blocked, &moment.joints_mm);
+    assert_eq!(after[8], Visibility::OccludedByObject);
+    assert_ne!(before[8], Visibility::OccludedByObject);
+    // The ball is small: the wrist is unaffected.
+    assert_eq!(after[0], before[0]);
+    // A joint outside the image is out of view.
+    let mut far = moment.joints_mm;
+    far[20] = DVec3::new(5000.0, 0.0, 100.0);
+    assert_eq!(scene::joint_visibility(&renderer, &bare, &far)[20], Visibility::OutOfView);
+    let _ = hand::NUM_THETA;
+}
+
+#[test]
+fn malformed_dataset_files_name_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    synth(&opts(dir.path(), SceneKind::Grasps, 1), &|| {}).unwrap();
+    let frame = dir.path().join("frames/000001.json");
+    let text = std::fs::read_to_string(&frame).unwrap();
+    std::fs::write(&frame, text.replacen("\"feix\": 2,", "\"feix\": \"two\",", 1)).unwrap();
+    let e = egosiam::read(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("000001.json") && e.contains("`feix`"), "{e}");
+    std::fs::write(&frame, "{").unwrap();
+    let e = egosiam::read(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("000001.json") && e.contains("not valid JSON"), "{e}");
+    std::fs::write(&frame, text).unwrap();
+    std::fs::remove_file(dir.path().join("frames/000002_obj.png")).unwrap();
+    let e = egosiam::read(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("000002.json") && e.contains("000002_obj.png"), "{e}");
+}
