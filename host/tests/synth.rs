@@ -110,3 +110,74 @@ fn malformed_dataset_files_name_file_and_field() {
     let e = egosiam::read(dir.path()).unwrap_err().to_string();
     assert!(e.contains("000002.json") && e.contains("000002_obj.png"), "{e}");
 }
+
+#[test]
+fn rig_cube_markers_decode_to_their_ids_where_they_project() {
+    use egograsp_host::synth::sequences;
+    let frame = sequences::rig_frame(4, 0, 1280, 720);
+    let cube = std::sync::Arc::new(sequences::rig_cube());
+    let scene = frame.scene(&cube);
+    let dict = cube.dictionary.dictionary();
+    let cells = dict.size + 2;
+    let rotation = frame.cube_rotation.transpose(); // world_from_cube
+    let to_world = |p: [f64; 3]| rotation * (DVec3::from_array(p) - frame.cube_translation_mm);
+    let mut decoded = 0;
+    for (name, cam) in &frame.cameras {
+        let renderer = Renderer::new(*cam);
+        let img = renderer.render(&scene);
+        let eye = cam.centre_mm();
+        for m in &cube.markers {
+            let corners: Vec<DVec3> = m.corners_mm.iter().map(|&c| to_world(c)).collect();
+            // Facing the camera and large enough to read (cells of 4 px or more).
+            let normal = rotation * DVec3::from_array(m.face.normal());
+            let centre = corners.iter().copied().sum::<DVec3>() / 4.0;
+            if normal.dot((eye - centre).normalize()) <= 0.3 {
+                continue;
+            }
+            let px: Vec<DVec2> = corners.iter().filter_map(|&c| cam.project(c)).collect();
+            if px.len() < 4 || (0..4).any(|i| (px[i] - px[(i + 1) % 4]).length() < 4.0 * cells as f64) {
+                continue;
+            }
+            // Sample the centre of every inner cell through the camera model.
+            let (tl, u, v) = (corners[0], corners[1] - corners[0], corners[3] - corners[0]);
+            let mut bits = Vec::with_capacity(dict.size * dict.size);
+            let mut inside = true;
+            for row in 0..dict.size {
+                for col in 0..dict.size {
+                    let a = (col as f64 + 1.5) / cells as f64;
+                    let b = (row as f64 + 1.5) / cells as f64;
+                    let Some(p) = cam.project(tl + u * a + v * b) else {
+                        inside = false;
+                        continue;
+                    };
+                    let (x, y) = (p.x.round() as i64, p.y.round() as i64);
+                    if x < 0 || y < 0 || x >= 1280 || y >= 720 {
+                        inside = false;
+                        continue;
+                    }
+                    bits.push(img.rgb.get_pixel(x as u32, y as u32)[0]);
+                }
+            }
+            if !inside {
+                continue;
+            }
+            // Faces in shadow are darker: threshold halfway between the darkest and brightest cell.
+            let (lo, hi) = (*bits.iter().min().unwrap(), *bits.iter().max().unwrap());
+            let bits: Vec<bool> = bits.iter().map(|&v| u16::from(v) * 2 > u16::from(lo) + u16::from(hi)).collect();
+            // Hidden behind the hand or an object: skip; otherwise the marker must read back.
+            let cube_id = (scene.primitives.len() - 1) as u32;
+            let seen = |p: DVec2| {
+                let k = (p.y.round().clamp(0.0, 719.0) as usize) * 1280 + p.x.round().clamp(0.0, 1279.0) as usize;
+                img.primitive[k] == cube_id
+            };
+            let centre_px = px.iter().copied().sum::<DVec2>() / 4.0;
+            if !px.iter().all(|&p| seen(p + (centre_px - p) * 0.05)) || !seen(centre_px) {
+                continue;
+            }
+            let found = dict.identify(&bits);
+            assert_eq!(found.map(|f| (f.0, f.2)), Some((m.id, 0)), "{name}: marker {}", m.id);
+            decoded += 1;
+        }
+    }
+    assert!(decoded >= 6, "only {decoded} markers were readable");
+}

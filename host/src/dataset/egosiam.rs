@@ -68,6 +68,20 @@ pub struct FrameRecord {
     /// The view whose annotation is the ground truth of all views (the paper's pairs share the
     /// annotation of the view without the object).
     pub ground_truth: String,
+    /// Scene `rig`: pose of the ArUco cube (`cube.json`) in the world frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cube_from_world: Option<RigidRecord>,
+    /// Scene `clip`: time of the frame since the clip's start, seconds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_s: Option<f64>,
+}
+
+/// A rigid transform: x_to = rotation · x_from + translation_mm (rotation row-major).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigidRecord {
+    pub rotation: [[f64; 3]; 3],
+    pub translation_mm: [f64; 3],
 }
 
 /// One line of `pairs.json`.

@@ -5,3 +5,4 @@ pub mod grasps;
 pub mod hand_geometry;
 pub mod run;
 pub mod scene;
+pub mod sequences;

@@ -1,15 +1,17 @@
 //! `egograsp-host synth`: renders a scene type into an Ego-Siam dataset folder, deterministically.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
 use crate::dataset::DatasetError;
-use crate::dataset::egosiam::{self, DatasetInfo, FrameRecord, HandRecord, PairEntry, Writer};
+use crate::dataset::egosiam::{self, DatasetInfo, FrameRecord, HandRecord, PairEntry, RigidRecord, Writer};
 use crate::hand::HandGeometry;
 use crate::render::Renderer;
 use crate::rng::Rng;
 use crate::synth::scene::{self, View};
+use crate::synth::sequences;
 use egograsp::skeleton::BONES;
 use egograsp::taxonomy::Feix;
 
@@ -20,6 +22,9 @@ pub enum SceneKind {
     Pairs,
     /// Labelled grasp samples, the 33 Feix types in turn (hand crops with the object).
     Grasps,
+    /// The capture rig: egocentric camera (moving) plus two external cameras, the ArUco cube
+    /// in view (cube.json beside the dataset).
+    Rig,
 }
 
 impl SceneKind {
@@ -27,6 +32,7 @@ impl SceneKind {
         match self {
             SceneKind::Pairs => "pairs",
             SceneKind::Grasps => "grasps",
+            SceneKind::Rig => "rig",
         }
     }
 }
@@ -41,13 +47,43 @@ pub struct SynthOptions {
     pub height: u32,
 }
 
+/// A rendered frame of any scene.
+pub struct FrameOut {
+    pub moment: scene::Moment,
+    pub views: Vec<(&'static str, View)>,
+    pub cube_from_world: Option<RigidRecord>,
+}
+
 /// Renders frame `index` of a run: the same (seed, index) always gives the same frame.
-pub fn render_frame(opts: &SynthOptions, index: usize) -> (scene::Moment, Vec<(&'static str, View)>) {
+pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
+    if opts.scene == SceneKind::Rig {
+        let frame = sequences::rig_frame(opts.seed, index, opts.width, opts.height);
+        let cube = Arc::new(sequences::rig_cube());
+        let s = frame.scene(&cube);
+        let mut rng = Rng::derive(opts.seed ^ 0x51, index as u64);
+        let views = frame
+            .cameras
+            .iter()
+            .map(|(name, cam)| {
+                let mut v = scene::render_view(&Renderer::new(*cam), &s, &frame.moment.joints_mm);
+                scene::degrade(&mut v.render.rgb, 2.0, false, &mut rng);
+                (*name, v)
+            })
+            .collect();
+        return FrameOut {
+            cube_from_world: Some(RigidRecord {
+                rotation: frame.cube_rotation.transpose().to_cols_array_2d(),
+                translation_mm: frame.cube_translation_mm.to_array(),
+            }),
+            moment: frame.moment,
+            views,
+        };
+    }
     let geometry = HandGeometry::default();
     let mut rng = Rng::derive(opts.seed, index as u64);
     let feix = match opts.scene {
         SceneKind::Grasps => Feix::all().nth(index % egograsp::taxonomy::NUM_FEIX),
-        SceneKind::Pairs => None,
+        _ => None,
     };
     let moment = scene::sample_moment(&geometry, feix, &mut rng);
     let renderer = Renderer::new(moment.crop_camera(opts.width, opts.height));
@@ -60,19 +96,28 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> (scene::Moment, Vec<(&
     for (_, v) in &mut views {
         scene::degrade(&mut v.render.rgb, noise, blur, &mut rng);
     }
-    (moment, views)
+    FrameOut { moment, views, cube_from_world: None }
 }
 
 /// Renders the whole run into `opts.out`, calling `progress` once per frame written.
 pub fn synth(opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<DatasetInfo, DatasetError> {
     let writer = Writer::create(&opts.out)?;
+    if opts.scene == SceneKind::Rig {
+        let path = opts.out.join("cube.json");
+        std::fs::write(&path, sequences::rig_cube().to_json()).map_err(|source| DatasetError::Io { path, source })?;
+    }
     let pairs: Vec<Option<PairEntry>> = (0..opts.count)
         .into_par_iter()
         .map(|index| {
-            let (moment, views) = render_frame(opts, index);
+            let FrameOut { moment, views, cube_from_world } = render_frame(opts, index);
             let mut records = std::collections::BTreeMap::new();
             for (name, view) in &views {
-                let stem = format!("{index:06}_{}", if *name == "with_object" { "obj" } else { "noobj" });
+                let tag = match *name {
+                    "with_object" => "obj",
+                    "without_object" => "noobj",
+                    other => other,
+                };
+                let stem = format!("{index:06}_{tag}");
                 records.insert(name.to_string(), writer.write_view(&stem, view)?);
             }
             let frame = FrameRecord {
@@ -86,17 +131,24 @@ pub fn synth(opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<Datase
                     gamma: moment.params.gamma.to_vec(),
                     phi: moment.params.phi.to_vec(),
                 },
-                ground_truth: if views.len() > 1 { "without_object" } else { "with_object" }.to_string(),
+                ground_truth: match opts.scene {
+                    SceneKind::Pairs => "without_object",
+                    SceneKind::Grasps => "with_object",
+                    SceneKind::Rig => "ego",
+                }
+                .to_string(),
                 views: records,
+                cube_from_world,
+                time_s: None,
             };
             let annotation = writer.write_frame(&frame)?;
             progress();
-            Ok(frame.views.get("without_object").map(|wo| PairEntry {
-                index,
-                annotation,
-                with_object: frame.views["with_object"].rgb.clone(),
-                without_object: wo.rgb.clone(),
-            }))
+            Ok(match (frame.views.get("with_object"), frame.views.get("without_object")) {
+                (Some(w), Some(wo)) => {
+                    Some(PairEntry { index, annotation, with_object: w.rgb.clone(), without_object: wo.rgb.clone() })
+                }
+                _ => None,
+            })
         })
         .collect::<Result<_, DatasetError>>()?;
     let pairs: Vec<PairEntry> = pairs.into_iter().flatten().collect();
@@ -118,12 +170,16 @@ pub fn synth(opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<Datase
 pub fn contact_sheet(opts: &SynthOptions, path: &Path) -> Result<(), DatasetError> {
     let n = opts.count.min(16);
     let per_row = 4usize;
-    let cols = if opts.scene == SceneKind::Pairs { 2 } else { 1 };
+    let cols = match opts.scene {
+        SceneKind::Pairs => 2,
+        SceneKind::Grasps => 1,
+        SceneKind::Rig => 3,
+    };
     let (w, h) = (opts.width, opts.height);
     let rows = n.div_ceil(per_row).max(1);
     let mut sheet = image::RgbImage::new(w * (per_row * cols) as u32, h * rows as u32);
     for i in 0..n {
-        let (_, views) = render_frame(opts, i);
+        let views = render_frame(opts, i).views;
         for (k, (_, view)) in views.iter().enumerate() {
             let mut img = view.render.rgb.clone();
             draw_skeleton(&mut img, view);
