@@ -11,7 +11,7 @@ use crate::hand::{self, HandGeometry, HandParams, NUM_THETA};
 use crate::render::Shape;
 use crate::rng::Rng;
 use crate::synth::hand_geometry::joint_radius_mm;
-use egograsp::skeleton::{FINGERTIPS, NUM_JOINTS};
+use egograsp::skeleton::NUM_JOINTS;
 use egograsp::taxonomy::{Feix, NUM_FEIX};
 
 /// The most a finger may sink into the held object.
@@ -522,11 +522,6 @@ pub fn min_pairwise_theta_distance() -> f64 {
         }
     }
     best
-}
-
-/// Fingertips that take part in a grasp (for visibility statistics).
-pub fn uses_fingertip(grasp: &GraspPose, finger: usize) -> bool {
-    grasp.contacts.contains(&FINGERTIPS[finger])
 }
 
 #[cfg(test)]

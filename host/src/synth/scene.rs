@@ -1,8 +1,6 @@
 //! Scenes of the synthetic rig: a sampled egocentric hand with its grasp, object, skin,
 //! light and background, and the cameras that see it.
 
-use std::sync::Arc;
-
 use glam::{DMat3, DVec2, DVec3};
 
 use crate::camera::{Camera, Intrinsics};
@@ -225,6 +223,3 @@ pub fn degrade(img: &mut image::RgbImage, noise_sigma: f64, blur: bool, rng: &mu
         }
     }
 }
-
-/// Shared handle for background images loaded from a folder.
-pub type BackgroundImages = Arc<Vec<Arc<image::RgbImage>>>;
