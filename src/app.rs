@@ -22,6 +22,8 @@ pub enum AppError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("camera {device}: {reason}")]
     Camera { device: String, reason: String },
+    #[error("{0}")]
+    Unavailable(&'static str),
 }
 
 impl AppError {
@@ -33,6 +35,7 @@ impl AppError {
             AppError::Model(_) => 4,
             AppError::Camera { .. } => 5,
             AppError::Io { .. } => 6,
+            AppError::Unavailable(_) => 1,
         }
     }
 }

@@ -60,7 +60,9 @@ fn run(cli: Cli) -> Result<(), AppError> {
             for rel in [&profile.model.keypoints, &profile.model.grasp] {
                 egograsp::model::load_card(&root.join(rel))?;
             }
-            println!("models found; the replay pipeline is not built yet (issue 5)");
+            return Err(AppError::Unavailable(
+                "the models are present, but this build has no replay pipeline yet (the device program issue)",
+            ));
         }
     }
     Ok(())

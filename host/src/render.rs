@@ -404,7 +404,7 @@ impl Renderer {
             hand_mask: image::GrayImage::new(w, h),
             object_mask: image::GrayImage::new(w, h),
             depth_mm: vec![0.0; n],
-            primitive: id_buf.clone(),
+            primitive: Vec::new(),
         };
         for k in 0..n {
             let (x, y) = ((k as u32) % w, (k as u32) / w);
@@ -431,6 +431,7 @@ impl Renderer {
             };
             out.rgb.put_pixel(x, y, image::Rgb(colour.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
         }
+        out.primitive = id_buf;
         out
     }
 }
