@@ -12,3 +12,4 @@ pub mod render;
 pub mod rng;
 pub mod synth;
 pub mod tables;
+pub mod train;

@@ -45,6 +45,50 @@ enum Command {
         #[command(subcommand)]
         command: DatasetCommand,
     },
+    /// Train the keypoint network on synthetic pairs (resumes from OUT's checkpoint).
+    Train {
+        /// Network configuration: paper, edge or tiny.
+        #[arg(long, default_value = "edge")]
+        config: String,
+        #[arg(long, value_enum, default_value = "pairs")]
+        mode: egograsp_host::train::Mode,
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Pairs per step (every mode then sees twice as many images).
+        #[arg(long, default_value_t = 8)]
+        pairs_per_step: usize,
+        #[arg(long, default_value_t = 2e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Distinct training pairs; 0 renders a fresh pair for every sample.
+        #[arg(long, default_value_t = 0)]
+        train_pairs: u64,
+        /// Folder of background images for green-screen keying (PNG/JPEG).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        no_augment: bool,
+        #[arg(long, default_value_t = 250)]
+        val_every: usize,
+        #[arg(long, default_value_t = 64)]
+        val_pairs: usize,
+        /// Data worker threads.
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        /// Checkpoint folder (config.json, model.bpk, optimizer.bpk, state.json, metrics.jsonl, plots).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A contact sheet of augmented training samples.
+    AugmentPreview {
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Rendering speed of the synthetic rig on one thread (medians).
     SynthBench {
         #[arg(long, default_value_t = 31)]
@@ -135,6 +179,78 @@ fn run(cli: Cli) -> Result<()> {
             );
             let used = per_class.iter().filter(|&&n| n > 0).count();
             println!("grasp types present: {used} of 33");
+        }
+        Command::Train {
+            config,
+            mode,
+            steps,
+            pairs_per_step,
+            lr,
+            seed,
+            train_pairs,
+            backgrounds,
+            no_augment,
+            val_every,
+            val_pairs,
+            workers,
+            out,
+        } => {
+            use egograsp_host::train::{self, LogLine, TrainConfig, model::NetConfig};
+            let net = NetConfig::named(&config)
+                .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
+            let mut cfg = TrainConfig::new(net, mode, steps, seed);
+            cfg.pairs_per_step = pairs_per_step;
+            cfg.learning_rate = lr;
+            cfg.train_pairs = train_pairs;
+            cfg.augment = !no_augment;
+            cfg.val_every = val_every;
+            cfg.checkpoint_every = val_every;
+            cfg.val_pairs = val_pairs;
+            cfg.workers = workers;
+            let bgs = match &backgrounds {
+                Some(dir) => egograsp_host::train::sample::load_backgrounds(dir)?,
+                None => Vec::new(),
+            };
+            let aug = train::augment_for(&cfg, std::sync::Arc::new(bgs));
+            println!(
+                "training {} ({:.0} M MACs) in mode {} for {steps} steps into {}",
+                cfg.net.name,
+                cfg.net.macs() as f64 / 1e6,
+                mode.name(),
+                out.display()
+            );
+            let bar = indicatif::ProgressBar::new(steps as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} eta {eta}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let summary = train::train(&out, &cfg, &aug, |step, line| {
+                bar.set_position(step as u64);
+                match line {
+                    LogLine::Train { loss, images_per_sec, .. } => {
+                        bar.set_message(format!("loss {loss:.3} {images_per_sec:.1} img/s"))
+                    }
+                    LogLine::Val(v) => bar.println(format!(
+                        "step {}: val PCK@5px {:.3} with object, {:.3} without; 3-D {:.1} mm",
+                        v.step, v.pck5_with_object, v.pck5_without_object, v.mean_mm_with_object
+                    )),
+                }
+            })?;
+            bar.finish_and_clear();
+            if let Some(v) = summary.validations.last() {
+                println!(
+                    "step {}: val PCK@5px {:.3} with object, {:.3} without; 3-D {:.1} mm",
+                    v.step, v.pck5_with_object, v.pck5_without_object, v.mean_mm_with_object
+                );
+            }
+        }
+        Command::AugmentPreview { seed, backgrounds, out } => {
+            let bgs = match &backgrounds {
+                Some(dir) => egograsp_host::train::sample::load_backgrounds(dir)?,
+                None => Vec::new(),
+            };
+            egograsp_host::train::sample::augment_preview(&out, seed, std::sync::Arc::new(bgs))?;
+            println!("wrote {}", out.display());
         }
         Command::SynthBench { runs } => {
             let crop = egograsp_host::synth::bench::median_render_secs(128, 128, true, runs);

@@ -1,0 +1,550 @@
+//! Training of the keypoint network in pairs (the paper's method), its ablation modes,
+//! checkpoints with resume, a metrics log and plots.
+
+pub mod model;
+pub mod plot;
+pub mod sample;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::rng::Rng;
+use egograsp::metrics::{ErrorSet, ThresholdRange};
+use egograsp::skeleton::NUM_JOINTS;
+use model::{HandNet, NetConfig};
+use sample::{Annotated, Augment, Sample};
+
+/// How the images of a step are chosen (the paper's ablation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Both images of each pair in the same step, losses summed (the paper's).
+    Pairs,
+    /// Half with-object and half without-object images, from different pairs.
+    RandomPairs,
+    /// Independent images, each with or without its object at random.
+    Single,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Pairs => "pairs",
+            Mode::RandomPairs => "random-pairs",
+            Mode::Single => "single",
+        }
+    }
+}
+
+/// Everything that decides a training run; saved in the checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub net: NetConfig,
+    pub mode: Mode,
+    pub steps: usize,
+    /// Pairs per step: every mode then sees `2 * pairs_per_step` images a step.
+    pub pairs_per_step: usize,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    pub warmup_steps: usize,
+    pub pose_weight: f32,
+    pub seed: u64,
+    /// Distinct training pairs (0: a fresh pair for every sample).
+    pub train_pairs: u64,
+    pub augment: bool,
+    /// Render size of the synthetic crops before the warp to the input size.
+    pub render_size: u32,
+    pub val_pairs: usize,
+    pub val_every: usize,
+    pub checkpoint_every: usize,
+    pub workers: usize,
+}
+
+impl TrainConfig {
+    pub fn new(net: NetConfig, mode: Mode, steps: usize, seed: u64) -> Self {
+        TrainConfig {
+            net,
+            mode,
+            steps,
+            pairs_per_step: 8,
+            learning_rate: 2e-3,
+            weight_decay: 1e-4,
+            warmup_steps: 100,
+            pose_weight: 10.0,
+            seed,
+            train_pairs: 0,
+            augment: true,
+            render_size: 256,
+            val_pairs: 64,
+            val_every: 250,
+            checkpoint_every: 250,
+            workers: 1,
+        }
+    }
+
+    /// Linear warm-up, then cosine decay to 5 % of the peak rate.
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.learning_rate * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let t = (step - self.warmup_steps) as f64 / (self.steps.saturating_sub(self.warmup_steps)).max(1) as f64;
+        let cos = 0.5 * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos());
+        self.learning_rate * (0.05 + 0.95 * cos)
+    }
+}
+
+/// Why training cannot go on.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {message}", path.display())]
+    Checkpoint { path: PathBuf, message: String },
+    #[error("{}: checkpoint was made with configuration `{found}`, not `{expected}`: {detail}", path.display())]
+    ConfigMismatch { path: PathBuf, expected: String, found: String, detail: String },
+    #[error("data worker stopped: {0}")]
+    Data(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.to_path_buf(), source }
+}
+
+/// A batch as flat arrays, ready for tensors.
+pub struct Batch {
+    pub n: usize,
+    pub images: Vec<f32>,
+    pub heatmaps: Vec<f32>,
+    pub weights: Vec<f32>,
+    pub pose: Vec<f32>,
+    pub pose_weight: Vec<f32>,
+}
+
+impl Batch {
+    pub fn from_samples(samples: &[Sample]) -> Batch {
+        let mut b = Batch {
+            n: samples.len(),
+            images: Vec::new(),
+            heatmaps: Vec::new(),
+            weights: Vec::new(),
+            pose: Vec::new(),
+            pose_weight: Vec::new(),
+        };
+        for s in samples {
+            b.images.extend_from_slice(&s.image);
+            b.heatmaps.extend_from_slice(&s.heatmaps);
+            b.weights.extend_from_slice(&s.weights);
+            b.pose.extend_from_slice(&s.pose);
+            b.pose_weight.push(s.pose_weight);
+        }
+        b
+    }
+}
+
+/// The images of training step `step`: a pure function of the configuration and the step,
+/// so a resumed run sees the very same data.
+pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample> {
+    let mut rng = Rng::derive(cfg.seed ^ 0x7EA1, step as u64);
+    let pick = |rng: &mut Rng, k: u64| -> u64 {
+        if cfg.train_pairs == 0 {
+            (step as u64) * cfg.pairs_per_step as u64 * 2 + k
+        } else {
+            rng.next_u64() % cfg.train_pairs
+        }
+    };
+    let size = cfg.net.input_size as u32;
+    let mut out = Vec::with_capacity(2 * cfg.pairs_per_step);
+    for k in 0..cfg.pairs_per_step as u64 {
+        match cfg.mode {
+            Mode::Pairs => {
+                let (w, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, k), cfg.render_size);
+                // One warp for both images of a pair: they differ only by the object.
+                let mut r1 = Rng::derive(rng.next_u64(), k);
+                let mut r2 = r1.clone();
+                out.push(sample::make_sample(&w, aug, size, &mut r1));
+                out.push(sample::make_sample(&wo, aug, size, &mut r2));
+            }
+            Mode::RandomPairs => {
+                let (w, _) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k), cfg.render_size);
+                let (_, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k + 1), cfg.render_size);
+                let mut r = Rng::derive(rng.next_u64(), k);
+                out.push(sample::make_sample(&w, aug, size, &mut r));
+                out.push(sample::make_sample(&wo, aug, size, &mut r));
+            }
+            Mode::Single => {
+                for h in 0..2 {
+                    let (w, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k + h), cfg.render_size);
+                    let a: &Annotated = if rng.f64() < 0.5 { &w } else { &wo };
+                    let mut r = Rng::derive(rng.next_u64(), k);
+                    out.push(sample::make_sample(a, aug, size, &mut r));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Worker threads that prepare the batches of steps `start..` in order, each at most a few
+/// steps ahead (bounded channels).
+pub struct Loader {
+    receivers: Vec<Receiver<(usize, Batch)>>,
+    next: usize,
+    _handles: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Loader {
+    pub fn start(cfg: &TrainConfig, aug: &Augment, start: usize) -> Loader {
+        let workers = cfg.workers.max(1);
+        let mut receivers = Vec::new();
+        let mut handles = Vec::new();
+        for w in 0..workers {
+            let (tx, rx): (SyncSender<(usize, Batch)>, _) = sync_channel(2);
+            let (cfg, aug) = (cfg.clone(), aug.clone());
+            handles.push(std::thread::spawn(move || {
+                let mut step = start + w;
+                while step < cfg.steps {
+                    let batch = Batch::from_samples(&step_samples(&cfg, &aug, step));
+                    if tx.send((step, batch)).is_err() {
+                        return;
+                    }
+                    step += workers;
+                }
+            }));
+            receivers.push(rx);
+        }
+        Loader { receivers, next: start, _handles: handles }
+    }
+
+    pub fn next_batch(&mut self) -> Result<Batch, TrainError> {
+        let rx = &self.receivers[self.next % self.receivers.len()];
+        let (step, batch) = rx.recv().map_err(|e| TrainError::Data(e.to_string()))?;
+        if step != self.next {
+            return Err(TrainError::Data(format!("got step {step}, expected {}", self.next)));
+        }
+        self.next += 1;
+        Ok(batch)
+    }
+}
+
+/// Loss terms of one step (sums over the batch, averaged per image).
+pub struct Losses {
+    pub total: Tensor<1>,
+    pub heatmap: f32,
+    pub pose: f32,
+}
+
+/// Visibility-weighted heatmap MSE (summed over pixels, averaged over joints and images)
+/// plus the weighted 3-D loss.
+pub fn losses(net: &HandNet, batch: &Batch, pose_weight: f32, device: &Device) -> Losses {
+    let n = batch.n;
+    let s = image_side(batch.images.len(), n);
+    let hs = s / 4;
+    let x = Tensor::<4>::from_data(TensorData::new(batch.images.clone(), [n, 3, s, s]), device);
+    let t = Tensor::<4>::from_data(TensorData::new(batch.heatmaps.clone(), [n, NUM_JOINTS, hs, hs]), device);
+    let w = Tensor::<2>::from_data(TensorData::new(batch.weights.clone(), [n, NUM_JOINTS]), device);
+    let p = Tensor::<2>::from_data(TensorData::new(batch.pose.clone(), [n, 3 * NUM_JOINTS]), device);
+    let pw = Tensor::<2>::from_data(TensorData::new(batch.pose_weight.clone(), [n, 1]), device);
+    let out = net.forward(x);
+    let d = out.heatmaps - t;
+    let per_joint = (d.clone() * d).sum_dim(3).sum_dim(2).reshape([n, NUM_JOINTS]);
+    let hm = (per_joint * w).sum().div_scalar((n * NUM_JOINTS) as f32);
+    let dp = out.pose - p;
+    let pose = ((dp.clone() * dp).mean_dim(1) * pw).sum().div_scalar(n as f32);
+    let heatmap = hm.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).unwrap_or(f32::NAN);
+    let pose_v = pose.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).unwrap_or(f32::NAN);
+    Losses { total: hm + pose.mul_scalar(pose_weight), heatmap, pose: pose_v }
+}
+
+/// The side of square 3-channel images from their flat length.
+fn image_side(len: usize, n: usize) -> usize {
+    ((len / (3 * n.max(1))) as f64).sqrt().round() as usize
+}
+
+/// Predictions of the burn network for a batch of normalised images (inference mode).
+pub fn predict(net: &HandNet, images: &[f32], n: usize, device: &Device) -> (Vec<f32>, Vec<f32>) {
+    let s = image_side(images.len(), n);
+    let x = Tensor::<4>::from_data(TensorData::new(images.to_vec(), [n, 3, s, s]), device);
+    let out = net.forward(x);
+    let hm = out.heatmaps.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let pose = out.pose.into_data().try_to_vec::<f32>().unwrap_or_default();
+    (hm, pose)
+}
+
+/// Validation figures on the fixed validation pairs.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct Validation {
+    pub step: usize,
+    /// PCK at 5 px of the 128 px input, with-object and without-object images.
+    pub pck5_with_object: f32,
+    pub pck5_without_object: f32,
+    pub auc_with_object: f32,
+    pub auc_without_object: f32,
+    pub mean_mm_with_object: f32,
+}
+
+/// The validation set: pairs rendered with a seed of their own, no augmentation.
+pub fn validation_set(cfg: &TrainConfig) -> Vec<(Sample, Sample)> {
+    let aug = Augment::none();
+    (0..cfg.val_pairs as u64)
+        .map(|i| {
+            let (w, wo) = sample::synthetic_pair(cfg.seed ^ 0xFA11_DA7A, i, cfg.render_size);
+            let mut r = Rng::new(i);
+            let size = cfg.net.input_size as u32;
+            (sample::make_sample(&w, &aug, size, &mut r.clone()), sample::make_sample(&wo, &aug, size, &mut r))
+        })
+        .collect()
+}
+
+/// 2-D errors (input px) and 3-D errors (mm) of predictions against samples.
+pub fn score(samples: &[&Sample], heatmaps: &[f32], pose: &[f32], hs: usize) -> (ErrorSet, ErrorSet) {
+    let mut e2 = ErrorSet::new();
+    let mut e3 = ErrorSet::new();
+    let per = NUM_JOINTS * hs * hs;
+    for (i, s) in samples.iter().enumerate() {
+        let mut errs = [0.0f32; NUM_JOINTS];
+        let mut valid = [false; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            let map = &heatmaps[i * per + j * hs * hs..i * per + (j + 1) * hs * hs];
+            if let Some((xy, _)) = egograsp::heatmap::peak(map, hs, hs) {
+                let px = [(xy[0] + 0.5) * 4.0 - 0.5, (xy[1] + 0.5) * 4.0 - 0.5];
+                errs[j] = ((px[0] - s.joints_px[j][0]).powi(2) + (px[1] - s.joints_px[j][1]).powi(2)).sqrt();
+                valid[j] = s.weights[j] > 0.0;
+            }
+        }
+        e2.add_frame(&errs, &valid);
+        if s.pose_weight > 0.0 {
+            let mut e = [0.0f32; NUM_JOINTS];
+            for j in 0..NUM_JOINTS {
+                let d: f32 = (0..3).map(|c| (pose[i * 63 + 3 * j + c] - s.pose[3 * j + c]).powi(2)).sum();
+                e[j] = d.sqrt() * sample::POSE_SCALE_MM;
+            }
+            // The wrist is the origin by construction; it is not scored.
+            let mut v = [true; NUM_JOINTS];
+            v[0] = false;
+            e3.add_frame(&e, &v);
+        }
+    }
+    (e2, e3)
+}
+
+pub fn validate(net: &HandNet, set: &[(Sample, Sample)], step: usize, device: &Device) -> Validation {
+    let hs = 32;
+    let mut figures = Vec::new();
+    for with_object in [true, false] {
+        let chosen: Vec<&Sample> = set.iter().map(|(w, wo)| if with_object { w } else { wo }).collect();
+        let mut hm = Vec::new();
+        let mut pose = Vec::new();
+        for chunk in chosen.chunks(16) {
+            let images: Vec<f32> = chunk.iter().flat_map(|s| s.image.iter().copied()).collect();
+            let (h, p) = predict(net, &images, chunk.len(), device);
+            hm.extend(h);
+            pose.extend(p);
+        }
+        figures.push(score(&chosen, &hm, &pose, hs));
+    }
+    let range = ThresholdRange { lo: 0.0, hi: 15.0, steps: 31 };
+    let auc = |e: &ErrorSet| e.curve(range).map(|c| c.auc).unwrap_or(0.0);
+    Validation {
+        step,
+        pck5_with_object: figures[0].0.pck(5.0).unwrap_or(0.0),
+        pck5_without_object: figures[1].0.pck(5.0).unwrap_or(0.0),
+        auc_with_object: auc(&figures[0].0),
+        auc_without_object: auc(&figures[1].0),
+        mean_mm_with_object: figures[0].1.mean().unwrap_or(f32::NAN),
+    }
+}
+
+/// A checkpoint folder: `config.json`, `model.bpk`, `optimizer.bpk`, `state.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainState {
+    pub step: usize,
+    pub images_seen: u64,
+}
+
+pub fn save_checkpoint(
+    dir: &Path,
+    cfg: &TrainConfig,
+    net: &HandNet,
+    optim: &ModuleOptimizer,
+    state: &TrainState,
+) -> Result<(), TrainError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let write = |name: &str, bytes: &[u8]| -> Result<(), TrainError> {
+        let tmp = dir.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+        let dst = dir.join(name);
+        std::fs::rename(&tmp, &dst).map_err(io(&dst))
+    };
+    let ck = |e: burn::store::RecordError| TrainError::Checkpoint { path: dir.into(), message: e.to_string() };
+    let model = net.clone().into_record().into_bytes().map_err(ck)?;
+    let opt = optim.into_bytes().map_err(ck)?;
+    write("config.json", serde_json::to_string_pretty(cfg).unwrap_or_default().as_bytes())?;
+    write("model.bpk", &model)?;
+    write("optimizer.bpk", &opt)?;
+    // state.json last: a checkpoint is complete only when it names its step.
+    write("state.json", serde_json::to_string_pretty(state).unwrap_or_default().as_bytes())
+}
+
+/// Reads a checkpoint's configuration.
+pub fn read_config(dir: &Path) -> Result<TrainConfig, TrainError> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint { path, message: e.to_string() })
+}
+
+/// Loads the network of checkpoint `dir` built with `net_cfg`; a record that does not fit
+/// the configuration is a `ConfigMismatch`.
+pub fn load_net(dir: &Path, net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
+    let path = dir.join("model.bpk");
+    let saved = read_config(dir)?;
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| TrainError::Checkpoint { path: path.clone(), message: e.to_string() })?;
+    let net = HandNet::new(net_cfg, device);
+    net.try_load_record(record).map_err(|e| TrainError::ConfigMismatch {
+        path,
+        expected: net_cfg.name.clone(),
+        found: saved.net.name.clone(),
+        detail: e.to_string(),
+    })
+}
+
+/// One JSON line of the metrics log.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum LogLine {
+    Train { step: usize, loss: f32, heatmap_loss: f32, pose_loss: f32, learning_rate: f64, images_per_sec: f32 },
+    Val(Validation),
+}
+
+/// What a finished (or stopped) run reports.
+pub struct RunSummary {
+    pub validations: Vec<Validation>,
+    pub final_step: usize,
+}
+
+/// Trains into `dir` (checkpoint, `metrics.jsonl`, plots); resumes from the checkpoint there
+/// when one exists and its configuration matches. `progress` is called after every step.
+pub fn train(
+    dir: &Path,
+    cfg: &TrainConfig,
+    aug: &Augment,
+    mut progress: impl FnMut(usize, &LogLine),
+) -> Result<RunSummary, TrainError> {
+    let device = Device::flex().autodiff();
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let state_path = dir.join("state.json");
+    let mut optim = AdamWConfig::new().with_weight_decay(cfg.weight_decay as f32).init();
+    let (mut net, mut state) = if state_path.is_file() {
+        let saved = read_config(dir)?;
+        if saved != *cfg {
+            let diff = if saved.net != cfg.net { "network" } else { "training settings" };
+            return Err(TrainError::ConfigMismatch {
+                path: dir.join("config.json"),
+                expected: cfg.net.name.clone(),
+                found: saved.net.name.clone(),
+                detail: format!("{diff} differ; train into another folder or pass the same options"),
+            });
+        }
+        let net = load_net(dir, &cfg.net, &device)?;
+        let opt_path = dir.join("optimizer.bpk");
+        let bytes = std::fs::read(&opt_path).map_err(io(&opt_path))?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| TrainError::Checkpoint { path: opt_path, message: e.to_string() })?;
+        let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+        let state: TrainState = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Checkpoint { path: state_path.clone(), message: e.to_string() })?;
+        log::info!("resuming {} at step {}", dir.display(), state.step);
+        (net, state)
+    } else {
+        // Same seed, same initial weights: burn's initialisers draw from the device's seed.
+        device.seed(cfg.seed);
+        (HandNet::new(&cfg.net, &device), TrainState { step: 0, images_seen: 0 })
+    };
+    let val_set = validation_set(cfg);
+    let log_path = dir.join("metrics.jsonl");
+    let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
+    let mut validations = read_validations(&log_path);
+    validations.retain(|v| v.step <= state.step);
+    let emit = |line: &LogLine, file: &mut std::fs::File| -> Result<(), TrainError> {
+        use std::io::Write;
+        let text = serde_json::to_string(line).unwrap_or_default();
+        writeln!(file, "{text}").map_err(io(&log_path))
+    };
+    if state.step == 0 {
+        let v = validate(&net.valid(), &val_set, 0, &device.clone().inner());
+        let line = LogLine::Val(v);
+        emit(&line, &mut log_file)?;
+        progress(0, &line);
+        validations.push(v);
+    }
+    let mut loader = Loader::start(cfg, aug, state.step);
+    let mut t_last = Instant::now();
+    while state.step < cfg.steps {
+        let batch = loader.next_batch()?;
+        let lr = cfg.learning_rate_at(state.step);
+        let l = losses(&net, &batch, cfg.pose_weight, &device);
+        let loss_value = l.heatmap + cfg.pose_weight * l.pose;
+        let grads = GradientsParams::from_grads(l.total.backward(), &net);
+        net = optim.step(lr, net, grads);
+        state.step += 1;
+        state.images_seen += batch.n as u64;
+        let dt = t_last.elapsed().as_secs_f32();
+        t_last = Instant::now();
+        let line = LogLine::Train {
+            step: state.step,
+            loss: loss_value,
+            heatmap_loss: l.heatmap,
+            pose_loss: l.pose,
+            learning_rate: lr,
+            images_per_sec: batch.n as f32 / dt.max(1e-6),
+        };
+        emit(&line, &mut log_file)?;
+        progress(state.step, &line);
+        if state.step % cfg.val_every == 0 || state.step == cfg.steps {
+            let v = validate(&net.valid(), &val_set, state.step, &device.clone().inner());
+            let line = LogLine::Val(v);
+            emit(&line, &mut log_file)?;
+            progress(state.step, &line);
+            validations.push(v);
+        }
+        if state.step % cfg.checkpoint_every == 0 || state.step == cfg.steps {
+            save_checkpoint(dir, cfg, &net, &optim, &state)?;
+            plot::training_plots(dir, &log_path)
+                .map_err(|e| TrainError::Checkpoint { path: dir.join("loss.png"), message: e.to_string() })?;
+        }
+    }
+    Ok(RunSummary { validations, final_step: state.step })
+}
+
+/// The validation lines of a metrics log (empty when it does not exist).
+pub fn read_validations(path: &Path) -> Vec<Validation> {
+    read_log(path)
+        .into_iter()
+        .filter_map(|l| match l {
+            LogLine::Val(v) => Some(v),
+            _ => None,
+        })
+        .collect()
+}
+
+pub fn read_log(path: &Path) -> Vec<LogLine> {
+    std::fs::read_to_string(path)
+        .map(|t| t.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+        .unwrap_or_default()
+}
+
+/// Convenience for callers that already hold a shared background list.
+pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
+    if cfg.augment { Augment::standard(backgrounds) } else { Augment::none() }
+}

@@ -1,0 +1,314 @@
+//! The keypoint network in burn: a ResNet encoder with a width multiplier, three 2x
+//! upsampling stages written as four 2x2 phase convolutions plus depth-to-space (the form
+//! that exports to an all-int8 graph, DESIGN.md), 1x1 heatmap head, and a pooled MLP for
+//! the 3-D pose.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use egograsp::skeleton::NUM_JOINTS;
+
+/// The network's shape, saved beside every checkpoint so that a checkpoint can be checked
+/// against the configuration it is loaded into.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetConfig {
+    pub name: String,
+    /// Basic blocks per stage: [2, 2, 2, 2] is ResNet-18, [3, 4, 6, 3] ResNet-34.
+    pub blocks: [usize; 4],
+    /// Channels of the stem and the four stages.
+    pub stem_channels: usize,
+    pub stage_channels: [usize; 4],
+    /// Channels after each of the three upsampling stages.
+    pub decoder_channels: [usize; 3],
+    /// Hidden width of the 3-D pose MLP.
+    pub pose_hidden: usize,
+    pub input_size: usize,
+}
+
+impl NetConfig {
+    /// The paper's SimpleBaseline: ResNet-34, 256-channel decoder.
+    pub fn paper() -> Self {
+        NetConfig {
+            name: "paper".into(),
+            blocks: [3, 4, 6, 3],
+            stem_channels: 64,
+            stage_channels: [64, 128, 256, 512],
+            decoder_channels: [256, 256, 256],
+            pose_hidden: 512,
+            input_size: 128,
+        }
+    }
+
+    /// The shipped model: ResNet-18 at half width, a light decoder (about 0.23 G MACs).
+    pub fn edge() -> Self {
+        NetConfig {
+            name: "edge".into(),
+            blocks: [2, 2, 2, 2],
+            stem_channels: 32,
+            stage_channels: [32, 64, 128, 256],
+            decoder_channels: [128, 128, 64],
+            pose_hidden: 256,
+            input_size: 128,
+        }
+    }
+
+    /// For tests and smoke training: a quarter-width ResNet-10.
+    pub fn tiny() -> Self {
+        NetConfig {
+            name: "tiny".into(),
+            blocks: [1, 1, 1, 1],
+            stem_channels: 16,
+            stage_channels: [16, 24, 32, 48],
+            decoder_channels: [32, 32, 32],
+            pose_hidden: 64,
+            input_size: 128,
+        }
+    }
+
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "edge" => Some(Self::edge()),
+            "tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
+
+    pub const NAMES: [&'static str; 3] = ["paper", "edge", "tiny"];
+
+    /// Heatmap side: the input downsampled 32x by the encoder and upsampled 8x.
+    pub fn heatmap_size(&self) -> usize {
+        self.input_size / 4
+    }
+
+    /// Multiply-accumulates of one forward pass (convolutions and linear layers).
+    pub fn macs(&self) -> u64 {
+        let mut macs = 0u64;
+        let conv =
+            |out_side: usize, cin: usize, cout: usize, k: usize| (out_side * out_side * cin * cout * k * k) as u64;
+        let mut side = self.input_size / 2;
+        macs += conv(side, 3, self.stem_channels, 7);
+        side /= 2;
+        let mut cin = self.stem_channels;
+        for (stage, (&n, &c)) in self.blocks.iter().zip(&self.stage_channels).enumerate() {
+            for b in 0..n {
+                let stride2 = stage > 0 && b == 0;
+                if stride2 {
+                    side /= 2;
+                }
+                macs += conv(side, cin, c, 3) + conv(side, c, c, 3);
+                if stride2 || cin != c {
+                    macs += conv(side, cin, c, 1);
+                }
+                cin = c;
+            }
+        }
+        for &c in &self.decoder_channels {
+            // Four 2x2 phase convolutions at the input side.
+            macs += 4 * conv(side, cin, c, 2);
+            side *= 2;
+            cin = c;
+        }
+        macs += conv(side, cin, NUM_JOINTS, 1);
+        let enc = *self.stage_channels.last().unwrap_or(&0);
+        macs += (enc * self.pose_hidden + self.pose_hidden * 3 * NUM_JOINTS) as u64;
+        macs
+    }
+}
+
+/// Conv (no bias) + batch norm; ReLU is applied by the caller where the graph has one.
+#[derive(Module, Debug)]
+pub struct ConvBn {
+    pub conv: Conv2d,
+    pub bn: BatchNorm,
+}
+
+impl ConvBn {
+    fn new(cin: usize, cout: usize, k: usize, stride: usize, padding: PaddingConfig2d, device: &Device) -> Self {
+        ConvBn {
+            conv: Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([stride, stride])
+                .with_padding(padding)
+                .with_bias(false)
+                .init(device),
+            bn: BatchNormConfig::new(cout).init(device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.bn.forward(self.conv.forward(x))
+    }
+}
+
+/// A ResNet basic block.
+#[derive(Module, Debug)]
+pub struct Block {
+    pub conv1: ConvBn,
+    pub conv2: ConvBn,
+    pub downsample: Option<ConvBn>,
+}
+
+impl Block {
+    fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> Self {
+        let p1 = PaddingConfig2d::Explicit(1, 1, 1, 1);
+        Block {
+            conv1: ConvBn::new(cin, cout, 3, stride, p1.clone(), device),
+            conv2: ConvBn::new(cout, cout, 3, 1, p1, device),
+            downsample: (stride != 1 || cin != cout)
+                .then(|| ConvBn::new(cin, cout, 1, stride, PaddingConfig2d::Valid, device)),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let skip = match &self.downsample {
+            Some(d) => d.forward(x.clone()),
+            None => x.clone(),
+        };
+        let y = relu(self.conv1.forward(x));
+        relu(self.conv2.forward(y) + skip)
+    }
+}
+
+/// Padding (top, left, bottom, right) of the 2x2 convolution of output phase (a, b): phase 0
+/// of an axis reads input rows i-1 and i, phase 1 rows i and i+1, as a 4x4 stride-2
+/// transposed convolution with padding 1 does.
+pub fn phase_padding(a: usize, b: usize) -> [usize; 4] {
+    [1 - a, 1 - b, a, b]
+}
+
+/// 2x upsampling equivalent to ConvTranspose 4x4 / stride 2 / pad 1: four 2x2 convolutions,
+/// one per output phase, interleaved by depth-to-space; then batch norm and ReLU.
+#[derive(Module, Debug)]
+pub struct Upsample {
+    pub phases: Vec<Conv2d>,
+    pub bn: BatchNorm,
+}
+
+impl Upsample {
+    fn new(cin: usize, cout: usize, device: &Device) -> Self {
+        let phases = (0..4)
+            .map(|p| {
+                let [t, l, b, r] = phase_padding(p / 2, p % 2);
+                Conv2dConfig::new([cin, cout], [2, 2])
+                    .with_padding(PaddingConfig2d::Explicit(t, l, b, r))
+                    .with_bias(false)
+                    .init(device)
+            })
+            .collect();
+        Upsample { phases, bn: BatchNormConfig::new(cout).init(device) }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [n, _, h, w] = x.dims();
+        let outs: Vec<Tensor<4>> = self.phases.iter().map(|c| c.forward(x.clone())).collect();
+        let c = outs[0].dims()[1];
+        // [N, 4, C, H, W] with phase index a*2+b, i.e. ONNX DepthToSpace in DCR order.
+        let stacked: Tensor<5> = Tensor::stack(outs, 1);
+        let y = stacked.reshape([n, 2, 2, c, h, w]).permute([0, 3, 4, 1, 5, 2]).reshape([n, c, 2 * h, 2 * w]);
+        relu(self.bn.forward(y))
+    }
+}
+
+/// What one forward pass gives.
+pub struct NetOutput {
+    /// [N, 21, S, S]
+    pub heatmaps: Tensor<4>,
+    /// [N, 63], wrist-relative joints divided by the pose scale.
+    pub pose: Tensor<2>,
+}
+
+/// The whole keypoint network.
+#[derive(Module, Debug)]
+pub struct HandNet {
+    pub stem: ConvBn,
+    pub pool: MaxPool2d,
+    pub stages: Vec<Vec<Block>>,
+    pub decoder: Vec<Upsample>,
+    pub head: Conv2d,
+    pub pose1: Linear,
+    pub pose2: Linear,
+}
+
+impl HandNet {
+    pub fn new(cfg: &NetConfig, device: &Device) -> Self {
+        let stem = ConvBn::new(3, cfg.stem_channels, 7, 2, PaddingConfig2d::Explicit(3, 3, 3, 3), device);
+        let pool = MaxPool2dConfig::new([3, 3])
+            .with_strides([2, 2])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init();
+        let mut cin = cfg.stem_channels;
+        let mut stages = Vec::new();
+        for (s, (&n, &c)) in cfg.blocks.iter().zip(&cfg.stage_channels).enumerate() {
+            let mut blocks = Vec::new();
+            for b in 0..n {
+                let stride = if s > 0 && b == 0 { 2 } else { 1 };
+                blocks.push(Block::new(cin, c, stride, device));
+                cin = c;
+            }
+            stages.push(blocks);
+        }
+        let enc = cin;
+        let mut decoder = Vec::new();
+        for &c in &cfg.decoder_channels {
+            decoder.push(Upsample::new(cin, c, device));
+            cin = c;
+        }
+        HandNet {
+            stem,
+            pool,
+            stages,
+            decoder,
+            head: Conv2dConfig::new([cin, NUM_JOINTS], [1, 1]).init(device),
+            pose1: LinearConfig::new(enc, cfg.pose_hidden).init(device),
+            pose2: LinearConfig::new(cfg.pose_hidden, 3 * NUM_JOINTS).init(device),
+        }
+    }
+
+    /// `x`: [N, 3, S, S] normalised images.
+    pub fn forward(&self, x: Tensor<4>) -> NetOutput {
+        let mut y = self.pool.forward(relu(self.stem.forward(x)));
+        for stage in &self.stages {
+            for block in stage {
+                y = block.forward(y);
+            }
+        }
+        let [n, c, _, _] = y.dims();
+        let pooled = y.clone().mean_dims(&[2, 3]).reshape([n, c]);
+        let pose = self.pose2.forward(relu(self.pose1.forward(pooled)));
+        for up in &self.decoder {
+            y = up.forward(y);
+        }
+        NetOutput { heatmaps: self.head.forward(y), pose }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edge_is_within_the_mac_budget_and_paper_is_the_resnet34_baseline() {
+        let edge = NetConfig::edge().macs();
+        assert!(edge <= 300_000_000, "edge {edge} MACs");
+        assert!(edge >= 150_000_000, "edge {edge} MACs");
+        // ResNet-34 at 128x128 is 1.2 G MACs; the 256-channel decoder adds about 0.35 G.
+        let paper = NetConfig::paper().macs();
+        assert!((1_400_000_000..1_700_000_000).contains(&paper), "paper {paper} MACs");
+    }
+
+    #[test]
+    fn shapes_of_the_outputs() {
+        let device = Device::flex();
+        let cfg = NetConfig::tiny();
+        let net = HandNet::new(&cfg, &device);
+        let out = net.forward(Tensor::zeros([2, 3, 128, 128], &device));
+        assert_eq!(out.heatmaps.dims(), [2, NUM_JOINTS, 32, 32]);
+        assert_eq!(out.pose.dims(), [2, 3 * NUM_JOINTS]);
+    }
+}

@@ -1,0 +1,519 @@
+//! Training samples: an annotated crop (from the synthetic rig or a dataset on disk), the
+//! augmentations of the paper, and the tensors the network trains on.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use image::{GrayImage, RgbImage};
+
+use crate::dataset::DatasetError;
+use crate::hand::HandGeometry;
+use crate::render::Renderer;
+use crate::rng::Rng;
+use crate::synth::scene::{self, View, Visibility};
+use egograsp::heatmap::gaussian_into;
+use egograsp::skeleton::{NUM_JOINTS, WRIST};
+use egograsp::taxonomy::Feix;
+
+/// The normalisation of the device's contract (the model card's `input`).
+pub const PIXEL_MEAN: f32 = 0.5;
+pub const PIXEL_STD: f32 = 0.25;
+/// Joints are regressed wrist-relative, divided by this (the card's `pose_scale_mm`).
+pub const POSE_SCALE_MM: f32 = 100.0;
+/// The crop side over the joints' bounding square (the device ROI uses the same).
+pub const CROP_MARGIN: f32 = 1.5;
+/// Gaussian target width in heatmap pixels.
+pub const HEATMAP_SIGMA: f32 = 1.5;
+
+/// An image with its hand annotation, in that image's pixels.
+#[derive(Debug, Clone)]
+pub struct Annotated {
+    pub rgb: RgbImage,
+    pub hand_mask: Option<GrayImage>,
+    pub object_mask: Option<GrayImage>,
+    pub joints_2d_px: [[f32; 2]; NUM_JOINTS],
+    /// Camera frame (mm); None where the dataset has no 3-D labels.
+    pub joints_3d_mm: Option<[[f32; 3]; NUM_JOINTS]>,
+    /// Joints inside the image (occluded ones included).
+    pub in_view: [bool; NUM_JOINTS],
+    pub feix: Option<Feix>,
+}
+
+impl Annotated {
+    /// From a rendered synthetic view; `truth` gives the labels (the no-object view of a pair).
+    pub fn from_view(view: &View, truth: &View, feix: Feix) -> Self {
+        Annotated {
+            rgb: view.render.rgb.clone(),
+            hand_mask: Some(view.render.hand_mask.clone()),
+            object_mask: Some(view.render.object_mask.clone()),
+            joints_2d_px: truth.joints_2d_px.map(|p| [p.x as f32, p.y as f32]),
+            joints_3d_mm: Some(truth.joints_3d_mm.map(|p| [p.x as f32, p.y as f32, p.z as f32])),
+            in_view: truth.visibility.map(|v| v != Visibility::OutOfView),
+            feix: Some(feix),
+        }
+    }
+}
+
+/// The synthetic pair `index` of a run with `seed`, rendered at `size` px: (with object,
+/// without object), both labelled with the no-object view's ground truth as in the paper.
+pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated) {
+    let geometry = HandGeometry::default();
+    let mut rng = Rng::derive(seed, index);
+    let moment = scene::sample_moment(&geometry, None, &mut rng);
+    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let mut with = scene::render_view(&renderer, &moment.scene(true), &moment.joints_mm);
+    let mut without = scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm);
+    let noise = rng.range(0.5, 4.0);
+    let blur = rng.f64() < 0.3;
+    let mut r2 = rng.clone();
+    scene::degrade(&mut with.render.rgb, noise, blur, &mut rng);
+    scene::degrade(&mut without.render.rgb, noise, blur, &mut r2);
+    (Annotated::from_view(&with, &without, moment.feix), Annotated::from_view(&without, &without, moment.feix))
+}
+
+/// Which augmentations run, and the backgrounds for keying.
+#[derive(Debug, Clone)]
+pub struct Augment {
+    pub enabled: bool,
+    pub backgrounds: Arc<Vec<RgbImage>>,
+    pub max_rotation_rad: f32,
+    pub scale_range: (f32, f32),
+    pub max_shift: f32,
+}
+
+impl Augment {
+    pub fn none() -> Self {
+        Augment {
+            enabled: false,
+            backgrounds: Arc::new(Vec::new()),
+            max_rotation_rad: 0.0,
+            scale_range: (1.0, 1.0),
+            max_shift: 0.0,
+        }
+    }
+
+    pub fn standard(backgrounds: Arc<Vec<RgbImage>>) -> Self {
+        Augment { enabled: true, backgrounds, max_rotation_rad: 0.6, scale_range: (0.8, 1.2), max_shift: 0.1 }
+    }
+}
+
+/// Reads every PNG and JPEG in `dir` (sorted by name) as keying backgrounds.
+pub fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>, DatasetError> {
+    let entries = std::fs::read_dir(dir).map_err(|source| DatasetError::Io { path: dir.into(), source })?;
+    let mut paths: Vec<_> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+            matches!(ext.as_str(), "png" | "jpg" | "jpeg")
+        })
+        .collect();
+    paths.sort();
+    let mut out = Vec::new();
+    for p in paths {
+        let img = image::open(&p).map_err(|e| DatasetError::Image { path: p.clone(), message: e.to_string() })?;
+        out.push(img.to_rgb8());
+    }
+    if out.is_empty() {
+        return Err(DatasetError::Field {
+            path: dir.into(),
+            field: "backgrounds".into(),
+            message: "holds no PNG or JPEG image".into(),
+        });
+    }
+    Ok(out)
+}
+
+fn rgb_to_hsv(p: [u8; 3]) -> (f32, f32, f32) {
+    let [r, g, b] = p.map(|c| f32::from(c) / 255.0);
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = max - min;
+    let h = if d <= 1e-6 {
+        0.0
+    } else if max == r {
+        60.0 * (((g - b) / d).rem_euclid(6.0))
+    } else if max == g {
+        60.0 * ((b - r) / d + 2.0)
+    } else {
+        60.0 * ((r - g) / d + 4.0)
+    };
+    (h, if max <= 1e-6 { 0.0 } else { d / max }, max)
+}
+
+/// True where a pixel is green screen: hue 80..160 degrees, saturated and not dark.
+pub fn is_green_screen(p: [u8; 3]) -> bool {
+    let (h, s, v) = rgb_to_hsv(p);
+    (80.0..=160.0).contains(&h) && s > 0.45 && v > 0.25
+}
+
+/// A random background patch of `w x h` from the folder, or a procedural one.
+fn background_patch(aug: &Augment, w: u32, h: u32, rng: &mut Rng) -> RgbImage {
+    if !aug.backgrounds.is_empty() {
+        let src = &aug.backgrounds[rng.below(aug.backgrounds.len())];
+        let (sw, sh) = src.dimensions();
+        let x0 = if sw > w { rng.below((sw - w) as usize) as u32 } else { 0 };
+        let y0 = if sh > h { rng.below((sh - h) as usize) as u32 } else { 0 };
+        return RgbImage::from_fn(w, h, |x, y| *src.get_pixel((x0 + x).min(sw - 1), (y0 + y).min(sh - 1)));
+    }
+    // Stripes and blobs of random colours: clutter without a folder.
+    let c1 = [rng.below(256) as f32, rng.below(256) as f32, rng.below(256) as f32];
+    let c2 = [rng.below(256) as f32, rng.below(256) as f32, rng.below(256) as f32];
+    let (fx, fy) = (rng.range(0.02, 0.2) as f32, rng.range(0.02, 0.2) as f32);
+    let phase = rng.range(0.0, 6.3) as f32;
+    RgbImage::from_fn(w, h, |x, y| {
+        let t = 0.5 + 0.5 * ((x as f32 * fx + phase).sin() * (y as f32 * fy).cos());
+        image::Rgb(std::array::from_fn(|c| (c1[c] * t + c2[c] * (1.0 - t)) as u8))
+    })
+}
+
+/// Applies the paper's appearance augmentations in place: green-screen keying, object
+/// re-texturing, occluders, contrast and brightness.
+pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
+    let (w, h) = a.rgb.dimensions();
+    // Keying: every green pixel that is not hand or object shows the new background.
+    if rng.f64() < 0.8 {
+        let bg = background_patch(aug, w, h, rng);
+        for (x, y, p) in a.rgb.enumerate_pixels_mut() {
+            let on_hand = a.hand_mask.as_ref().is_some_and(|m| m.get_pixel(x, y)[0] > 0);
+            if !on_hand && is_green_screen(p.0) {
+                *p = *bg.get_pixel(x, y);
+            }
+        }
+    }
+    // Object re-texturing: a new colour and stripes, shaded by the old luminance.
+    if let Some(mask) = &a.object_mask
+        && rng.f64() < 0.5
+    {
+        let colour = [rng.range(0.1, 1.0) as f32, rng.range(0.1, 1.0) as f32, rng.range(0.1, 1.0) as f32];
+        let period = rng.range(3.0, 16.0) as f32;
+        let angle = rng.range(0.0, std::f64::consts::PI) as f32;
+        let (s, c) = angle.sin_cos();
+        for (x, y, p) in a.rgb.enumerate_pixels_mut() {
+            if mask.get_pixel(x, y)[0] > 0 {
+                let lum = (0.3 * f32::from(p[0]) + 0.59 * f32::from(p[1]) + 0.11 * f32::from(p[2])) / 255.0;
+                let stripe = if ((x as f32 * c + y as f32 * s) / period).floor() as i64 % 2 == 0 { 1.0 } else { 0.6 };
+                *p = image::Rgb(colour.map(|k| (k * stripe * lum.max(0.15) * 1.6 * 255.0).clamp(0.0, 255.0) as u8));
+            }
+        }
+    }
+    // Occluders: thick lines between random joints and filled circles.
+    let n_lines = if rng.f64() < 0.3 { 1 + rng.below(2) } else { 0 };
+    for _ in 0..n_lines {
+        let (j1, j2) = (rng.below(NUM_JOINTS), rng.below(NUM_JOINTS));
+        let colour = image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]);
+        let thick = rng.range(0.02, 0.06) as f32 * w as f32;
+        draw_thick_line(&mut a.rgb, a.joints_2d_px[j1], a.joints_2d_px[j2], thick, colour);
+    }
+    let n_circles = if rng.f64() < 0.3 { 1 + rng.below(2) } else { 0 };
+    for _ in 0..n_circles {
+        let j = rng.below(NUM_JOINTS);
+        let centre = a.joints_2d_px[j];
+        let off = [rng.normal() as f32 * 0.05 * w as f32, rng.normal() as f32 * 0.05 * h as f32];
+        let r = rng.range(0.03, 0.1) as f32 * w as f32;
+        let colour = image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]);
+        let c = [centre[0] + off[0], centre[1] + off[1]];
+        draw_thick_line(&mut a.rgb, c, c, 2.0 * r, colour);
+    }
+    // Contrast and brightness.
+    let contrast = rng.range(0.7, 1.3) as f32;
+    let brightness = rng.range(-30.0, 30.0) as f32;
+    for p in a.rgb.pixels_mut() {
+        for c in 0..3 {
+            p[c] = ((f32::from(p[c]) - 128.0) * contrast + 128.0 + brightness).clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
+fn draw_thick_line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], thickness: f32, colour: image::Rgb<u8>) {
+    let (w, h) = img.dimensions();
+    let r = 0.5 * thickness;
+    let (x0, x1) = ((a[0].min(b[0]) - r).floor().max(0.0) as u32, (a[0].max(b[0]) + r).ceil().max(0.0) as u32);
+    let (y0, y1) = ((a[1].min(b[1]) - r).floor().max(0.0) as u32, (a[1].max(b[1]) + r).ceil().max(0.0) as u32);
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let len2 = (d[0] * d[0] + d[1] * d[1]).max(1e-6);
+    for y in y0..=y1.min(h.saturating_sub(1)) {
+        for x in x0..=x1.min(w.saturating_sub(1)) {
+            let p = [x as f32 - a[0], y as f32 - a[1]];
+            let t = ((p[0] * d[0] + p[1] * d[1]) / len2).clamp(0.0, 1.0);
+            let q = [p[0] - t * d[0], p[1] - t * d[1]];
+            if q[0] * q[0] + q[1] * q[1] <= r * r {
+                img.put_pixel(x, y, colour);
+            }
+        }
+    }
+}
+
+/// A 2-D affine map `dst = A * src + t` in pixel-centre coordinates.
+#[derive(Debug, Clone, Copy)]
+pub struct Affine {
+    pub a: [[f32; 2]; 2],
+    pub t: [f32; 2],
+}
+
+impl Affine {
+    pub fn apply(&self, p: [f32; 2]) -> [f32; 2] {
+        [self.a[0][0] * p[0] + self.a[0][1] * p[1] + self.t[0], self.a[1][0] * p[0] + self.a[1][1] * p[1] + self.t[1]]
+    }
+
+    pub fn inverse(&self) -> Affine {
+        let det = self.a[0][0] * self.a[1][1] - self.a[0][1] * self.a[1][0];
+        let inv = [[self.a[1][1] / det, -self.a[0][1] / det], [-self.a[1][0] / det, self.a[0][0] / det]];
+        let t = [-(inv[0][0] * self.t[0] + inv[0][1] * self.t[1]), -(inv[1][0] * self.t[0] + inv[1][1] * self.t[1])];
+        Affine { a: inv, t }
+    }
+}
+
+/// The map from source pixels to an `out`-pixel crop of the square `[x0, x0+side] x
+/// [y0, y0+side]` (edges), rotated by `angle` about its centre.
+pub fn crop_affine(centre: [f32; 2], side: f32, angle: f32, out: u32) -> Affine {
+    let s = out as f32 / side;
+    let (sn, cs) = angle.sin_cos();
+    let a = [[s * cs, s * sn], [-s * sn, s * cs]];
+    let oc = 0.5 * (out as f32 - 1.0);
+    let t = [oc - (a[0][0] * centre[0] + a[0][1] * centre[1]), oc - (a[1][0] * centre[0] + a[1][1] * centre[1])];
+    Affine { a, t }
+}
+
+/// Resamples `src` through `dst_from_src` into `out x out` pixels: bilinear, with a box
+/// prefilter when shrinking by 2x or more so that fine texture does not alias.
+pub fn warp_rgb(src: &RgbImage, dst_from_src: &Affine, out: u32, fill: [u8; 3]) -> RgbImage {
+    let scale = (dst_from_src.a[0][0].powi(2) + dst_from_src.a[1][0].powi(2)).sqrt();
+    let (src, pre) = if scale <= 0.5 {
+        let f = (1.0 / scale).floor().max(1.0) as u32;
+        (image::imageops::resize(src, src.width() / f, src.height() / f, image::imageops::FilterType::Triangle), f)
+    } else {
+        (src.clone(), 1)
+    };
+    // Coordinates in the prefiltered image: p' = (p + 0.5) / f - 0.5.
+    let inv = dst_from_src.inverse();
+    let f = pre as f32;
+    let (w, h) = src.dimensions();
+    RgbImage::from_fn(out, out, |x, y| {
+        let p = inv.apply([x as f32, y as f32]);
+        let (sx, sy) = ((p[0] + 0.5) / f - 0.5, (p[1] + 0.5) / f - 0.5);
+        if sx < -0.5 || sy < -0.5 || sx > w as f32 - 0.5 || sy > h as f32 - 0.5 {
+            return image::Rgb(fill);
+        }
+        let (x0, y0) = (sx.floor(), sy.floor());
+        let (fx, fy) = (sx - x0, sy - y0);
+        let px = |xx: f32, yy: f32| {
+            let xi = (xx.max(0.0) as u32).min(w - 1);
+            let yi = (yy.max(0.0) as u32).min(h - 1);
+            src.get_pixel(xi, yi).0.map(f32::from)
+        };
+        let (a, b, c, d) = (px(x0, y0), px(x0 + 1.0, y0), px(x0, y0 + 1.0), px(x0 + 1.0, y0 + 1.0));
+        image::Rgb(std::array::from_fn(|k| {
+            let v = a[k] * (1.0 - fx) * (1.0 - fy) + b[k] * fx * (1.0 - fy) + c[k] * (1.0 - fx) * fy + d[k] * fx * fy;
+            v.round().clamp(0.0, 255.0) as u8
+        }))
+    })
+}
+
+/// Where the crop of an annotated image goes: the joints' bounding square enlarged by
+/// `margin`, as the device's ROI does from tracked keypoints.
+pub fn hand_square(joints: &[[f32; 2]; NUM_JOINTS], in_view: &[bool; NUM_JOINTS], margin: f32) -> ([f32; 2], f32) {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for (j, p) in joints.iter().enumerate() {
+        if in_view[j] && p[0].is_finite() && p[1].is_finite() {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    if lo[0] > hi[0] {
+        return ([0.0, 0.0], 1.0);
+    }
+    let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+    let side = (hi[0] - lo[0]).max(hi[1] - lo[1]) * margin;
+    (centre, side.max(8.0))
+}
+
+/// What the network trains on, for one image.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    /// [3, S, S], normalised.
+    pub image: Vec<f32>,
+    /// [21, H, H] Gaussian targets.
+    pub heatmaps: Vec<f32>,
+    /// Per joint: 1 for joints in the crop, 0 outside.
+    pub weights: [f32; NUM_JOINTS],
+    /// [63] wrist-relative joints / POSE_SCALE_MM, zeros (and pose_weight 0) without 3-D labels.
+    pub pose: [f32; 3 * NUM_JOINTS],
+    pub pose_weight: f32,
+    /// The crop's joints in input pixels.
+    pub joints_px: [[f32; 2]; NUM_JOINTS],
+    pub feix: Option<Feix>,
+}
+
+/// Normalises an RGB crop into `out` ([3, S, S]) as the device does.
+pub fn normalise_into(rgb: &RgbImage, out: &mut Vec<f32>) {
+    let (w, h) = rgb.dimensions();
+    let n = (w * h) as usize;
+    out.clear();
+    out.resize(3 * n, 0.0);
+    for (i, p) in rgb.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * n + i] = (f32::from(p[c]) / 255.0 - PIXEL_MEAN) / PIXEL_STD;
+        }
+    }
+}
+
+/// Crops, augments and encodes one annotated image. `rng` decides the warp; the same `rng`
+/// state gives the same sample.
+pub fn make_sample(a: &Annotated, aug: &Augment, input_size: u32, rng: &mut Rng) -> Sample {
+    let mut a = a.clone();
+    if aug.enabled {
+        augment_appearance(&mut a, aug, rng);
+    }
+    let (mut centre, mut side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
+    let mut angle = 0.0;
+    if aug.enabled {
+        let (lo, hi) = aug.scale_range;
+        side *= rng.range(f64::from(lo), f64::from(hi)) as f32;
+        centre[0] += rng.range(-1.0, 1.0) as f32 * aug.max_shift * side;
+        centre[1] += rng.range(-1.0, 1.0) as f32 * aug.max_shift * side;
+        angle = rng.range(-1.0, 1.0) as f32 * aug.max_rotation_rad;
+    }
+    let m = crop_affine(centre, side, angle, input_size);
+    let crop = warp_rgb(&a.rgb, &m, input_size, [0, 0, 0]);
+    let joints_px = a.joints_2d_px.map(|p| m.apply(p));
+    encode(&crop, &joints_px, &a.in_view, a.joints_3d_mm.as_ref(), angle, a.feix)
+}
+
+/// Builds targets for a crop whose joints are at `joints_px` (input pixels). The 3-D target is
+/// rotated about the camera axis by the crop's in-plane rotation, so that it stays
+/// consistent with the rotated image.
+pub fn encode(
+    crop: &RgbImage,
+    joints_px: &[[f32; 2]; NUM_JOINTS],
+    in_view: &[bool; NUM_JOINTS],
+    joints_3d_mm: Option<&[[f32; 3]; NUM_JOINTS]>,
+    angle: f32,
+    feix: Option<Feix>,
+) -> Sample {
+    let s = crop.width();
+    let hs = (s / 4) as usize;
+    let mut image = Vec::new();
+    normalise_into(crop, &mut image);
+    let mut heatmaps = vec![0.0; NUM_JOINTS * hs * hs];
+    let mut weights = [0.0; NUM_JOINTS];
+    for j in 0..NUM_JOINTS {
+        let p = joints_px[j];
+        let inside = in_view[j] && p[0] >= -0.5 && p[1] >= -0.5 && p[0] <= s as f32 - 0.5 && p[1] <= s as f32 - 0.5;
+        if inside {
+            // Input pixel -> heatmap pixel (centres at integers, 4 input px per heatmap px).
+            let hxy = [(p[0] + 0.5) / 4.0 - 0.5, (p[1] + 0.5) / 4.0 - 0.5];
+            gaussian_into(&mut heatmaps[j * hs * hs..(j + 1) * hs * hs], hs, hs, hxy, HEATMAP_SIGMA);
+            weights[j] = 1.0;
+        }
+    }
+    let mut pose = [0.0; 3 * NUM_JOINTS];
+    let mut pose_weight = 0.0;
+    if let Some(j3) = joints_3d_mm {
+        // Image rotation by `angle` (dst = R src, y down) is a rotation of the camera about z.
+        let (sn, cs) = angle.sin_cos();
+        let w = j3[WRIST];
+        for j in 0..NUM_JOINTS {
+            let d = [j3[j][0] - w[0], j3[j][1] - w[1], j3[j][2] - w[2]];
+            pose[3 * j] = (cs * d[0] + sn * d[1]) / POSE_SCALE_MM;
+            pose[3 * j + 1] = (-sn * d[0] + cs * d[1]) / POSE_SCALE_MM;
+            pose[3 * j + 2] = d[2] / POSE_SCALE_MM;
+        }
+        pose_weight = 1.0;
+    }
+    Sample { image, heatmaps, weights, pose, pose_weight, joints_px: *joints_px, feix }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crop_affine_maps_the_square_onto_the_crop() {
+        let m = crop_affine([100.0, 50.0], 64.0, 0.0, 128);
+        let c = m.apply([100.0, 50.0]);
+        assert!((c[0] - 63.5).abs() < 1e-4 && (c[1] - 63.5).abs() < 1e-4);
+        // The square's left edge (x = 68) maps to the crop's left edge (-0.5).
+        assert!((m.apply([68.0, 50.0])[0] + 0.5).abs() < 1e-4);
+        let back = m.inverse().apply(m.apply([77.0, 31.0]));
+        assert!((back[0] - 77.0).abs() < 1e-4 && (back[1] - 31.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn warp_puts_a_marked_pixel_where_the_affine_says() {
+        let mut src = RgbImage::new(64, 64);
+        src.put_pixel(40, 20, image::Rgb([255, 255, 255]));
+        let m = crop_affine([32.0, 32.0], 32.0, 0.3, 64);
+        let dst = warp_rgb(&src, &m, 64, [0, 0, 0]);
+        let target = m.apply([40.0, 20.0]);
+        let (mut best, mut at) = (0u8, (0u32, 0u32));
+        for (x, y, p) in dst.enumerate_pixels() {
+            if p[0] > best {
+                best = p[0];
+                at = (x, y);
+            }
+        }
+        assert!((at.0 as f32 - target[0]).abs() <= 1.0 && (at.1 as f32 - target[1]).abs() <= 1.0, "{at:?} {target:?}");
+    }
+
+    #[test]
+    fn green_screen_keying_recognises_the_rig_green_and_not_skin() {
+        assert!(is_green_screen([26, 166, 38]));
+        assert!(!is_green_screen([224, 172, 140]));
+        assert!(!is_green_screen([128, 128, 128]));
+    }
+
+    #[test]
+    fn samples_are_deterministic_and_targets_peak_at_the_joints() {
+        let (with, _) = synthetic_pair(7, 3, 128);
+        let aug = Augment::standard(Arc::new(Vec::new()));
+        let s1 = make_sample(&with, &aug, 128, &mut Rng::derive(1, 2));
+        let s2 = make_sample(&with, &aug, 128, &mut Rng::derive(1, 2));
+        assert_eq!(s1.image, s2.image);
+        assert_eq!(s1.heatmaps, s2.heatmaps);
+        for j in 0..NUM_JOINTS {
+            if s1.weights[j] == 0.0 {
+                continue;
+            }
+            let hm = &s1.heatmaps[j * 1024..(j + 1) * 1024];
+            let (xy, _) = egograsp::heatmap::peak(hm, 32, 32).expect("peak");
+            let px = [(xy[0] + 0.5) * 4.0 - 0.5, (xy[1] + 0.5) * 4.0 - 0.5];
+            let e = ((px[0] - s1.joints_px[j][0]).powi(2) + (px[1] - s1.joints_px[j][1]).powi(2)).sqrt();
+            assert!(e < 0.5, "joint {j}: {e} px");
+        }
+        // Wrist-relative pose: the wrist is at the origin.
+        assert_eq!(&s1.pose[0..3], &[0.0, 0.0, 0.0]);
+    }
+}
+
+/// A 4x4 contact sheet of augmented samples (with-object images of pairs, joints marked).
+pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) -> Result<(), DatasetError> {
+    let aug = Augment::standard(backgrounds);
+    let size = 128u32;
+    let mut sheet = RgbImage::new(size * 4, size * 4);
+    for i in 0..16u64 {
+        let (w, _) = synthetic_pair(seed, i, 256);
+        let s = make_sample(&w, &aug, size, &mut Rng::derive(seed ^ 0xA6, i));
+        let n = (size * size) as usize;
+        let mut img = RgbImage::from_fn(size, size, |x, y| {
+            let k = (y * size + x) as usize;
+            image::Rgb(std::array::from_fn(|c| {
+                ((s.image[c * n + k] * PIXEL_STD + PIXEL_MEAN) * 255.0).clamp(0.0, 255.0) as u8
+            }))
+        });
+        for (j, p) in s.joints_px.iter().enumerate() {
+            let c = if s.weights[j] > 0.0 { [40, 230, 60] } else { [230, 40, 40] };
+            for d in -1..=1i32 {
+                for e in -1..=1i32 {
+                    let (x, y) = (p[0].round() as i32 + d, p[1].round() as i32 + e);
+                    if x >= 0 && y >= 0 && (x as u32) < size && (y as u32) < size {
+                        img.put_pixel(x as u32, y as u32, image::Rgb(c));
+                    }
+                }
+            }
+        }
+        image::imageops::overlay(&mut sheet, &img, i64::from((i % 4) as u32 * size), i64::from((i / 4) as u32 * size));
+    }
+    sheet.save(path).map_err(|e| DatasetError::Image { path: path.to_path_buf(), message: e.to_string() })
+}
