@@ -5,6 +5,7 @@
 pub mod aruco;
 pub mod camera;
 pub mod dataset;
+pub mod eval;
 pub mod fixtures;
 pub mod hand;
 pub mod onnx;

@@ -80,6 +80,20 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Export a checkpoint to ONNX (f32 and int8) with model cards.
+    Export {
+        /// Checkpoint folder written by `train`.
+        checkpoint: PathBuf,
+        /// Output prefix: writes PREFIX-f32.onnx, PREFIX-int8.onnx and their .json cards.
+        #[arg(long)]
+        out: PathBuf,
+        /// Calibration images for the int8 ranges (synthetic, a seed of their own).
+        #[arg(long, default_value_t = 64)]
+        calibration_images: usize,
+        /// Synthetic test frames (256x256 crops, another seed) whose metrics go into the cards.
+        #[arg(long, default_value_t = 256)]
+        test_frames: usize,
+    },
     /// A contact sheet of augmented training samples.
     AugmentPreview {
         #[arg(long, default_value_t = 1)]
@@ -243,6 +257,17 @@ fn run(cli: Cli) -> Result<()> {
                     v.step, v.pck5_with_object, v.pck5_without_object, v.mean_mm_with_object
                 );
             }
+        }
+        Command::Export { checkpoint, out, calibration_images, test_frames } => {
+            let command = std::env::args().collect::<Vec<_>>().join(" ");
+            let report = egograsp_host::train::export::export_checkpoint(
+                &checkpoint,
+                &out,
+                calibration_images,
+                test_frames,
+                &command,
+            )?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
         }
         Command::AugmentPreview { seed, backgrounds, out } => {
             let bgs = match &backgrounds {

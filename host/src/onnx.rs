@@ -65,6 +65,11 @@ impl GraphBuilder {
         self.graph.output.push(value_info(name, DataType::Float, shape));
     }
 
+    /// A graph output without a declared type or shape (tract infers it).
+    pub fn output_untyped(&mut self, name: &str) {
+        self.graph.output.push(ValueInfoProto { name: name.into(), ..Default::default() });
+    }
+
     fn initializer(&mut self, prefix: &str, dims: &[usize], data_type: DataType, raw: Vec<u8>) -> String {
         let name = self.fresh(prefix);
         self.graph.initializer.push(TensorProto {

@@ -1,0 +1,190 @@
+//! Evaluation of exported models through tract with the device's own code
+//! (`egograsp::estimate`): 2-D PCK and AUC in the dataset's image pixels, 3-D errors
+//! wrist-relative in mm, per joint, with corrupt frames counted and skipped.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::dataset::DatasetError;
+use crate::train::sample::{Annotated, CROP_MARGIN, hand_square, synthetic_pair};
+use egograsp::estimate::{HandEstimate, KeypointEstimator};
+use egograsp::heatmap::CropTransform;
+use egograsp::metrics::{ErrorSet, ThresholdRange};
+use egograsp::model::{LoadedModel, ModelError};
+use egograsp::preprocess::RgbView;
+use egograsp::skeleton::{NUM_JOINTS, WRIST};
+
+/// Where evaluation frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// Synthetic pairs rendered on the fly at `size` px.
+    Synthetic { seed: u64, count: usize, size: u32 },
+    /// An Ego-Siam folder (pairs or grasps scenes).
+    EgoSiam(PathBuf),
+}
+
+impl Source {
+    /// `synth:SEED:COUNT[:SIZE]` or `egosiam:DIR`.
+    pub fn parse(s: &str) -> Result<Source, String> {
+        let (kind, rest) = s.split_once(':').ok_or_else(|| format!("`{s}`: expected KIND:ARG, e.g. egosiam:DIR"))?;
+        match kind {
+            "egosiam" => Ok(Source::EgoSiam(PathBuf::from(rest))),
+            "synth" => {
+                let parts: Vec<&str> = rest.split(':').collect();
+                let num = |i: usize, d: u64| -> Result<u64, String> {
+                    parts.get(i).map_or(Ok(d), |v| v.parse().map_err(|_| format!("`{s}`: `{v}` is not a number")))
+                };
+                Ok(Source::Synthetic { seed: num(0, 1)?, count: num(1, 256)? as usize, size: num(2, 256)? as u32 })
+            }
+            other => Err(format!(
+                "`{other}` is not a dataset kind this build reads (egosiam, synth); the public-format loaders are tracked in the dataset issue"
+            )),
+        }
+    }
+}
+
+/// Which images of a paired dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Subset {
+    #[value(name = "withObject")]
+    WithObject,
+    #[value(name = "noObject")]
+    NoObject,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{0}: no frame could be evaluated")]
+    Empty(String),
+}
+
+/// What `egograsp-host eval --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub model: String,
+    pub dataset: String,
+    pub subset: Option<&'static str>,
+    pub frames: usize,
+    pub skipped_frames: usize,
+    pub pck_2d_thresholds_px: Vec<f32>,
+    pub pck_2d: Vec<f32>,
+    pub auc_2d: f32,
+    pub mean_2d_px: f32,
+    pub per_joint_2d_px: Vec<Option<f32>>,
+    pub pck_3d_thresholds_mm: Vec<f32>,
+    pub pck_3d: Vec<f32>,
+    pub auc_3d: Option<f32>,
+    pub mean_3d_mm: Option<f32>,
+    pub per_joint_3d_mm: Vec<Option<f32>>,
+}
+
+/// Evaluates `model` on `source`. With `subset` None on a paired source, the with-object
+/// images are used.
+pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result<EvalReport, EvalError> {
+    let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
+    let mut e2 = ErrorSet::new();
+    let mut e3 = ErrorSet::new();
+    let mut skipped = 0usize;
+    let mut frames = 0usize;
+    let mut out = HandEstimate::default();
+    let with_object = subset != Some(Subset::NoObject);
+    let mut score = |a: &Annotated, est: &mut KeypointEstimator| -> Result<(), EvalError> {
+        let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
+        let size = est.input_size() as u32;
+        let crop = CropTransform::square(centre[0] - 0.5 * side + 0.5, centre[1] - 0.5 * side + 0.5, side, size, false);
+        let (w, h) = a.rgb.dimensions();
+        let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
+        est.estimate(view, &crop, &mut out)?;
+        let mut errs = [0.0f32; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            let (p, g) = (out.keypoints[j].xy_px, a.joints_2d_px[j]);
+            errs[j] = ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt();
+        }
+        e2.add_frame(&errs, &a.in_view);
+        if let Some(g3) = &a.joints_3d_mm {
+            let wr = g3[WRIST];
+            let mut e = [0.0f32; NUM_JOINTS];
+            for j in 0..NUM_JOINTS {
+                e[j] = (0..3).map(|c| (out.joints_mm[j][c] - (g3[j][c] - wr[c])).powi(2)).sum::<f32>().sqrt();
+            }
+            let mut valid = [true; NUM_JOINTS];
+            valid[WRIST] = false;
+            e3.add_frame(&e, &valid);
+        }
+        frames += 1;
+        Ok(())
+    };
+    let name = match source {
+        Source::Synthetic { seed, count, size } => {
+            for i in 0..*count as u64 {
+                let (w, wo) = synthetic_pair(*seed, i, *size);
+                score(if with_object { &w } else { &wo }, &mut est)?;
+            }
+            format!("synth:{seed}:{count}:{size}")
+        }
+        Source::EgoSiam(dir) => {
+            let ds = crate::dataset::egosiam::read(dir)?;
+            for f in &ds.frames {
+                let view_name = if with_object { "with_object" } else { "without_object" };
+                let Some(view) = f.views.get(view_name).or_else(|| f.views.get(&f.ground_truth)) else {
+                    skipped += 1;
+                    continue;
+                };
+                let truth = &f.views[&f.ground_truth];
+                let path = dir.join(&view.rgb);
+                let rgb = match image::open(&path) {
+                    Ok(img) => img.to_rgb8(),
+                    Err(e) => {
+                        log::warn!("{}: skipped, cannot decode: {e}", path.display());
+                        skipped += 1;
+                        continue;
+                    }
+                };
+                let a = Annotated {
+                    rgb,
+                    hand_mask: None,
+                    object_mask: None,
+                    joints_2d_px: std::array::from_fn(|j| {
+                        [truth.joints_2d_px[j][0] as f32, truth.joints_2d_px[j][1] as f32]
+                    }),
+                    joints_3d_mm: Some(std::array::from_fn(|j| truth.joints_3d_mm[j].map(|v| v as f32))),
+                    in_view: std::array::from_fn(|j| truth.visibility[j] != crate::synth::scene::Visibility::OutOfView),
+                    feix: egograsp::taxonomy::Feix::new(f.feix).ok(),
+                };
+                score(&a, &mut est)?;
+            }
+            format!("egosiam:{}", dir.display())
+        }
+    };
+    let c2 = e2.curve(ThresholdRange::PX_0_30).ok_or_else(|| EvalError::Empty(name.clone()))?;
+    let c3 = e3.curve(ThresholdRange::MM_0_50);
+    Ok(EvalReport {
+        model: model.display().to_string(),
+        dataset: name,
+        subset: subset.map(|s| if s == Subset::WithObject { "withObject" } else { "noObject" }),
+        frames,
+        skipped_frames: skipped,
+        pck_2d_thresholds_px: c2.thresholds.clone(),
+        pck_2d: c2.pck.clone(),
+        auc_2d: c2.auc,
+        mean_2d_px: e2.mean().unwrap_or(f32::NAN),
+        per_joint_2d_px: e2.per_joint_mean(),
+        pck_3d_thresholds_mm: c3.as_ref().map(|c| c.thresholds.clone()).unwrap_or_default(),
+        pck_3d: c3.as_ref().map(|c| c.pck.clone()).unwrap_or_default(),
+        auc_3d: c3.as_ref().map(|c| c.auc),
+        mean_3d_mm: e3.mean(),
+        per_joint_3d_mm: e3.per_joint_mean(),
+    })
+}
+
+/// The 2-D PCK curve as a PNG.
+pub fn plot_pck(report: &EvalReport, path: &Path) -> Result<(), image::ImageError> {
+    use crate::train::plot::{PALETTE, Series, line_plot};
+    let pts = report.pck_2d_thresholds_px.iter().copied().zip(report.pck_2d.iter().copied()).collect();
+    line_plot(path, &[Series { name: "2-D PCK".into(), points: pts, colour: PALETTE[0] }], Some((0.0, 1.0)))
+}

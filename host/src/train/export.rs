@@ -1,0 +1,693 @@
+//! Export of a trained network to ONNX: the f32 graph, and the int8 graph in the form tract
+//! runs in integer arithmetic (QOperator `QLinearConv`, per-tensor scales, u8 activations,
+//! i8 weights, no onnxruntime contrib ops), calibrated on a set of images.
+//!
+//! Both graphs come from one small IR with batch norm folded into the convolutions, so the
+//! two precisions cannot drift apart structurally.
+
+use std::collections::HashMap;
+
+use burn::module::Module;
+use burn::tensor::Tensor;
+use tract_onnx::prelude::*;
+
+use super::model::{ConvBn, HandNet, NetConfig, Upsample, phase_padding};
+use crate::onnx::{Attr, GraphBuilder};
+use egograsp::skeleton::NUM_JOINTS;
+
+/// Why an export failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error("reading weights of `{0}`: {1}")]
+    Weights(String, String),
+    #[error("running the exported graph in tract: {0}")]
+    Tract(String),
+}
+
+/// A convolution with batch norm folded in.
+#[derive(Debug, Clone)]
+pub struct FoldedConv {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: [usize; 2],
+    pub stride: usize,
+    /// top, left, bottom, right
+    pub pads: [usize; 4],
+}
+
+/// One node of the export IR; tensors are numbered, 0 being the normalised image.
+#[derive(Debug, Clone)]
+pub enum Node {
+    Conv {
+        x: usize,
+        conv: FoldedConv,
+        relu: bool,
+        out: usize,
+    },
+    MaxPool {
+        x: usize,
+        out: usize,
+    },
+    AddRelu {
+        a: usize,
+        b: usize,
+        out: usize,
+    },
+    /// Four phase convolutions (ReLU folded in), interleaved by DepthToSpace (DCR).
+    Upsample {
+        x: usize,
+        phases: Vec<FoldedConv>,
+        out: usize,
+    },
+    /// Global average pool, Gemm, ReLU, Gemm: the 3-D pose head (f32 in both precisions).
+    Pose {
+        x: usize,
+        w1: Vec<f32>,
+        b1: Vec<f32>,
+        w2: Vec<f32>,
+        b2: Vec<f32>,
+        hidden: usize,
+        cin: usize,
+    },
+}
+
+/// The network as exportable nodes, with the tensor that holds the heatmaps.
+#[derive(Debug, Clone)]
+pub struct Ir {
+    pub nodes: Vec<Node>,
+    pub heatmaps: usize,
+    pub tensors: usize,
+    pub input_size: usize,
+}
+
+fn values<const D: usize>(name: &str, t: Tensor<D>) -> Result<Vec<f32>, ExportError> {
+    t.into_data().try_to_vec::<f32>().map_err(|e| ExportError::Weights(name.into(), format!("{e:?}")))
+}
+
+fn fold(
+    name: &str,
+    conv: &burn::nn::conv::Conv2d,
+    bn: Option<&burn::nn::BatchNorm>,
+) -> Result<FoldedConv, ExportError> {
+    let [cout, cin, kh, kw] = conv.weight.val().dims();
+    let mut weight = values(name, conv.weight.val())?;
+    let mut bias = match &conv.bias {
+        Some(b) => values(name, b.val())?,
+        None => vec![0.0; cout],
+    };
+    if let Some(bn) = bn {
+        let gamma = values(name, bn.gamma.val())?;
+        let beta = values(name, bn.beta.val())?;
+        let mean = values(name, bn.running_mean.value())?;
+        let var = values(name, bn.running_var.value())?;
+        let per = cin * kh * kw;
+        for c in 0..cout {
+            let s = gamma[c] / (var[c] + bn.epsilon as f32).sqrt();
+            for w in &mut weight[c * per..(c + 1) * per] {
+                *w *= s;
+            }
+            bias[c] = (bias[c] - mean[c]) * s + beta[c];
+        }
+    }
+    let pads = match &conv.padding {
+        burn::nn::PaddingConfig2d::Explicit(t, l, b, r) => [*t, *l, *b, *r],
+        burn::nn::PaddingConfig2d::Valid => [0; 4],
+        burn::nn::PaddingConfig2d::Same => [kh / 2, kw / 2, (kh - 1) / 2, (kw - 1) / 2],
+    };
+    Ok(FoldedConv { weight, bias, cin, cout, kernel: [kh, kw], stride: conv.stride[0], pads })
+}
+
+fn fold_cb(name: &str, cb: &ConvBn) -> Result<FoldedConv, ExportError> {
+    fold(name, &cb.conv, Some(&cb.bn))
+}
+
+fn fold_upsample(name: &str, up: &Upsample) -> Result<Vec<FoldedConv>, ExportError> {
+    let mut out = Vec::new();
+    for (p, conv) in up.phases.iter().enumerate() {
+        let mut f = fold(&format!("{name}.phase{p}"), conv, Some(&up.bn))?;
+        f.pads = phase_padding(p / 2, p % 2);
+        out.push(f);
+    }
+    Ok(out)
+}
+
+impl Ir {
+    /// Folds the trained network (inference statistics) into export nodes.
+    pub fn from_net(net: &HandNet, cfg: &NetConfig) -> Result<Ir, ExportError> {
+        let mut nodes = Vec::new();
+        let mut next = 1usize;
+        let mut fresh = || {
+            next += 1;
+            next - 1
+        };
+        let stem = fresh();
+        nodes.push(Node::Conv { x: 0, conv: fold_cb("stem", &net.stem)?, relu: true, out: stem });
+        let mut y = fresh();
+        nodes.push(Node::MaxPool { x: stem, out: y });
+        for (s, stage) in net.stages.iter().enumerate() {
+            for (b, block) in stage.iter().enumerate() {
+                let name = format!("stages.{s}.{b}");
+                let skip = match &block.downsample {
+                    Some(d) => {
+                        let t = fresh();
+                        nodes.push(Node::Conv { x: y, conv: fold_cb(&name, d)?, relu: false, out: t });
+                        t
+                    }
+                    None => y,
+                };
+                let h = fresh();
+                nodes.push(Node::Conv { x: y, conv: fold_cb(&name, &block.conv1)?, relu: true, out: h });
+                let h2 = fresh();
+                nodes.push(Node::Conv { x: h, conv: fold_cb(&name, &block.conv2)?, relu: false, out: h2 });
+                let o = fresh();
+                nodes.push(Node::AddRelu { a: h2, b: skip, out: o });
+                y = o;
+            }
+        }
+        let enc = y;
+        let cin = *cfg.stage_channels.last().unwrap_or(&0);
+        nodes.push(Node::Pose {
+            x: enc,
+            w1: values("pose1", net.pose1.weight.val())?,
+            b1: match &net.pose1.bias {
+                Some(b) => values("pose1", b.val())?,
+                None => vec![0.0; cfg.pose_hidden],
+            },
+            w2: values("pose2", net.pose2.weight.val())?,
+            b2: match &net.pose2.bias {
+                Some(b) => values("pose2", b.val())?,
+                None => vec![0.0; 3 * NUM_JOINTS],
+            },
+            hidden: cfg.pose_hidden,
+            cin,
+        });
+        for (i, up) in net.decoder.iter().enumerate() {
+            let o = fresh();
+            nodes.push(Node::Upsample { x: y, phases: fold_upsample(&format!("decoder.{i}"), up)?, out: o });
+            y = o;
+        }
+        let hm = fresh();
+        nodes.push(Node::Conv { x: y, conv: fold("head", &net.head, None)?, relu: false, out: hm });
+        Ok(Ir { nodes, heatmaps: hm, tensors: next, input_size: cfg.input_size })
+    }
+
+    fn conv_attrs(c: &FoldedConv) -> (Vec<i64>, Vec<i64>, Vec<i64>) {
+        let [t, l, b, r] = c.pads;
+        (
+            vec![c.kernel[0] as i64, c.kernel[1] as i64],
+            vec![c.stride as i64, c.stride as i64],
+            vec![t as i64, l as i64, b as i64, r as i64],
+        )
+    }
+
+    /// The f32 graph. With `expose`, every intermediate tensor is also a graph output named
+    /// `t<N>` (for calibration).
+    pub fn to_f32_onnx(&self, name: &str, expose: bool) -> Vec<u8> {
+        let mut g = GraphBuilder::new(name);
+        let s = self.input_size;
+        g.input_f32("image", &[1, 3, s, s]);
+        let mut names: HashMap<usize, String> = HashMap::new();
+        names.insert(0, "image".into());
+        let tname = |i: usize| format!("t{i}");
+        for node in &self.nodes {
+            match node {
+                Node::Conv { x, conv, relu, out } => {
+                    let (k, st, p) = Self::conv_attrs(conv);
+                    let w = g.const_f32("w", &[conv.cout, conv.cin, conv.kernel[0], conv.kernel[1]], &conv.weight);
+                    let b = g.const_f32("b", &[conv.cout], &conv.bias);
+                    let dst = if *out == self.heatmaps { "heatmaps".to_string() } else { tname(*out) };
+                    let attrs = [Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)];
+                    if *relu {
+                        let c = g.op("Conv", &[&names[x], &w, &b], &attrs);
+                        g.node("Relu", &[&c], &[&dst], &[]);
+                    } else {
+                        g.node("Conv", &[&names[x], &w, &b], &[&dst], &attrs);
+                    }
+                    names.insert(*out, dst);
+                }
+                Node::MaxPool { x, out } => {
+                    let dst = tname(*out);
+                    g.node(
+                        "MaxPool",
+                        &[&names[x]],
+                        &[&dst],
+                        &[
+                            Attr::Ints("kernel_shape", &[3, 3]),
+                            Attr::Ints("strides", &[2, 2]),
+                            Attr::Ints("pads", &[1, 1, 1, 1]),
+                        ],
+                    );
+                    names.insert(*out, dst);
+                }
+                Node::AddRelu { a, b, out } => {
+                    let sum = g.op("Add", &[&names[a], &names[b]], &[]);
+                    let dst = tname(*out);
+                    g.node("Relu", &[&sum], &[&dst], &[]);
+                    names.insert(*out, dst);
+                }
+                Node::Upsample { x, phases, out } => {
+                    let mut outs = Vec::new();
+                    for c in phases {
+                        let (k, st, p) = Self::conv_attrs(c);
+                        let w = g.const_f32("w", &[c.cout, c.cin, 2, 2], &c.weight);
+                        let b = g.const_f32("b", &[c.cout], &c.bias);
+                        let y = g.op(
+                            "Conv",
+                            &[&names[x], &w, &b],
+                            &[Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)],
+                        );
+                        outs.push(g.op("Relu", &[&y], &[]));
+                    }
+                    let refs: Vec<&str> = outs.iter().map(|s| s.as_str()).collect();
+                    let cat = g.op("Concat", &refs, &[Attr::Int("axis", 1)]);
+                    let dst = tname(*out);
+                    g.node("DepthToSpace", &[&cat], &[&dst], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                    names.insert(*out, dst);
+                }
+                Node::Pose { x, .. } => {
+                    let input = names[x].clone();
+                    self.pose_head(&mut g, node, &input);
+                }
+            }
+        }
+        let hs = s / 4;
+        g.output_f32("heatmaps", &[1, NUM_JOINTS, hs, hs]);
+        g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        if expose {
+            for i in 1..self.tensors {
+                if i != self.heatmaps {
+                    g.output_untyped(&tname(i));
+                }
+            }
+        }
+        g.into_bytes("egograsp-host export")
+    }
+
+    fn pose_head(&self, g: &mut GraphBuilder, node: &Node, input: &str) {
+        if let Node::Pose { w1, b1, w2, b2, hidden, cin, .. } = node {
+            let pooled = g.op("GlobalAveragePool", &[input], &[]);
+            let flat = g.op("Flatten", &[&pooled], &[Attr::Int("axis", 1)]);
+            let w1 = g.const_f32("pw1", &[*cin, *hidden], w1);
+            let b1 = g.const_f32("pb1", &[*hidden], b1);
+            let h = g.op("Gemm", &[&flat, &w1, &b1], &[]);
+            let h = g.op("Relu", &[&h], &[]);
+            let w2 = g.const_f32("pw2", &[*hidden, 3 * NUM_JOINTS], w2);
+            let b2 = g.const_f32("pb2", &[3 * NUM_JOINTS], b2);
+            g.node("Gemm", &[&h, &w2, &b2], &["pose"], &[]);
+        }
+    }
+
+    /// The int8 graph with the activation ranges from `calibrate`.
+    pub fn to_int8_onnx(&self, name: &str, ranges: &Ranges) -> Vec<u8> {
+        let mut g = GraphBuilder::new(name);
+        let s = self.input_size;
+        g.input_f32("image", &[1, 3, s, s]);
+        let mut q: HashMap<usize, (String, QParams)> = HashMap::new();
+        let qp0 = ranges.params(0);
+        let (sc, zp) = qp0.consts(&mut g);
+        let x0 = g.op("QuantizeLinear", &["image", &sc, &zp], &[]);
+        q.insert(0, (x0, qp0));
+        for node in &self.nodes {
+            match node {
+                Node::Conv { x, conv, out, .. } => {
+                    let (xin, xq) = q[x].clone();
+                    let oq = ranges.params(*out);
+                    let y = qconv(&mut g, &xin, xq, conv, oq);
+                    if *out == self.heatmaps {
+                        let (osc, ozp) = oq.consts(&mut g);
+                        g.node("DequantizeLinear", &[&y, &osc, &ozp], &["heatmaps"], &[]);
+                    }
+                    q.insert(*out, (y, oq));
+                }
+                Node::MaxPool { x, out } => {
+                    // Max commutes with a monotonic quantisation: pool the u8 codes directly.
+                    let (xin, xq) = q[x].clone();
+                    let y = g.op(
+                        "MaxPool",
+                        &[&xin],
+                        &[
+                            Attr::Ints("kernel_shape", &[3, 3]),
+                            Attr::Ints("strides", &[2, 2]),
+                            Attr::Ints("pads", &[1, 1, 1, 1]),
+                        ],
+                    );
+                    q.insert(*out, (y, xq));
+                }
+                Node::AddRelu { a, b, out } => {
+                    let (an, aq) = q[a].clone();
+                    let (bn, bq) = q[b].clone();
+                    let (asc, azp) = aq.consts(&mut g);
+                    let (bsc, bzp) = bq.consts(&mut g);
+                    let af = g.op("DequantizeLinear", &[&an, &asc, &azp], &[]);
+                    let bf = g.op("DequantizeLinear", &[&bn, &bsc, &bzp], &[]);
+                    let sum = g.op("Add", &[&af, &bf], &[]);
+                    let r = g.op("Relu", &[&sum], &[]);
+                    let oq = ranges.params(*out);
+                    let (osc, ozp) = oq.consts(&mut g);
+                    let y = g.op("QuantizeLinear", &[&r, &osc, &ozp], &[]);
+                    q.insert(*out, (y, oq));
+                }
+                Node::Upsample { x, phases, out } => {
+                    let (xin, xq) = q[x].clone();
+                    let oq = ranges.params(*out);
+                    let outs: Vec<String> = phases.iter().map(|c| qconv(&mut g, &xin, xq, c, oq)).collect();
+                    let refs: Vec<&str> = outs.iter().map(|s| s.as_str()).collect();
+                    let cat = g.op("Concat", &refs, &[Attr::Int("axis", 1)]);
+                    let y = g.op("DepthToSpace", &[&cat], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                    q.insert(*out, (y, oq));
+                }
+                Node::Pose { x, .. } => {
+                    let (xin, xq) = q[x].clone();
+                    let (sc, zp) = xq.consts(&mut g);
+                    let f = g.op("DequantizeLinear", &[&xin, &sc, &zp], &[]);
+                    self.pose_head(&mut g, node, &f);
+                }
+            }
+        }
+        let hs = s / 4;
+        g.output_f32("heatmaps", &[1, NUM_JOINTS, hs, hs]);
+        g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        g.into_bytes("egograsp-host export int8")
+    }
+}
+
+/// Per-tensor u8 quantisation of an activation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QParams {
+    pub scale: f32,
+    pub zero_point: u8,
+}
+
+impl QParams {
+    /// The u8 grid covering `[min(lo, 0), max(hi, 0)]` with zero exactly representable.
+    pub fn from_range(lo: f32, hi: f32) -> QParams {
+        let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+        let scale = ((hi - lo) / 255.0).max(1e-8);
+        let zero_point = (-lo / scale).round().clamp(0.0, 255.0) as u8;
+        QParams { scale, zero_point }
+    }
+
+    fn consts(&self, g: &mut GraphBuilder) -> (String, String) {
+        (g.const_f32("s", &[], &[self.scale]), g.const_u8("zp", &[], &[self.zero_point]))
+    }
+}
+
+/// Observed ranges of every tensor of the IR.
+#[derive(Debug, Clone, Default)]
+pub struct Ranges {
+    pub min: Vec<f32>,
+    pub max: Vec<f32>,
+}
+
+impl Ranges {
+    pub fn params(&self, t: usize) -> QParams {
+        QParams::from_range(self.min[t], self.max[t])
+    }
+}
+
+fn qconv(g: &mut GraphBuilder, x: &str, xq: QParams, c: &FoldedConv, oq: QParams) -> String {
+    let wmax = c.weight.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-8);
+    let wscale = wmax / 127.0;
+    let wq: Vec<i8> = c.weight.iter().map(|v| (v / wscale).round().clamp(-127.0, 127.0) as i8).collect();
+    let bscale = xq.scale * wscale;
+    let bq: Vec<i32> = c.bias.iter().map(|b| (b / bscale).round() as i32).collect();
+    let (xs, xz) = xq.consts(g);
+    let ws = g.const_f32("ws", &[], &[wscale]);
+    let wz = g.const_i8("wz", &[], &[0]);
+    let (ys, yz) = oq.consts(g);
+    let w = g.const_i8("wq", &[c.cout, c.cin, c.kernel[0], c.kernel[1]], &wq);
+    let b = g.const_i32("bq", &[c.cout], &bq);
+    let [t, l, bo, r] = c.pads;
+    g.op(
+        "QLinearConv",
+        &[x, &xs, &xz, &w, &ws, &wz, &ys, &yz, &b],
+        &[
+            Attr::Ints("kernel_shape", &[c.kernel[0] as i64, c.kernel[1] as i64]),
+            Attr::Ints("strides", &[c.stride as i64, c.stride as i64]),
+            Attr::Ints("pads", &[t as i64, l as i64, bo as i64, r as i64]),
+        ],
+    )
+}
+
+fn tract_err(e: impl std::fmt::Display) -> ExportError {
+    ExportError::Tract(e.to_string())
+}
+
+/// Runs an ONNX graph in tract on `[1,3,S,S]` images; returns every output as f32 vectors.
+pub fn run_tract(bytes: &[u8], images: &[Vec<f32>], size: usize) -> Result<Vec<Vec<Vec<f32>>>, ExportError> {
+    let model = tract_onnx::onnx()
+        .model_for_read(&mut &bytes[..])
+        .map_err(tract_err)?
+        .with_input_fact(0, f32::fact([1, 3, size, size]).into())
+        .map_err(tract_err)?
+        .into_optimized()
+        .map_err(tract_err)?
+        .into_runnable()
+        .map_err(tract_err)?;
+    let mut out = Vec::new();
+    for img in images {
+        let x =
+            tract_ndarray::Array4::from_shape_vec((1, 3, size, size), img.clone()).map_err(tract_err)?.into_tensor();
+        let res = model.run(tvec!(x.into())).map_err(tract_err)?;
+        let mut vals = Vec::new();
+        for t in res.iter() {
+            let t = t.cast_to::<f32>().map_err(tract_err)?;
+            let v = t.try_as_plain_ram().map_err(tract_err)?.as_slice::<f32>().map_err(tract_err)?.to_vec();
+            vals.push(v);
+        }
+        out.push(vals);
+    }
+    Ok(out)
+}
+
+/// Activation ranges over calibration images, from the f32 graph with every tensor exposed.
+pub fn calibrate(ir: &Ir, images: &[Vec<f32>]) -> Result<Ranges, ExportError> {
+    let bytes = ir.to_f32_onnx("calibration", true);
+    let outs = run_tract(&bytes, images, ir.input_size)?;
+    let mut r = Ranges { min: vec![0.0; ir.tensors], max: vec![0.0; ir.tensors] };
+    // Output order: heatmaps, pose, then t1.. (skipping the heatmaps tensor).
+    let order: Vec<usize> = (1..ir.tensors).filter(|&i| i != ir.heatmaps).collect();
+    for per_image in &outs {
+        let mut upd = |t: usize, v: &[f32]| {
+            for &x in v {
+                r.min[t] = r.min[t].min(x);
+                r.max[t] = r.max[t].max(x);
+            }
+        };
+        upd(0, &[]);
+        upd(ir.heatmaps, &per_image[0]);
+        for (k, &t) in order.iter().enumerate() {
+            upd(t, &per_image[2 + k]);
+        }
+    }
+    for img in images {
+        for &x in img {
+            r.min[0] = r.min[0].min(x);
+            r.max[0] = r.max[0].max(x);
+        }
+    }
+    Ok(r)
+}
+
+/// What `export_checkpoint` measured while exporting.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct ExportReport {
+    /// Largest |tract f32 - burn| over heatmaps and pose on the check images.
+    pub max_abs_diff_f32: f32,
+    /// Mean distance (input px) between int8 and f32 keypoints on the check images.
+    pub int8_mean_keypoint_diff_px: f32,
+    /// Mean |int8 - f32| of the pose output, in mm.
+    pub int8_mean_pose_diff_mm: f32,
+    pub calibration_images: usize,
+    pub check_images: usize,
+    pub macs: u64,
+}
+
+/// Synthetic images (no augmentation) for calibration and checks: a seed of their own.
+pub fn synthetic_images(seed: u64, count: usize, input_size: usize) -> Vec<Vec<f32>> {
+    use super::sample::{Augment, make_sample, synthetic_pair};
+    (0..count as u64)
+        .map(|i| {
+            let (w, wo) = synthetic_pair(seed, i, 256);
+            let a = if i % 2 == 0 { w } else { wo };
+            make_sample(&a, &Augment::none(), input_size as u32, &mut crate::rng::Rng::new(i)).image
+        })
+        .collect()
+}
+
+fn keypoints_px(hm: &[f32], hs: usize) -> Vec<[f32; 2]> {
+    (0..NUM_JOINTS)
+        .map(|j| {
+            let (xy, _) =
+                egograsp::heatmap::peak(&hm[j * hs * hs..(j + 1) * hs * hs], hs, hs).unwrap_or(([0.0; 2], 0.0));
+            [(xy[0] + 0.5) * 4.0 - 0.5, (xy[1] + 0.5) * 4.0 - 0.5]
+        })
+        .collect()
+}
+
+/// Exports `net` as `<out>/<name>-f32.onnx` and `<out>/<name>-int8.onnx` (the caller writes
+/// the cards) and checks both against the burn forward pass.
+pub fn export_net(
+    net: &HandNet,
+    cfg: &NetConfig,
+    calibration: &[Vec<f32>],
+    check: &[Vec<f32>],
+) -> Result<(Vec<u8>, Vec<u8>, ExportReport), ExportError> {
+    let device = burn::tensor::Device::flex();
+    let net = net.clone().to_device(&device);
+    let ir = Ir::from_net(&net, cfg)?;
+    let f32_bytes = ir.to_f32_onnx(&format!("{}-f32", cfg.name), false);
+    let ranges = calibrate(&ir, calibration)?;
+    let int8_bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.name), &ranges);
+    let f = run_tract(&f32_bytes, check, cfg.input_size)?;
+    let q = run_tract(&int8_bytes, check, cfg.input_size)?;
+    let hs = cfg.heatmap_size();
+    let mut max_diff = 0.0f32;
+    let (mut kp_sum, mut kp_n, mut pose_sum, mut pose_n) = (0.0f32, 0usize, 0.0f32, 0usize);
+    for (i, img) in check.iter().enumerate() {
+        let (hm, pose) = super::predict(&net, img, 1, &device);
+        for (a, b) in f[i][0].iter().zip(&hm).chain(f[i][1].iter().zip(&pose)) {
+            max_diff = max_diff.max((a - b).abs());
+        }
+        let kf = keypoints_px(&f[i][0], hs);
+        let kq = keypoints_px(&q[i][0], hs);
+        for (a, b) in kf.iter().zip(&kq) {
+            kp_sum += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+            kp_n += 1;
+        }
+        for (a, b) in f[i][1].iter().zip(&q[i][1]) {
+            pose_sum += (a - b).abs() * super::sample::POSE_SCALE_MM;
+            pose_n += 1;
+        }
+    }
+    let report = ExportReport {
+        max_abs_diff_f32: max_diff,
+        int8_mean_keypoint_diff_px: kp_sum / kp_n.max(1) as f32,
+        int8_mean_pose_diff_mm: pose_sum / pose_n.max(1) as f32,
+        calibration_images: calibration.len(),
+        check_images: check.len(),
+        macs: cfg.macs(),
+    };
+    Ok((f32_bytes, int8_bytes, report))
+}
+
+/// Seeds of the export's synthetic images; training uses `seed` and its validation
+/// `seed ^ 0xFA11_DA7A`, so these never meet the training data.
+pub const CALIBRATION_SEED: u64 = 0xCA11_B8A7;
+pub const TEST_SEED: u64 = 0x7E57_5E7;
+
+/// What `egograsp-host export` prints.
+#[derive(Debug, serde::Serialize)]
+pub struct ExportSummary {
+    pub f32_model: std::path::PathBuf,
+    pub int8_model: std::path::PathBuf,
+    pub check: ExportReport,
+    /// Synthetic test split, with-object then no-object images.
+    pub test_f32: Vec<crate::eval::EvalReport>,
+    pub test_int8: Vec<crate::eval::EvalReport>,
+}
+
+/// Why `export_checkpoint` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportCommandError {
+    #[error(transparent)]
+    Train(#[from] super::TrainError),
+    #[error(transparent)]
+    Export(#[from] ExportError),
+    #[error(transparent)]
+    Eval(#[from] crate::eval::EvalError),
+    #[error("{}: {source}", path.display())]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+}
+
+/// Loads checkpoint `dir`, exports both precisions next to `prefix`, evaluates them on the
+/// synthetic test split and writes the cards with provenance and metrics.
+pub fn export_checkpoint(
+    dir: &std::path::Path,
+    prefix: &std::path::Path,
+    calibration_images: usize,
+    test_frames: usize,
+    command: &str,
+) -> Result<ExportSummary, ExportCommandError> {
+    use egograsp::contract::{Precision, Provenance};
+    let cfg = super::read_config(dir)?;
+    let device = burn::tensor::Device::flex();
+    let net = super::load_net(dir, &cfg.net, &device)?;
+    let state: Option<super::TrainState> =
+        std::fs::read_to_string(dir.join("state.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let calib = synthetic_images(CALIBRATION_SEED, calibration_images.max(1), cfg.net.input_size);
+    let check = synthetic_images(CALIBRATION_SEED ^ 1, 16, cfg.net.input_size);
+    let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check)?;
+    let stem = prefix.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "model".into());
+    let parent = prefix.parent().map(|p| p.to_path_buf()).unwrap_or_default();
+    if !parent.as_os_str().is_empty() {
+        std::fs::create_dir_all(&parent).map_err(|source| ExportCommandError::Io { path: parent.clone(), source })?;
+    }
+    let mut summary = ExportSummary {
+        f32_model: Default::default(),
+        int8_model: Default::default(),
+        check: report,
+        test_f32: Vec::new(),
+        test_int8: Vec::new(),
+    };
+    for (precision, bytes) in [(Precision::F32, &f32_bytes), (Precision::Int8, &int8_bytes)] {
+        let tag = if precision == Precision::F32 { "f32" } else { "int8" };
+        let name = format!("{stem}-{tag}");
+        let path = parent.join(format!("{name}.onnx"));
+        let provenance = Provenance {
+            command: command.into(),
+            data: format!(
+                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                cfg.seed,
+                state.as_ref().map(|s| s.step).unwrap_or(0),
+                2 * cfg.pairs_per_step,
+                cfg.mode.name(),
+                calib.len()
+            ),
+            seed: cfg.seed,
+            commit: egograsp::build_info::GIT_DESCRIBE.into(),
+            created: None,
+        };
+        let mut card = crate::fixtures::keypoint_card(&name, precision, provenance);
+        card.metrics.insert("macs".into(), report.macs as f64);
+        card.metrics.insert("export.max_abs_diff_f32_vs_burn".into(), f64::from(report.max_abs_diff_f32));
+        card.metrics.insert("export.int8_mean_keypoint_diff_px".into(), f64::from(report.int8_mean_keypoint_diff_px));
+        std::fs::write(&path, bytes).map_err(|source| ExportCommandError::Io { path: path.clone(), source })?;
+        let card_path = egograsp::model::card_path(&path);
+        std::fs::write(&card_path, card.to_json())
+            .map_err(|source| ExportCommandError::Io { path: card_path.clone(), source })?;
+        if test_frames > 0 {
+            let src = crate::eval::Source::Synthetic { seed: TEST_SEED, count: test_frames, size: 256 };
+            let mut reports = Vec::new();
+            for subset in [crate::eval::Subset::WithObject, crate::eval::Subset::NoObject] {
+                let r = crate::eval::evaluate(&path, &src, Some(subset))?;
+                let key = if subset == crate::eval::Subset::WithObject { "with_object" } else { "no_object" };
+                card.metrics.insert(format!("synthetic_test.{key}.auc_2d_0_30px"), f64::from(r.auc_2d));
+                card.metrics.insert(format!("synthetic_test.{key}.mean_2d_px"), f64::from(r.mean_2d_px));
+                if let Some(mm) = r.mean_3d_mm {
+                    card.metrics.insert(format!("synthetic_test.{key}.mean_3d_mm"), f64::from(mm));
+                }
+                if let Some(a) = r.auc_3d {
+                    card.metrics.insert(format!("synthetic_test.{key}.auc_3d_0_50mm"), f64::from(a));
+                }
+                card.metrics.insert(format!("synthetic_test.{key}.frames"), r.frames as f64);
+                reports.push(r);
+            }
+            std::fs::write(&card_path, card.to_json())
+                .map_err(|source| ExportCommandError::Io { path: card_path.clone(), source })?;
+            if precision == Precision::F32 {
+                summary.test_f32 = reports;
+            } else {
+                summary.test_int8 = reports;
+            }
+        }
+        if precision == Precision::F32 {
+            summary.f32_model = path;
+        } else {
+            summary.int8_model = path;
+        }
+    }
+    Ok(summary)
+}

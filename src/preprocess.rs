@@ -1,0 +1,115 @@
+//! Crop, resize and normalise a region of an RGB frame into the model's input tensor
+//! (planar, channel-first), writing into a caller-owned buffer: no allocation per frame.
+
+use crate::contract::InputSpec;
+use crate::heatmap::CropTransform;
+
+/// `value = pixel * scale[c] + offset[c]`, from the card's `pixel_scale`, `mean` and `std`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Normalisation {
+    pub scale: [f32; 3],
+    pub offset: [f32; 3],
+}
+
+impl Normalisation {
+    pub fn from_input(input: &InputSpec) -> Self {
+        let m = |c: usize| input.mean.get(c).copied().unwrap_or(0.0);
+        let s = |c: usize| input.std.get(c).copied().filter(|v| *v != 0.0).unwrap_or(1.0);
+        Normalisation {
+            scale: std::array::from_fn(|c| input.pixel_scale / s(c)),
+            offset: std::array::from_fn(|c| -m(c) / s(c)),
+        }
+    }
+}
+
+/// A packed RGB8 frame.
+#[derive(Debug, Clone, Copy)]
+pub struct RgbView<'a> {
+    pub data: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Samples the `size x size` crop whose pixels map to frame pixels through `crop_to_frame`,
+/// bilinearly; outside the frame reads black (as the training warp does). `out` holds
+/// `3 * size * size` values, planar RGB.
+pub fn crop_into(
+    frame: RgbView<'_>,
+    crop_to_frame: &CropTransform,
+    size: usize,
+    norm: &Normalisation,
+    out: &mut [f32],
+) {
+    let plane = size * size;
+    if out.len() < 3 * plane || frame.data.len() < frame.width * frame.height * 3 {
+        return;
+    }
+    let (w, h) = (frame.width as f32, frame.height as f32);
+    let [[a, b], [c, d]] = crop_to_frame.linear;
+    let [tx, ty] = crop_to_frame.translation;
+    for y in 0..size {
+        for x in 0..size {
+            let (xf, yf) = (x as f32, y as f32);
+            let sx = a * xf + b * yf + tx;
+            let sy = c * xf + d * yf + ty;
+            let i = y * size + x;
+            if sx < -0.5 || sy < -0.5 || sx > w - 0.5 || sy > h - 0.5 {
+                for k in 0..3 {
+                    out[k * plane + i] = norm.offset[k];
+                }
+                continue;
+            }
+            let (x0, y0) = (sx.floor(), sy.floor());
+            let (fx, fy) = (sx - x0, sy - y0);
+            let clampx = |v: f32| (v.max(0.0) as usize).min(frame.width - 1);
+            let clampy = |v: f32| (v.max(0.0) as usize).min(frame.height - 1);
+            let (xa, xb, ya, yb) = (clampx(x0), clampx(x0 + 1.0), clampy(y0), clampy(y0 + 1.0));
+            let px = |xx: usize, yy: usize, k: usize| f32::from(frame.data[(yy * frame.width + xx) * 3 + k]);
+            for k in 0..3 {
+                let v = px(xa, ya, k) * (1.0 - fx) * (1.0 - fy)
+                    + px(xb, ya, k) * fx * (1.0 - fy)
+                    + px(xa, yb, k) * (1.0 - fx) * fy
+                    + px(xb, yb, k) * fx * fy;
+                out[k * plane + i] = v * norm.scale[k] + norm.offset[k];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identity_crop_normalises_every_pixel() {
+        let data: Vec<u8> = (0..4 * 4 * 3).map(|i| (i * 5) as u8).collect();
+        let frame = RgbView { data: &data, width: 4, height: 4 };
+        let norm = Normalisation { scale: [1.0 / 255.0 / 0.25; 3], offset: [-2.0; 3] };
+        let mut out = vec![0.0; 3 * 16];
+        crop_into(frame, &CropTransform::square(0.0, 0.0, 4.0, 4, false), 4, &norm, &mut out);
+        for y in 0..4 {
+            for x in 0..4 {
+                for k in 0..3 {
+                    let p = f32::from(data[(y * 4 + x) * 3 + k]);
+                    let want = p / 255.0 / 0.25 - 2.0;
+                    assert!((out[k * 16 + y * 4 + x] - want).abs() < 1e-5);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn half_size_crop_averages_neighbours_and_outside_is_black() {
+        // A 2x2 crop of a 4x4 frame: crop pixel 0 sits at frame 0.5 (between pixels 0 and 1).
+        let data: Vec<u8> = (0..16).flat_map(|i| [(i * 10) as u8; 3]).collect();
+        let frame = RgbView { data: &data, width: 4, height: 4 };
+        let norm = Normalisation { scale: [1.0; 3], offset: [0.0; 3] };
+        let mut out = vec![0.0; 12];
+        crop_into(frame, &CropTransform::square(0.0, 0.0, 4.0, 2, false), 2, &norm, &mut out);
+        // Mean of pixels (0,0),(1,0),(0,1),(1,1) = (0 + 10 + 40 + 50) / 4.
+        assert!((out[0] - 25.0).abs() < 1e-4, "{}", out[0]);
+        let far = CropTransform { linear: [[1.0, 0.0], [0.0, 1.0]], translation: [100.0, 100.0] };
+        crop_into(frame, &far, 2, &norm, &mut out);
+        assert!(out.iter().all(|v| *v == 0.0));
+    }
+}
