@@ -24,6 +24,10 @@ pub enum AppError {
     Camera { device: String, reason: String },
     #[error("{0}")]
     Unavailable(&'static str),
+    #[error("replay {message}")]
+    Replay { message: String },
+    #[error("{message}")]
+    Log { message: String },
 }
 
 impl AppError {
@@ -34,7 +38,8 @@ impl AppError {
             AppError::Profile { .. } | AppError::UnknownBoard { .. } => 3,
             AppError::Model(_) => 4,
             AppError::Camera { .. } => 5,
-            AppError::Io { .. } => 6,
+            AppError::Io { .. } | AppError::Log { .. } => 6,
+            AppError::Replay { .. } => 7,
             AppError::Unavailable(_) => 1,
         }
     }
@@ -97,4 +102,163 @@ pub fn check(board: &BoardProfile, root: &Path) -> Result<String, AppError> {
     }
     report.push_str(&format!("camera {}: present\n", device.display()));
     Ok(report)
+}
+
+/// The bundled replay clip that plain `egograsp` plays.
+pub const DEMO_CLIP: &str = "clips/demo";
+
+/// Options of `egograsp run` / `egograsp bench`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub board: BoardProfile,
+    pub root: PathBuf,
+    pub replay: Option<PathBuf>,
+    pub events: Option<PathBuf>,
+    pub hand: Option<crate::board::Hand>,
+    pub keypoint_model: Option<PathBuf>,
+    pub print_events: bool,
+    pub stats_every_s: f64,
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone, Default)]
+pub struct RunSummary {
+    pub frames: u64,
+    pub hand_frames: u64,
+    pub detections: u64,
+    pub decode_failures: u64,
+    pub dropped: u64,
+    pub events: Vec<crate::events::GraspEvent>,
+    pub elapsed_s: f64,
+    /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
+    pub epoch_s: f64,
+    /// (stage name, p50 ms, p95 ms, samples)
+    pub stages: Vec<(&'static str, f32, f32, usize)>,
+}
+
+fn now_epoch_s() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+/// Loads the models of a run and builds the pipeline.
+pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline::Pipeline, AppError> {
+    use crate::estimate::KeypointEstimator;
+    use crate::grasp::GraspClassifier;
+    use crate::model::LoadedModel;
+    let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
+    let estimator = KeypointEstimator::new(LoadedModel::load(&kp)?)?;
+    let classifier = GraspClassifier::new(LoadedModel::load(&opts.root.join(&opts.board.model.grasp))?)?;
+    let g = &opts.board.grasp;
+    let cfg = crate::pipeline::PipelineConfig {
+        hand: opts.hand.unwrap_or(g.hand),
+        min_hand_confidence: g.min_hand_confidence,
+        smoothing: crate::smoothing::SmoothingConfig {
+            enter: g.enter_confidence,
+            exit: g.exit_confidence,
+            min_frames: g.min_event_frames,
+            alpha: 0.5,
+        },
+        epoch_s,
+    };
+    Ok(crate::pipeline::Pipeline::new(cfg, estimator, classifier))
+}
+
+/// `egograsp run` on a replay folder (the V4L2 source is selected by the caller).
+pub fn run_replay(opts: &RunOptions) -> Result<RunSummary, AppError> {
+    use crate::source::ReplaySource;
+    // Models first: a missing model is the error a fresh install most needs to hear about.
+    let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
+    load_card(&kp)?;
+    load_card(&opts.root.join(&opts.board.model.grasp))?;
+    let dir = opts.replay.clone().unwrap_or_else(|| opts.root.join(DEMO_CLIP));
+    let mut source = ReplaySource::open(&dir, f64::from(opts.board.camera.fps))
+        .map_err(|e| AppError::Replay { message: e.to_string() })?;
+    run_source(opts, &mut source)
+}
+
+/// The frame loop over any source until it ends.
+pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource) -> Result<RunSummary, AppError> {
+    use crate::events::{EventLog, LogConfig};
+    use crate::pipeline::{STAGES, Stage};
+    use crate::source::FrameBuf;
+    let epoch_s = now_epoch_s();
+    let mut pipeline = build_pipeline(opts, epoch_s)?;
+    let mut log = match &opts.events {
+        Some(path) => Some(
+            EventLog::open(LogConfig {
+                path: path.clone(),
+                fsync_each_event: opts.board.log.fsync_each_event,
+                rotate_bytes: opts.board.log.rotate_bytes,
+                keep_files: opts.board.log.keep_files,
+            })
+            .map_err(|e| AppError::Log { message: e.to_string() })?,
+        ),
+        None => None,
+    };
+    let (w, h) = source.size();
+    let mut frame = FrameBuf::new(w, h);
+    let mut summary = RunSummary::default();
+    let start = std::time::Instant::now();
+    let mut last_stats = start;
+    let mut event = None;
+    let mut emit = |e: crate::events::GraspEvent, summary: &mut RunSummary| -> Result<(), AppError> {
+        if let Some(log) = log.as_mut() {
+            log.append(&e).map_err(|err| AppError::Log { message: err.to_string() })?;
+        }
+        if opts.print_events {
+            println!("{}", serde_json::to_string(&e).unwrap_or_default());
+        }
+        summary.events.push(e);
+        Ok(())
+    };
+    loop {
+        let t0 = std::time::Instant::now();
+        let Some(meta) = source.next_frame(&mut frame).map_err(|e| AppError::Replay { message: e.to_string() })? else {
+            break;
+        };
+        let t1 = std::time::Instant::now();
+        pipeline.process(&frame, meta, &mut event)?;
+        let t2 = std::time::Instant::now();
+        if let Some(e) = event.take() {
+            emit(e, &mut summary)?;
+        }
+        let t3 = std::time::Instant::now();
+        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f32() * 1e3;
+        pipeline.latencies.record(Stage::Capture, ms(t0, t1));
+        pipeline.latencies.record(Stage::Log, ms(t2, t3));
+        pipeline.latencies.record(Stage::Total, ms(t0, t3));
+        if opts.stats_every_s > 0.0 && last_stats.elapsed().as_secs_f64() >= opts.stats_every_s {
+            last_stats = std::time::Instant::now();
+            let fps = pipeline.frames as f64 / start.elapsed().as_secs_f64().max(1e-9);
+            if let (Some(k), Some(t)) =
+                (pipeline.latencies.percentiles(Stage::Keypoints), pipeline.latencies.percentiles(Stage::Total))
+            {
+                log::info!(
+                    "{fps:.1} fps, {} dropped, {} undecodable; keypoints p50 {:.1} ms p95 {:.1} ms; total p50 {:.1} ms p95 {:.1} ms",
+                    source.dropped(),
+                    source.decode_failures(),
+                    k.0,
+                    k.1,
+                    t.0,
+                    t.1
+                );
+            }
+        }
+    }
+    if let Some(e) = pipeline.flush() {
+        emit(e, &mut summary)?;
+    }
+    summary.frames = pipeline.frames;
+    summary.hand_frames = pipeline.hand_frames;
+    summary.detections = pipeline.detections;
+    summary.decode_failures = source.decode_failures();
+    summary.dropped = source.dropped();
+    summary.elapsed_s = start.elapsed().as_secs_f64();
+    summary.epoch_s = epoch_s;
+    for (name, stage) in STAGES {
+        if let Some((p50, p95, n)) = pipeline.latencies.percentiles(stage) {
+            summary.stages.push((name, p50, p95, n));
+        }
+    }
+    Ok(summary)
 }

@@ -83,3 +83,60 @@ fn bad_profile_names_file_and_field_with_exit_code_3() {
     assert_eq!(out.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("generic-aarch64"), "{stderr}");
 }
+
+fn command(args: &[&str], root: &std::path::Path) -> Command {
+    let bin = env!("CARGO_BIN_EXE_egograsp");
+    let mut cmd = match std::env::var("EGOGRASP_TEST_RUNNER") {
+        Ok(runner) if !runner.trim().is_empty() => {
+            let mut parts = runner.split_whitespace();
+            let mut c = Command::new(parts.next().unwrap_or_default());
+            c.args(parts).arg(bin);
+            c
+        }
+        _ => Command::new(bin),
+    };
+    cmd.args(args).current_dir(root).env("EGOGRASP_ROOT", root).env("RUST_LOG", "warn");
+    cmd
+}
+
+#[test]
+fn kill_9_while_logging_then_restart_keeps_every_synced_event() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("events.jsonl");
+    let log_arg = log.to_string_lossy().to_string();
+    let mut child = command(&["run", "--events", &log_arg], repo)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start egograsp");
+    // Kill as soon as the first event is synced (fsync_each_event in the default profile).
+    let started = std::time::Instant::now();
+    while started.elapsed().as_secs() < 600 {
+        if std::fs::read_to_string(&log).map(|t| t.lines().count()).unwrap_or(0) >= 1 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().expect("kill -9");
+    let _ = child.wait();
+    // A torn half line, as power loss in the middle of a write leaves it.
+    let before = egograsp::events::read_events(&log).unwrap();
+    assert!(!before.is_empty(), "no event was logged before the kill");
+    use std::io::Write;
+    std::fs::OpenOptions::new().append(true).open(&log).unwrap().write_all(b"{\"start\": 17").unwrap();
+    let out = command(&["run", "--events", &log_arg], repo).output().expect("restart");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let after = egograsp::events::read_events(&log).expect("valid JSON Lines after restart");
+    assert!(after.len() > before.len());
+    assert_eq!(&after[..before.len()], &before[..], "synced events survive the kill and the repair");
+}
+
+#[test]
+fn a_missing_camera_is_exit_code_5_naming_the_device() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = egograsp(&["run", "--source", "v4l:/dev/video97"], dir.path());
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(5), "{stderr}");
+    assert!(stderr.contains("/dev/video97"), "{stderr}");
+}

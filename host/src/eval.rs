@@ -94,9 +94,7 @@ pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result
     let mut out = HandEstimate::default();
     let with_object = subset != Some(Subset::NoObject);
     let mut score = |a: &Annotated, est: &mut KeypointEstimator| -> Result<(), EvalError> {
-        let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
-        let size = est.input_size() as u32;
-        let crop = CropTransform::square(centre[0] - 0.5 * side + 0.5, centre[1] - 0.5 * side + 0.5, side, size, false);
+        let crop = gt_crop(a, est.input_size());
         let (w, h) = a.rgb.dimensions();
         let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
         est.estimate(view, &crop, &mut out)?;
@@ -119,48 +117,7 @@ pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result
         frames += 1;
         Ok(())
     };
-    let name = match source {
-        Source::Synthetic { seed, count, size } => {
-            for i in 0..*count as u64 {
-                let (w, wo) = synthetic_pair(*seed, i, *size);
-                score(if with_object { &w } else { &wo }, &mut est)?;
-            }
-            format!("synth:{seed}:{count}:{size}")
-        }
-        Source::EgoSiam(dir) => {
-            let ds = crate::dataset::egosiam::read(dir)?;
-            for f in &ds.frames {
-                let view_name = if with_object { "with_object" } else { "without_object" };
-                let Some(view) = f.views.get(view_name).or_else(|| f.views.get(&f.ground_truth)) else {
-                    skipped += 1;
-                    continue;
-                };
-                let truth = &f.views[&f.ground_truth];
-                let path = dir.join(&view.rgb);
-                let rgb = match image::open(&path) {
-                    Ok(img) => img.to_rgb8(),
-                    Err(e) => {
-                        log::warn!("{}: skipped, cannot decode: {e}", path.display());
-                        skipped += 1;
-                        continue;
-                    }
-                };
-                let a = Annotated {
-                    rgb,
-                    hand_mask: None,
-                    object_mask: None,
-                    joints_2d_px: std::array::from_fn(|j| {
-                        [truth.joints_2d_px[j][0] as f32, truth.joints_2d_px[j][1] as f32]
-                    }),
-                    joints_3d_mm: Some(std::array::from_fn(|j| truth.joints_3d_mm[j].map(|v| v as f32))),
-                    in_view: std::array::from_fn(|j| truth.visibility[j] != crate::synth::scene::Visibility::OutOfView),
-                    feix: egograsp::taxonomy::Feix::new(f.feix).ok(),
-                };
-                score(&a, &mut est)?;
-            }
-            format!("egosiam:{}", dir.display())
-        }
-    };
+    let name = for_each_frame(source, with_object, &mut skipped, |a| score(a, &mut est))?;
     let c2 = e2.curve(ThresholdRange::PX_0_30).ok_or_else(|| EvalError::Empty(name.clone()))?;
     let c3 = e3.curve(ThresholdRange::MM_0_50);
     Ok(EvalReport {
@@ -187,4 +144,125 @@ pub fn plot_pck(report: &EvalReport, path: &Path) -> Result<(), image::ImageErro
     use crate::train::plot::{PALETTE, Series, line_plot};
     let pts = report.pck_2d_thresholds_px.iter().copied().zip(report.pck_2d.iter().copied()).collect();
     line_plot(path, &[Series { name: "2-D PCK".into(), points: pts, colour: PALETTE[0] }], Some((0.0, 1.0)))
+}
+
+/// Calls `f` on every frame of `source` (with-object images, or the no-object ones),
+/// counting frames whose image cannot be decoded in `skipped`. Returns the source's name.
+pub fn for_each_frame(
+    source: &Source,
+    with_object: bool,
+    skipped: &mut usize,
+    mut f: impl FnMut(&Annotated) -> Result<(), EvalError>,
+) -> Result<String, EvalError> {
+    Ok(match source {
+        Source::Synthetic { seed, count, size } => {
+            for i in 0..*count as u64 {
+                let (w, wo) = synthetic_pair(*seed, i, *size);
+                f(if with_object { &w } else { &wo })?;
+            }
+            format!("synth:{seed}:{count}:{size}")
+        }
+        Source::EgoSiam(dir) => {
+            let ds = crate::dataset::egosiam::read(dir)?;
+            for fr in &ds.frames {
+                let view_name = if with_object { "with_object" } else { "without_object" };
+                let Some(view) = fr.views.get(view_name).or_else(|| fr.views.get(&fr.ground_truth)) else {
+                    *skipped += 1;
+                    continue;
+                };
+                let truth = &fr.views[&fr.ground_truth];
+                let path = dir.join(&view.rgb);
+                let rgb = match image::open(&path) {
+                    Ok(img) => img.to_rgb8(),
+                    Err(e) => {
+                        log::warn!("{}: skipped, cannot decode: {e}", path.display());
+                        *skipped += 1;
+                        continue;
+                    }
+                };
+                let a = Annotated {
+                    rgb,
+                    hand_mask: None,
+                    object_mask: None,
+                    joints_2d_px: std::array::from_fn(|j| {
+                        [truth.joints_2d_px[j][0] as f32, truth.joints_2d_px[j][1] as f32]
+                    }),
+                    joints_3d_mm: Some(std::array::from_fn(|j| truth.joints_3d_mm[j].map(|v| v as f32))),
+                    in_view: std::array::from_fn(|j| truth.visibility[j] != crate::synth::scene::Visibility::OutOfView),
+                    feix: egograsp::taxonomy::Feix::new(fr.feix).ok(),
+                };
+                f(&a)?;
+            }
+            format!("egosiam:{}", dir.display())
+        }
+    })
+}
+
+/// The crop the evaluation feeds the model: the ground-truth joints' square with the
+/// training margin.
+pub fn gt_crop(a: &Annotated, input_size: usize) -> CropTransform {
+    let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
+    CropTransform::square(centre[0] - 0.5 * side + 0.5, centre[1] - 0.5 * side + 0.5, side, input_size as u32, false)
+}
+
+/// What `egograsp-host grasp eval --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct GraspEvalReport {
+    pub model: String,
+    pub classifier: String,
+    pub dataset: String,
+    pub frames: usize,
+    pub skipped_frames: usize,
+    pub accuracy_33: Option<f32>,
+    pub accuracy_17: f32,
+    pub report: crate::train::grasp::GraspReport,
+}
+
+/// Grasp accuracy of keypoint model + classifier on labelled frames. A Feix-33 classifier
+/// is also scored on the 17 Cutkosky classes through the taxonomy's map.
+pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Result<GraspEvalReport, EvalError> {
+    use egograsp::grasp::GraspClassifier;
+    use egograsp::taxonomy::{Feix, Taxonomy};
+    let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
+    let mut cls = GraspClassifier::new(LoadedModel::load(classifier)?)?;
+    let taxonomy = cls.taxonomy;
+    let mut probs = vec![0.0f32; taxonomy.num_classes()];
+    let (mut pred, mut truth, mut pred17, mut truth17) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut skipped = 0usize;
+    let mut out = HandEstimate::default();
+    let name = for_each_frame(source, true, &mut skipped, |a| {
+        let Some(feix) = a.feix else { return Ok(()) };
+        let crop = gt_crop(a, est.input_size());
+        let (w, h) = a.rgb.dimensions();
+        est.estimate(RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize }, &crop, &mut out)?;
+        if !cls.classify(&out.joints_mm, &mut probs)? {
+            return Ok(());
+        }
+        let best = probs.iter().enumerate().fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0;
+        let t = crate::train::grasp::class_of(feix, taxonomy);
+        pred.push(best);
+        truth.push(t);
+        let p17 = match taxonomy {
+            Taxonomy::Feix33 => Feix::from_index(best).map(|f| f.cutkosky().index()).unwrap_or(0),
+            Taxonomy::Cutkosky17 => best,
+        };
+        pred17.push(p17);
+        truth17.push(feix.cutkosky().index());
+        Ok(())
+    })?;
+    if truth.is_empty() {
+        return Err(EvalError::Empty(name));
+    }
+    let report = crate::train::grasp::report(&pred, &truth, taxonomy);
+    let r17 = crate::train::grasp::report(&pred17, &truth17, Taxonomy::Cutkosky17);
+    Ok(GraspEvalReport {
+        model: model.display().to_string(),
+        classifier: classifier.display().to_string(),
+        dataset: name,
+        frames: truth.len(),
+        skipped_frames: skipped,
+        accuracy_33: (taxonomy == Taxonomy::Feix33).then_some(report.accuracy),
+        accuracy_17: r17.accuracy,
+        report,
+    })
 }

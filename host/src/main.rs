@@ -40,6 +40,21 @@ enum Command {
         #[arg(long)]
         preview: bool,
     },
+    /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
+    Clip {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 10.0)]
+        fps: f64,
+        /// Feix numbers of the grasps to script, in order.
+        #[arg(long, value_delimiter = ',', default_value = "1,9,22")]
+        grasps: Vec<u8>,
+        /// Seconds each grasp is held.
+        #[arg(long, default_value_t = 2.0)]
+        hold: f64,
+    },
     /// Datasets: validation and statistics.
     Dataset {
         #[command(subcommand)]
@@ -94,6 +109,27 @@ enum Command {
         #[arg(long, default_value_t = 256)]
         test_frames: usize,
     },
+    /// Evaluate a keypoint model (ONNX through tract, the device's code) on a dataset.
+    Eval {
+        #[arg(long)]
+        model: PathBuf,
+        /// egosiam:DIR or synth:SEED:COUNT[:SIZE].
+        #[arg(long)]
+        dataset: String,
+        #[arg(long, value_enum)]
+        subset: Option<egograsp_host::eval::Subset>,
+        /// Print the whole report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Write the 2-D PCK curve as a PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
+    /// Grasp classifier: train on synthetic grasps, or evaluate with a keypoint model.
+    Grasp {
+        #[command(subcommand)]
+        command: GraspCommand,
+    },
     /// A contact sheet of augmented training samples.
     AugmentPreview {
         #[arg(long, default_value_t = 1)]
@@ -108,6 +144,47 @@ enum Command {
         #[arg(long, default_value_t = 31)]
         runs: usize,
     },
+}
+
+#[derive(Subcommand)]
+enum GraspCommand {
+    /// Train the 3-layer MLP; writes OUT.onnx, OUT.json (card) and OUT-confusion.png.
+    Train {
+        #[arg(long, value_enum, default_value = "feix33")]
+        taxonomy: TaxonomyArg,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 33_000)]
+        samples: usize,
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        /// Gaussian noise (mm per coordinate) added to the training joints.
+        #[arg(long, default_value_t = 8.0)]
+        noise_mm: f32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Keypoint model + classifier on labelled frames: 33- and 17-class accuracy.
+    Eval {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long)]
+        classifier: PathBuf,
+        /// egosiam:DIR or synth:SEED:COUNT[:SIZE].
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        json: bool,
+        /// Write the confusion matrix as a PNG.
+        #[arg(long)]
+        confusion: Option<PathBuf>,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum TaxonomyArg {
+    Feix33,
+    Cutkosky17,
 }
 
 #[derive(Subcommand)]
@@ -163,6 +240,15 @@ fn run(cli: Cli) -> Result<()> {
                 out.display(),
                 start.elapsed().as_secs_f64()
             );
+        }
+        Command::Clip { out, seed, fps, grasps, hold } => {
+            let holds = grasps
+                .iter()
+                .map(|&n| egograsp::taxonomy::Feix::new(n).map_err(|e| anyhow::anyhow!("--grasps: {e}")))
+                .collect::<Result<Vec<_>>>()?;
+            let script = egograsp_host::synth::clip::default_script(&holds, hold);
+            let info = egograsp_host::synth::clip::write_clip(&out, seed, &script, fps, 640, 480)?;
+            println!("wrote {} frames ({} scripted events) to {}", info.frames.len(), info.events.len(), out.display());
         }
         Command::Dataset { command: DatasetCommand::Check { dir } } => {
             let ds = egograsp_host::dataset::egosiam::read(&dir)?;
@@ -238,7 +324,7 @@ fn run(cli: Cli) -> Result<()> {
                 indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} eta {eta}")
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
-            let summary = train::train(&out, &cfg, &aug, |step, line| {
+            let summary = train::train(&out, &cfg, &aug, None, |step, line| {
                 bar.set_position(step as u64);
                 match line {
                     LogLine::Train { loss, images_per_sec, .. } => {
@@ -268,6 +354,80 @@ fn run(cli: Cli) -> Result<()> {
                 &command,
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        Command::Eval { model, dataset, subset, json, plot } => {
+            let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
+            let r = egograsp_host::eval::evaluate(&model, &source, subset)?;
+            if let Some(p) = &plot {
+                egograsp_host::eval::plot_pck(&r, p)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "{} frames ({} skipped): 2-D AUC 0-30 px {:.3}, mean {:.2} px; 3-D mean {} mm",
+                    r.frames,
+                    r.skipped_frames,
+                    r.auc_2d,
+                    r.mean_2d_px,
+                    r.mean_3d_mm.map(|v| format!("{v:.1}")).unwrap_or("-".into())
+                );
+            }
+        }
+        Command::Grasp { command: GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed } } => {
+            use egograsp::taxonomy::Taxonomy;
+            use egograsp_host::train::grasp;
+            let taxonomy = match taxonomy {
+                TaxonomyArg::Feix33 => Taxonomy::Feix33,
+                TaxonomyArg::Cutkosky17 => Taxonomy::Cutkosky17,
+            };
+            let cfg = grasp::GraspTrainConfig {
+                taxonomy,
+                samples,
+                steps,
+                batch: 256,
+                hidden: 256,
+                learning_rate: 2e-3,
+                noise_mm,
+                seed,
+            };
+            let (net, rep) = grasp::train_classifier(&cfg);
+            let name = out.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or("grasp".into());
+            let provenance = egograsp::contract::Provenance {
+                command: std::env::args().collect::<Vec<_>>().join(" "),
+                data: format!(
+                    "{samples} synthetic grasp poses (egograsp-host synth rig, 33 Feix types in turn), seed {seed}, joint noise {noise_mm} mm"
+                ),
+                seed,
+                commit: egograsp::build_info::GIT_DESCRIBE.into(),
+                created: None,
+            };
+            let (bytes, mut card) = grasp::export_classifier(&net, taxonomy, &name, provenance);
+            card.metrics.insert("synthetic_test_poses.accuracy".into(), f64::from(rep.accuracy));
+            card.metrics.insert("synthetic_test_poses.samples".into(), rep.samples as f64);
+            let dir = out.parent().map(|p| p.to_path_buf()).unwrap_or_default();
+            let onnx = dir.join(format!("{name}.onnx"));
+            std::fs::write(&onnx, bytes)?;
+            std::fs::write(egograsp::model::card_path(&onnx), card.to_json())?;
+            grasp::confusion_png(&rep, &dir.join(format!("{name}-confusion.png")))?;
+            println!("{}: accuracy {:.3} on {} held-out synthetic poses", onnx.display(), rep.accuracy, rep.samples);
+        }
+        Command::Grasp { command: GraspCommand::Eval { model, classifier, dataset, json, confusion } } => {
+            let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
+            let r = egograsp_host::eval::grasp_evaluate(&model, &classifier, &source)?;
+            if let Some(p) = &confusion {
+                egograsp_host::train::grasp::confusion_png(&r.report, p)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "{} frames: 33-class accuracy {}, 17-class accuracy {:.3}",
+                    r.frames,
+                    r.accuracy_33.map(|a| format!("{a:.3}")).unwrap_or("-".into()),
+                    r.accuracy_17
+                );
+            }
         }
         Command::AugmentPreview { seed, backgrounds, out } => {
             let bgs = match &backgrounds {

@@ -311,14 +311,26 @@ impl Ir {
         q.insert(0, (x0, qp0));
         for node in &self.nodes {
             match node {
+                Node::Conv { x, conv, out, .. } if *out == self.heatmaps => {
+                    // The 1x1 head stays f32 (1 % of the MACs): u8 heatmaps would quantise
+                    // the values the sub-pixel peak refinement reads.
+                    let (xin, xq) = q[x].clone();
+                    let (sc, zp) = xq.consts(&mut g);
+                    let f = g.op("DequantizeLinear", &[&xin, &sc, &zp], &[]);
+                    let (k, st, p) = Self::conv_attrs(conv);
+                    let w = g.const_f32("w", &[conv.cout, conv.cin, conv.kernel[0], conv.kernel[1]], &conv.weight);
+                    let b = g.const_f32("b", &[conv.cout], &conv.bias);
+                    g.node(
+                        "Conv",
+                        &[&f, &w, &b],
+                        &["heatmaps"],
+                        &[Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)],
+                    );
+                }
                 Node::Conv { x, conv, out, .. } => {
                     let (xin, xq) = q[x].clone();
                     let oq = ranges.params(*out);
                     let y = qconv(&mut g, &xin, xq, conv, oq);
-                    if *out == self.heatmaps {
-                        let (osc, ozp) = oq.consts(&mut g);
-                        g.node("DequantizeLinear", &[&y, &osc, &ozp], &["heatmaps"], &[]);
-                    }
                     q.insert(*out, (y, oq));
                 }
                 Node::MaxPool { x, out } => {

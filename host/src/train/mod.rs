@@ -2,6 +2,7 @@
 //! checkpoints with resume, a metrics log and plots.
 
 pub mod export;
+pub mod grasp;
 pub mod model;
 pub mod plot;
 pub mod sample;
@@ -338,7 +339,7 @@ pub fn score(samples: &[&Sample], heatmaps: &[f32], pose: &[f32], hs: usize) -> 
 }
 
 pub fn validate(net: &HandNet, set: &[(Sample, Sample)], step: usize, device: &Device) -> Validation {
-    let hs = 32;
+    let hs = set.first().map(|(s, _)| ((s.heatmaps.len() / NUM_JOINTS) as f64).sqrt().round() as usize).unwrap_or(32);
     let mut figures = Vec::new();
     for with_object in [true, false] {
         let chosen: Vec<&Sample> = set.iter().map(|(w, wo)| if with_object { w } else { wo }).collect();
@@ -435,10 +436,13 @@ pub struct RunSummary {
 
 /// Trains into `dir` (checkpoint, `metrics.jsonl`, plots); resumes from the checkpoint there
 /// when one exists and its configuration matches. `progress` is called after every step.
+/// `stop_after` ends the run early at that step (after its checkpoint), as an interruption
+/// would; running again resumes.
 pub fn train(
     dir: &Path,
     cfg: &TrainConfig,
     aug: &Augment,
+    stop_after: Option<usize>,
     mut progress: impl FnMut(usize, &LogLine),
 ) -> Result<RunSummary, TrainError> {
     let device = Device::flex().autodiff();
@@ -475,8 +479,10 @@ pub fn train(
     let val_set = validation_set(cfg);
     let log_path = dir.join("metrics.jsonl");
     let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
+    // Lines logged after the checkpoint by an interrupted run are dropped: the resumed run
+    // logs those steps again.
+    truncate_log_after(&log_path, state.step)?;
     let mut validations = read_validations(&log_path);
-    validations.retain(|v| v.step <= state.step);
     let emit = |line: &LogLine, file: &mut std::fs::File| -> Result<(), TrainError> {
         use std::io::Write;
         let text = serde_json::to_string(line).unwrap_or_default();
@@ -524,8 +530,29 @@ pub fn train(
             plot::training_plots(dir, &log_path)
                 .map_err(|e| TrainError::Checkpoint { path: dir.join("loss.png"), message: e.to_string() })?;
         }
+        if stop_after.is_some_and(|s| state.step >= s) {
+            break;
+        }
     }
     Ok(RunSummary { validations, final_step: state.step })
+}
+
+/// Keeps the lines of the metrics log up to `step`.
+fn truncate_log_after(path: &Path, step: usize) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| match serde_json::from_str::<LogLine>(l) {
+            Ok(LogLine::Train { step: s, .. }) => s <= step,
+            Ok(LogLine::Val(v)) => v.step <= step,
+            Err(_) => false,
+        })
+        .collect();
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    std::fs::write(path, out).map_err(io(path))
 }
 
 /// The validation lines of a metrics log (empty when it does not exist).

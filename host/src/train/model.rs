@@ -58,7 +58,7 @@ impl NetConfig {
         }
     }
 
-    /// For tests and smoke training: a quarter-width ResNet-10.
+    /// For tests and smoke training: a quarter-width ResNet-10 on 64x64 crops.
     pub fn tiny() -> Self {
         NetConfig {
             name: "tiny".into(),
@@ -67,7 +67,7 @@ impl NetConfig {
             stage_channels: [16, 24, 32, 48],
             decoder_channels: [32, 32, 32],
             pose_hidden: 64,
-            input_size: 128,
+            input_size: 64,
         }
     }
 
@@ -307,8 +307,8 @@ mod tests {
         let device = Device::flex();
         let cfg = NetConfig::tiny();
         let net = HandNet::new(&cfg, &device);
-        let out = net.forward(Tensor::zeros([2, 3, 128, 128], &device));
-        assert_eq!(out.heatmaps.dims(), [2, NUM_JOINTS, 32, 32]);
+        let out = net.forward(Tensor::zeros([2, 3, 64, 64], &device));
+        assert_eq!(out.heatmaps.dims(), [2, NUM_JOINTS, 16, 16]);
         assert_eq!(out.pose.dims(), [2, 3 * NUM_JOINTS]);
     }
 }

@@ -1,0 +1,125 @@
+//! Training, resume, checkpoint checks, export and the grasp classifier, on the tiny
+//! configuration (64x64 crops) so that the whole file runs in a few minutes on 2 cores.
+
+use std::sync::Arc;
+
+use egograsp_host::train::export::{export_net, synthetic_images};
+use egograsp_host::train::model::NetConfig;
+use egograsp_host::train::{self, LogLine, Mode, TrainConfig, TrainError, sample::Augment};
+
+fn tiny(steps: usize) -> TrainConfig {
+    let mut cfg = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, steps, 5);
+    cfg.pairs_per_step = 4;
+    cfg.learning_rate = 3e-3;
+    cfg.warmup_steps = 20;
+    cfg.render_size = 128;
+    cfg.val_pairs = 32;
+    cfg.val_every = steps;
+    cfg.checkpoint_every = steps;
+    cfg
+}
+
+#[test]
+fn smoke_training_learns_and_exports_to_matching_onnx() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny(200);
+    let aug = train::augment_for(&cfg, Arc::new(Vec::new()));
+    let summary = train::train(dir.path(), &cfg, &aug, None, |_, _| {}).unwrap();
+    let first = summary.validations.first().unwrap();
+    let last = summary.validations.last().unwrap();
+    assert_eq!(last.step, 200);
+    // Measured: 0.04 before and 0.23 after 150 steps (PCK at 5 px of the 64 px crop).
+    assert!(
+        last.pck5_with_object > first.pck5_with_object + 0.10,
+        "PCK {} -> {}",
+        first.pck5_with_object,
+        last.pck5_with_object
+    );
+    assert!(last.mean_mm_with_object < 0.6 * first.mean_mm_with_object);
+    for f in ["config.json", "model.bpk", "optimizer.bpk", "state.json", "metrics.jsonl", "loss.png", "val_pck.png"] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+
+    // Export: tract f32 against burn, and the int8 graph in tract.
+    let device = burn::tensor::Device::flex();
+    let net = train::load_net(dir.path(), &cfg.net, &device).unwrap();
+    let calib = synthetic_images(99, 16, 64);
+    let check = synthetic_images(98, 6, 64);
+    let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check).unwrap();
+    assert!(report.max_abs_diff_f32 <= 1e-4, "{report:?}");
+    assert!(report.int8_mean_keypoint_diff_px < 1.5, "{report:?}");
+    assert!(int8_bytes.len() * 3 < f32_bytes.len(), "int8 {} vs f32 {}", int8_bytes.len(), f32_bytes.len());
+}
+
+#[test]
+fn an_interrupted_training_resumes_from_its_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(40);
+    cfg.checkpoint_every = 20;
+    cfg.val_every = 20;
+    let aug = Augment::none();
+    cfg.augment = false;
+    // Stops at step 30: the checkpoint holds step 20, the log has lines up to 30.
+    let mut cfg_stop = cfg.clone();
+    cfg_stop.checkpoint_every = 20;
+    let _ = train::train(dir.path(), &cfg_stop, &aug, Some(30), |_, _| {});
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 20);
+    let mut first_step = None;
+    let summary = train::train(dir.path(), &cfg, &aug, None, |step, line| {
+        if matches!(line, LogLine::Train { .. }) && first_step.is_none() {
+            first_step = Some(step);
+        }
+    })
+    .unwrap();
+    assert_eq!(first_step, Some(21));
+    assert_eq!(summary.final_step, 40);
+    let steps: Vec<usize> = train::read_log(&dir.path().join("metrics.jsonl"))
+        .into_iter()
+        .filter_map(|l| match l {
+            LogLine::Train { step, .. } => Some(step),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(steps, (1..=40).collect::<Vec<_>>(), "every step logged once");
+}
+
+#[test]
+fn a_checkpoint_of_another_configuration_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(2);
+    cfg.augment = false;
+    cfg.val_pairs = 2;
+    train::train(dir.path(), &cfg, &Augment::none(), None, |_, _| {}).unwrap();
+    let device = burn::tensor::Device::flex();
+    let err = train::load_net(dir.path(), &NetConfig::edge(), &device).unwrap_err();
+    assert!(matches!(err, TrainError::ConfigMismatch { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("model.bpk") && msg.contains("`tiny`") && msg.contains("`edge`"), "{msg}");
+    let mut other = cfg.clone();
+    other.learning_rate = 1e-2;
+    let err = train::train(dir.path(), &other, &Augment::none(), None, |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("training settings differ"), "{err}");
+}
+
+#[test]
+fn grasp_classifier_separates_the_33_synthetic_grasps() {
+    use egograsp::taxonomy::Taxonomy;
+    use egograsp_host::train::grasp::{GraspTrainConfig, train_classifier};
+    let cfg = GraspTrainConfig {
+        taxonomy: Taxonomy::Feix33,
+        samples: 3300,
+        steps: 400,
+        batch: 128,
+        hidden: 128,
+        learning_rate: 3e-3,
+        noise_mm: 8.0,
+        seed: 3,
+    };
+    let (_, report) = train_classifier(&cfg);
+    // Chance is 3 %; measured 0.89 with the shipped settings (33 000 samples, 3000 steps).
+    assert!(report.accuracy > 0.6, "accuracy {}", report.accuracy);
+    assert_eq!(report.confusion.len(), 33);
+    assert_eq!(report.confusion.iter().flatten().sum::<u32>() as usize, report.samples);
+}

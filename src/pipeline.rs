@@ -1,0 +1,291 @@
+//! The device's frame loop: hand ROI (detection when lost, tracking from the last keypoints),
+//! keypoints and 3-D pose, grasp class, temporal smoothing into events, and per-stage
+//! latency statistics. Buffers are allocated once, at construction.
+
+use std::time::Instant;
+
+use crate::board::Hand;
+use crate::estimate::{HandEstimate, KeypointEstimator};
+use crate::events::GraspEvent;
+use crate::grasp::GraspClassifier;
+use crate::heatmap::CropTransform;
+use crate::model::ModelError;
+use crate::smoothing::{GraspSmoother, SmoothingConfig};
+use crate::source::{FrameBuf, FrameMeta};
+use crate::taxonomy::{Feix, NUM_FEIX};
+
+/// The ROI side over the keypoints' bounding square (training used the same margin).
+pub const ROI_MARGIN: f32 = 1.5;
+
+/// A square region of the frame (centre and side, pixel-centre coordinates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Square {
+    pub cx: f32,
+    pub cy: f32,
+    pub side: f32,
+}
+
+impl Square {
+    pub fn crop(&self, size: usize, mirror: bool) -> CropTransform {
+        CropTransform::square(
+            self.cx - 0.5 * self.side + 0.5,
+            self.cy - 0.5 * self.side + 0.5,
+            self.side,
+            size as u32,
+            mirror,
+        )
+    }
+
+    /// The bounding square of the keypoints, enlarged by `ROI_MARGIN`.
+    pub fn around(est: &HandEstimate, min_side: f32) -> Square {
+        let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+        for k in &est.keypoints {
+            for c in 0..2 {
+                lo[c] = lo[c].min(k.xy_px[c]);
+                hi[c] = hi[c].max(k.xy_px[c]);
+            }
+        }
+        let side = ((hi[0] - lo[0]).max(hi[1] - lo[1]) * ROI_MARGIN).max(min_side);
+        Square { cx: 0.5 * (lo[0] + hi[0]), cy: 0.5 * (lo[1] + hi[1]), side }
+    }
+}
+
+/// Windows searched when no hand is tracked: two scales, overlapping, over the frame.
+pub fn detection_windows(width: usize, height: usize) -> heapless::Vec<Square, 16> {
+    let mut out = heapless::Vec::new();
+    let (w, h) = (width as f32, height as f32);
+    let short = w.min(h);
+    for (scale, nx, ny) in [(1.0f32, 3usize, 1usize), (0.6, 3, 2)] {
+        let side = short * scale;
+        for iy in 0..ny {
+            for ix in 0..nx {
+                let fx = if nx > 1 { ix as f32 / (nx - 1) as f32 } else { 0.5 };
+                let fy = if ny > 1 { iy as f32 / (ny - 1) as f32 } else { 0.5 };
+                let cx = 0.5 * side + fx * (w - side) - 0.5;
+                let cy = 0.5 * side + fy * (h - side) - 0.5;
+                let _ = out.push(Square { cx, cy, side });
+            }
+        }
+    }
+    out
+}
+
+/// Stages timed per frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Capture = 0,
+    Detect = 1,
+    Keypoints = 2,
+    Grasp = 3,
+    Log = 4,
+    Total = 5,
+}
+
+pub const STAGES: [(&str, Stage); 6] = [
+    ("capture+decode", Stage::Capture),
+    ("detect (when lost)", Stage::Detect),
+    ("keypoints (crop+model+decode)", Stage::Keypoints),
+    ("grasp (classifier+smoothing)", Stage::Grasp),
+    ("log", Stage::Log),
+    ("total", Stage::Total),
+];
+
+const WINDOW: usize = 1024;
+
+/// A fixed ring of the last latencies of each stage (milliseconds).
+#[derive(Debug, Clone)]
+pub struct Latencies {
+    ring: [[f32; WINDOW]; 6],
+    count: [usize; 6],
+    scratch: [f32; WINDOW],
+}
+
+impl Default for Latencies {
+    fn default() -> Self {
+        Latencies { ring: [[0.0; WINDOW]; 6], count: [0; 6], scratch: [0.0; WINDOW] }
+    }
+}
+
+impl Latencies {
+    pub fn record(&mut self, stage: Stage, ms: f32) {
+        let s = stage as usize;
+        self.ring[s][self.count[s] % WINDOW] = ms;
+        self.count[s] += 1;
+    }
+
+    /// (p50, p95, samples) over the window, sorting a fixed scratch copy.
+    pub fn percentiles(&mut self, stage: Stage) -> Option<(f32, f32, usize)> {
+        let s = stage as usize;
+        let n = self.count[s].min(WINDOW);
+        if n == 0 {
+            return None;
+        }
+        self.scratch[..n].copy_from_slice(&self.ring[s][..n]);
+        let v = &mut self.scratch[..n];
+        v.sort_unstable_by(|a, b| a.total_cmp(b));
+        let at = |q: f32| v[((q * (n - 1) as f32).round() as usize).min(n - 1)];
+        Some((at(0.5), at(0.95), self.count[s]))
+    }
+}
+
+/// Thresholds of the frame loop (from the board profile).
+#[derive(Debug, Clone, Copy)]
+pub struct PipelineConfig {
+    pub hand: Hand,
+    pub min_hand_confidence: f32,
+    pub smoothing: SmoothingConfig,
+    /// Wall-clock epoch (s) of stream time 0.
+    pub epoch_s: f64,
+}
+
+/// What one frame gave.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameResult {
+    pub hand: bool,
+    pub detected: bool,
+    pub confidence: f32,
+    pub class: Option<usize>,
+}
+
+pub struct Pipeline {
+    cfg: PipelineConfig,
+    estimator: KeypointEstimator,
+    classifier: GraspClassifier,
+    smoother: GraspSmoother,
+    roi: Option<Square>,
+    estimate: HandEstimate,
+    candidate: HandEstimate,
+    probs: [f32; NUM_FEIX],
+    pub latencies: Latencies,
+    pub frames: u64,
+    pub hand_frames: u64,
+    pub detections: u64,
+}
+
+impl Pipeline {
+    pub fn new(cfg: PipelineConfig, estimator: KeypointEstimator, classifier: GraspClassifier) -> Self {
+        let classes = classifier.taxonomy.num_classes();
+        Pipeline {
+            smoother: GraspSmoother::new(cfg.smoothing, classes),
+            cfg,
+            estimator,
+            classifier,
+            roi: None,
+            estimate: HandEstimate::default(),
+            candidate: HandEstimate::default(),
+            probs: [0.0; NUM_FEIX],
+            latencies: Latencies::default(),
+            frames: 0,
+            hand_frames: 0,
+            detections: 0,
+        }
+    }
+
+    fn mirror(&self) -> bool {
+        self.cfg.hand == Hand::Left
+    }
+
+    /// Runs one frame; an event that ended on it is written to `event`.
+    pub fn process(
+        &mut self,
+        frame: &FrameBuf,
+        meta: FrameMeta,
+        event: &mut Option<GraspEvent>,
+    ) -> Result<FrameResult, ModelError> {
+        *event = None;
+        self.frames += 1;
+        let size = self.estimator.input_size();
+        let mirror = self.mirror();
+        let min_side = size as f32 * 0.5;
+        let mut detected = false;
+        let t0 = Instant::now();
+        let mut conf = 0.0;
+        if let Some(roi) = self.roi {
+            self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
+            conf = self.estimate.mean_confidence();
+        }
+        let t1 = Instant::now();
+        if self.roi.is_none() || conf < self.cfg.min_hand_confidence {
+            detected = true;
+            self.detections += 1;
+            let mut best: Option<(Square, f32)> = None;
+            for w in detection_windows(frame.width, frame.height) {
+                self.estimator.estimate(frame.view(), &w.crop(size, mirror), &mut self.candidate)?;
+                let c = self.candidate.mean_confidence();
+                if best.is_none_or(|(_, b)| c > b) {
+                    best = Some((Square::around(&self.candidate, min_side), c));
+                }
+            }
+            self.roi = None;
+            conf = 0.0;
+            if let Some((roi, c)) = best
+                && c >= self.cfg.min_hand_confidence * 0.8
+            {
+                // Refine on the square the detection's keypoints give.
+                self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
+                conf = self.estimate.mean_confidence();
+            }
+        }
+        let t2 = Instant::now();
+        let hand = conf >= self.cfg.min_hand_confidence;
+        self.roi = hand.then(|| Square::around(&self.estimate, min_side));
+        let t3;
+        let mut class = None;
+        let ended = if hand {
+            self.hand_frames += 1;
+            let classes = self.classifier.taxonomy.num_classes();
+            let ok = self.classifier.classify(&self.estimate.joints_mm, &mut self.probs[..classes])?;
+            t3 = Instant::now();
+            if ok {
+                class = Some(
+                    self.probs[..classes]
+                        .iter()
+                        .enumerate()
+                        .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b })
+                        .0,
+                );
+                self.smoother.update(meta.time_s, Some(&self.probs[..classes]))
+            } else {
+                self.smoother.update(meta.time_s, None)
+            }
+        } else {
+            t3 = Instant::now();
+            self.smoother.update(meta.time_s, None)
+        };
+        if let Some(e) = ended {
+            *event = self.to_event(e);
+        }
+        let t4 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e3;
+        if detected {
+            self.latencies.record(Stage::Detect, ms(t1, t2));
+        }
+        self.latencies.record(Stage::Keypoints, ms(t0, t1) + if detected { 0.0 } else { ms(t1, t2) });
+        self.latencies.record(Stage::Grasp, ms(t2, t4));
+        let _ = t3;
+        Ok(FrameResult { hand, detected, confidence: conf, class })
+    }
+
+    fn to_event(&self, e: crate::smoothing::SmoothedEvent) -> Option<GraspEvent> {
+        let feix = match self.classifier.taxonomy {
+            crate::taxonomy::Taxonomy::Feix33 => Feix::from_index(e.class).ok()?,
+            crate::taxonomy::Taxonomy::Cutkosky17 => return None,
+        };
+        let ck = feix.cutkosky();
+        Some(GraspEvent {
+            start: self.cfg.epoch_s + e.start,
+            end: self.cfg.epoch_s + e.end,
+            feix: feix.number(),
+            feix_name: feix.name().to_string(),
+            cutkosky: ck.number(),
+            cutkosky_name: ck.name().to_string(),
+            confidence: e.confidence,
+            frames: e.frames,
+        })
+    }
+
+    /// Ends a running event at the end of the stream.
+    pub fn flush(&mut self) -> Option<GraspEvent> {
+        self.smoother.flush().and_then(|e| self.to_event(e))
+    }
+}

@@ -1,0 +1,231 @@
+//! Frame sources behind one trait: replay of a recorded or synthetic clip (a folder of
+//! images with `clip.json`), and a synthetic test pattern. Everything downstream takes a
+//! `FrameSource`, so the pipeline is tested without a camera.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// An RGB8 frame buffer, allocated once and reused.
+#[derive(Debug, Clone)]
+pub struct FrameBuf {
+    pub data: Vec<u8>,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl FrameBuf {
+    pub fn new(width: usize, height: usize) -> Self {
+        FrameBuf { data: vec![0; width * height * 3], width, height }
+    }
+
+    pub fn view(&self) -> crate::preprocess::RgbView<'_> {
+        crate::preprocess::RgbView { data: &self.data, width: self.width, height: self.height }
+    }
+}
+
+/// What a source says about the frame it delivered.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameMeta {
+    pub index: u64,
+    /// Seconds since the start of the stream.
+    pub time_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    #[error("{}: {message}", path.display())]
+    Replay { path: PathBuf, message: String },
+    #[error("camera {device}: {message}")]
+    Camera { device: String, message: String },
+}
+
+pub trait FrameSource {
+    /// Frame size; every frame has it.
+    fn size(&self) -> (usize, usize);
+    /// Fills `buf` with the next frame. `Ok(None)` at the end of a finite stream. Frames
+    /// that fail to decode are counted and skipped, never returned as errors.
+    fn next_frame(&mut self, buf: &mut FrameBuf) -> Result<Option<FrameMeta>, SourceError>;
+    /// Frames skipped because they did not decode.
+    fn decode_failures(&self) -> u64;
+    /// Frames the source dropped because the consumer was behind.
+    fn dropped(&self) -> u64 {
+        0
+    }
+}
+
+#[derive(Debug, Deserialize)]
+struct ClipFrame {
+    file: String,
+    time_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+struct ClipFile {
+    width: usize,
+    height: usize,
+    frames: Vec<ClipFrame>,
+}
+
+/// A replayed clip: `clip.json` (frame files and times) or, without one, every PNG/JPEG in
+/// the folder in name order at `fallback_fps`.
+#[derive(Debug)]
+pub struct ReplaySource {
+    dir: PathBuf,
+    frames: Vec<(PathBuf, f64)>,
+    next: usize,
+    width: usize,
+    height: usize,
+    failures: u64,
+    /// Compressed bytes of the current file, reused.
+    bytes: Vec<u8>,
+}
+
+impl ReplaySource {
+    pub fn open(dir: &Path, fallback_fps: f64) -> Result<Self, SourceError> {
+        let err = |path: &Path, message: String| SourceError::Replay { path: path.to_path_buf(), message };
+        if !dir.is_dir() {
+            return Err(err(dir, "is not a folder of frames".into()));
+        }
+        let clip = dir.join("clip.json");
+        let (frames, size) = if clip.is_file() {
+            let text = std::fs::read_to_string(&clip).map_err(|e| err(&clip, e.to_string()))?;
+            let c: ClipFile = serde_json::from_str(&text).map_err(|e| err(&clip, format!("not a clip file: {e}")))?;
+            if c.width == 0 || c.height == 0 {
+                return Err(err(&clip, "width and height must be positive".into()));
+            }
+            (c.frames.into_iter().map(|f| (dir.join(f.file), f.time_s)).collect::<Vec<_>>(), Some((c.width, c.height)))
+        } else {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(|e| err(dir, e.to_string()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    matches!(
+                        p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+                        Some("jpg" | "jpeg" | "png")
+                    )
+                })
+                .collect();
+            files.sort();
+            let fps = if fallback_fps > 0.0 { fallback_fps } else { 30.0 };
+            (files.into_iter().enumerate().map(|(i, p)| (p, i as f64 / fps)).collect(), None)
+        };
+        if frames.is_empty() {
+            return Err(err(dir, "holds no frames (PNG/JPEG files or clip.json)".into()));
+        }
+        let (width, height) = match size {
+            Some(s) => s,
+            None => {
+                let first = &frames[0].0;
+                let (w, h) = image::image_dimensions(first).map_err(|e| err(first, format!("cannot read: {e}")))?;
+                (w as usize, h as usize)
+            }
+        };
+        Ok(ReplaySource { dir: dir.to_path_buf(), frames, next: 0, width, height, failures: 0, bytes: Vec::new() })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
+impl FrameSource for ReplaySource {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn next_frame(&mut self, buf: &mut FrameBuf) -> Result<Option<FrameMeta>, SourceError> {
+        use std::io::Read;
+        while self.next < self.frames.len() {
+            let i = self.next;
+            self.next += 1;
+            let (path, time_s) = &self.frames[i];
+            self.bytes.clear();
+            let read = std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut self.bytes));
+            let decoded = read
+                .map_err(|e| e.to_string())
+                .and_then(|_| image::load_from_memory(&self.bytes).map_err(|e| e.to_string()).map(|img| img.to_rgb8()));
+            match decoded {
+                Ok(img) if img.width() as usize == self.width && img.height() as usize == self.height => {
+                    buf.width = self.width;
+                    buf.height = self.height;
+                    buf.data.clear();
+                    buf.data.extend_from_slice(img.as_raw());
+                    return Ok(Some(FrameMeta { index: i as u64, time_s: *time_s }));
+                }
+                Ok(img) => {
+                    log::warn!(
+                        "{}: skipped, {}x{} instead of {}x{}",
+                        path.display(),
+                        img.width(),
+                        img.height(),
+                        self.width,
+                        self.height
+                    );
+                    self.failures += 1;
+                }
+                Err(e) => {
+                    log::warn!("{}: skipped, cannot decode: {e}", path.display());
+                    self.failures += 1;
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    fn decode_failures(&self) -> u64 {
+        self.failures
+    }
+}
+
+/// A moving test pattern of known size and rate, for benchmarks and soak tests without
+/// files: it never contains a hand.
+#[derive(Debug)]
+pub struct SyntheticSource {
+    width: usize,
+    height: usize,
+    fps: f64,
+    frames: u64,
+    next: u64,
+}
+
+impl SyntheticSource {
+    pub fn new(width: usize, height: usize, fps: f64, frames: u64) -> Self {
+        SyntheticSource { width, height, fps, frames, next: 0 }
+    }
+}
+
+impl FrameSource for SyntheticSource {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn next_frame(&mut self, buf: &mut FrameBuf) -> Result<Option<FrameMeta>, SourceError> {
+        if self.next >= self.frames {
+            return Ok(None);
+        }
+        let t = self.next;
+        for y in 0..self.height {
+            for x in 0..self.width {
+                let i = (y * self.width + x) * 3;
+                buf.data[i] = ((x as u64 + 2 * t) % 256) as u8;
+                buf.data[i + 1] = ((y as u64 + t) % 256) as u8;
+                buf.data[i + 2] = 96;
+            }
+        }
+        self.next += 1;
+        Ok(Some(FrameMeta { index: t, time_s: t as f64 / self.fps }))
+    }
+
+    fn decode_failures(&self) -> u64 {
+        0
+    }
+}

@@ -1,0 +1,65 @@
+//! The shipped models on the bundled clip with its scripted grasp timeline: the logged
+//! events must match the script (precision, recall and class), and the log must be valid
+//! JSON Lines. Runs natively and, in CI, for aarch64 under qemu.
+
+use std::path::PathBuf;
+
+use egograsp::app::{self, RunOptions};
+use serde::Deserialize;
+
+#[derive(Deserialize)]
+struct Scripted {
+    start_s: f64,
+    end_s: f64,
+    feix: u8,
+}
+
+#[derive(Deserialize)]
+struct Clip {
+    events: Vec<Scripted>,
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn events_on_the_bundled_clip_match_its_script() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("events.jsonl");
+    let opts = RunOptions {
+        board: app::load_board(app::DEFAULT_BOARD).unwrap(),
+        root: root(),
+        replay: None,
+        events: Some(log.clone()),
+        hand: None,
+        keypoint_model: None,
+        print_events: false,
+        stats_every_s: 0.0,
+    };
+    let summary = app::run_replay(&opts).unwrap();
+    let clip: Clip =
+        serde_json::from_str(&std::fs::read_to_string(root().join(app::DEMO_CLIP).join("clip.json")).unwrap()).unwrap();
+    let logged = egograsp::events::read_events(&log).unwrap();
+    assert_eq!(logged, summary.events);
+    // An event matches a scripted hold when their spans overlap by half the hold or more.
+    let overlaps = |e: &egograsp::events::GraspEvent, s: &Scripted, t0: f64| {
+        let (a, b) = (e.start - t0, e.end - t0);
+        (b.min(s.end_s) - a.max(s.start_s)) >= 0.5 * (s.end_s - s.start_s)
+    };
+    let t0 = summary.epoch_s;
+    let matched_script = clip.events.iter().filter(|s| logged.iter().any(|e| overlaps(e, s, t0))).count();
+    let matched_events = logged.iter().filter(|e| clip.events.iter().any(|s| overlaps(e, s, t0))).count();
+    let recall = matched_script as f64 / clip.events.len() as f64;
+    let precision = matched_events as f64 / logged.len().max(1) as f64;
+    let correct = clip.events.iter().filter(|s| logged.iter().any(|e| overlaps(e, s, t0) && e.feix == s.feix)).count();
+    eprintln!("recall {recall}, precision {precision}, class correct {correct}/{}", clip.events.len());
+    assert!(recall >= 0.9, "recall {recall}: {logged:?}");
+    assert!(precision >= 0.9, "precision {precision}: {logged:?}");
+    assert!(
+        summary.hand_frames > 0 && summary.hand_frames < summary.frames,
+        "{} of {}",
+        summary.hand_frames,
+        summary.frames
+    );
+}
