@@ -98,11 +98,10 @@ pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result
         let (w, h) = a.rgb.dimensions();
         let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
         est.estimate(view, &crop, &mut out)?;
-        let mut errs = [0.0f32; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
+        let errs: [f32; NUM_JOINTS] = std::array::from_fn(|j| {
             let (p, g) = (out.keypoints[j].xy_px, a.joints_2d_px[j]);
-            errs[j] = ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt();
-        }
+            ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt()
+        });
         e2.add_frame(&errs, &a.in_view);
         if let Some(g3) = &a.joints_3d_mm {
             let wr = g3[WRIST];

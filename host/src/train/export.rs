@@ -588,7 +588,7 @@ pub fn export_net(
 /// Seeds of the export's synthetic images; training uses `seed` and its validation
 /// `seed ^ 0xFA11_DA7A`, so these never meet the training data.
 pub const CALIBRATION_SEED: u64 = 0xCA11_B8A7;
-pub const TEST_SEED: u64 = 0x7E57_5E7;
+pub const TEST_SEED: u64 = 0x07E5_75E7;
 
 /// What `egograsp-host export` prints.
 #[derive(Debug, serde::Serialize)]

@@ -429,6 +429,7 @@ pub enum LogLine {
 }
 
 /// What a finished (or stopped) run reports.
+#[derive(Debug)]
 pub struct RunSummary {
     pub validations: Vec<Validation>,
     pub final_step: usize,

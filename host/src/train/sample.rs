@@ -425,6 +425,37 @@ pub fn encode(
     Sample { image, heatmaps, weights, pose, pose_weight, joints_px: *joints_px, feix }
 }
 
+/// A 4x4 contact sheet of augmented samples (with-object images of pairs, joints marked).
+pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) -> Result<(), DatasetError> {
+    let aug = Augment::standard(backgrounds);
+    let size = 128u32;
+    let mut sheet = RgbImage::new(size * 4, size * 4);
+    for i in 0..16u64 {
+        let (w, _) = synthetic_pair(seed, i, 256);
+        let s = make_sample(&w, &aug, size, &mut Rng::derive(seed ^ 0xA6, i));
+        let n = (size * size) as usize;
+        let mut img = RgbImage::from_fn(size, size, |x, y| {
+            let k = (y * size + x) as usize;
+            image::Rgb(std::array::from_fn(|c| {
+                ((s.image[c * n + k] * PIXEL_STD + PIXEL_MEAN) * 255.0).clamp(0.0, 255.0) as u8
+            }))
+        });
+        for (j, p) in s.joints_px.iter().enumerate() {
+            let c = if s.weights[j] > 0.0 { [40, 230, 60] } else { [230, 40, 40] };
+            for d in -1..=1i32 {
+                for e in -1..=1i32 {
+                    let (x, y) = (p[0].round() as i32 + d, p[1].round() as i32 + e);
+                    if x >= 0 && y >= 0 && (x as u32) < size && (y as u32) < size {
+                        img.put_pixel(x as u32, y as u32, image::Rgb(c));
+                    }
+                }
+            }
+        }
+        image::imageops::overlay(&mut sheet, &img, i64::from((i % 4) as u32 * size), i64::from((i / 4) as u32 * size));
+    }
+    sheet.save(path).map_err(|e| DatasetError::Image { path: path.to_path_buf(), message: e.to_string() })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -485,35 +516,4 @@ mod tests {
         // Wrist-relative pose: the wrist is at the origin.
         assert_eq!(&s1.pose[0..3], &[0.0, 0.0, 0.0]);
     }
-}
-
-/// A 4x4 contact sheet of augmented samples (with-object images of pairs, joints marked).
-pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) -> Result<(), DatasetError> {
-    let aug = Augment::standard(backgrounds);
-    let size = 128u32;
-    let mut sheet = RgbImage::new(size * 4, size * 4);
-    for i in 0..16u64 {
-        let (w, _) = synthetic_pair(seed, i, 256);
-        let s = make_sample(&w, &aug, size, &mut Rng::derive(seed ^ 0xA6, i));
-        let n = (size * size) as usize;
-        let mut img = RgbImage::from_fn(size, size, |x, y| {
-            let k = (y * size + x) as usize;
-            image::Rgb(std::array::from_fn(|c| {
-                ((s.image[c * n + k] * PIXEL_STD + PIXEL_MEAN) * 255.0).clamp(0.0, 255.0) as u8
-            }))
-        });
-        for (j, p) in s.joints_px.iter().enumerate() {
-            let c = if s.weights[j] > 0.0 { [40, 230, 60] } else { [230, 40, 40] };
-            for d in -1..=1i32 {
-                for e in -1..=1i32 {
-                    let (x, y) = (p[0].round() as i32 + d, p[1].round() as i32 + e);
-                    if x >= 0 && y >= 0 && (x as u32) < size && (y as u32) < size {
-                        img.put_pixel(x as u32, y as u32, image::Rgb(c));
-                    }
-                }
-            }
-        }
-        image::imageops::overlay(&mut sheet, &img, i64::from((i % 4) as u32 * size), i64::from((i / 4) as u32 * size));
-    }
-    sheet.save(path).map_err(|e| DatasetError::Image { path: path.to_path_buf(), message: e.to_string() })
 }
