@@ -203,7 +203,7 @@ mod tests {
         f.write_all(b"{\"start\": 1002.0, \"end\"").unwrap();
         drop(f);
         let mut log = EventLog::open(cfg(dir.path(), 0)).unwrap();
-        assert_eq!(log.repaired_bytes, 24);
+        assert_eq!(log.repaired_bytes, 23);
         log.append(&event(2)).unwrap();
         let events = read_events(&path).unwrap();
         assert_eq!(events, vec![event(0), event(1), event(2)]);
