@@ -41,7 +41,12 @@ fn events_on_the_bundled_clip_match_its_script() {
     let clip: Clip =
         serde_json::from_str(&std::fs::read_to_string(root().join(app::DEMO_CLIP).join("clip.json")).unwrap()).unwrap();
     let logged = egograsp::events::read_events(&log).unwrap();
-    assert_eq!(logged, summary.events);
+    // The log holds what the run returned (JSON keeps f64 times to the microsecond and better).
+    assert_eq!(logged.len(), summary.events.len());
+    for (a, b) in logged.iter().zip(&summary.events) {
+        assert_eq!((a.feix, a.frames), (b.feix, b.frames));
+        assert!((a.start - b.start).abs() < 1e-6 && (a.end - b.end).abs() < 1e-6, "{a:?} vs {b:?}");
+    }
     // An event matches a scripted hold when their spans overlap by half the hold or more.
     let overlaps = |e: &egograsp::events::GraspEvent, s: &Scripted, t0: f64| {
         let (a, b) = (e.start - t0, e.end - t0);
