@@ -33,6 +33,8 @@ impl HandEstimate {
 /// A keypoint model with its buffers, ready to run frame after frame.
 pub struct KeypointEstimator {
     model: LoadedModel,
+    /// The card's name, for errors (kept apart from `model` so errors borrow only it).
+    name: String,
     norm: Normalisation,
     input_size: usize,
     heatmap_size: usize,
@@ -77,6 +79,7 @@ impl KeypointEstimator {
             heatmap_slot,
             pose_slot,
             input,
+            name: model.card.name.clone(),
             model,
         })
     }
@@ -96,7 +99,7 @@ impl KeypointEstimator {
         crop_to_frame: &CropTransform,
         out: &mut HandEstimate,
     ) -> Result<(), ModelError> {
-        let name = self.model.card.name.clone();
+        let name = &self.name;
         let run_err = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
         {
             let mut view = self.input.try_as_plain_ram_mut().map_err(run_err)?;

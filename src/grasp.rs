@@ -49,6 +49,8 @@ pub fn canonical_pose(joints_mm: &[[f32; 3]; NUM_JOINTS], scale_mm: f32) -> Opti
 /// A grasp classifier with its input buffer.
 pub struct GraspClassifier {
     model: LoadedModel,
+    /// The card's name, for errors (kept apart from `model` so errors borrow only it).
+    name: String,
     input: Tensor,
     scale_mm: f32,
     logits_slot: usize,
@@ -77,14 +79,21 @@ impl GraspClassifier {
         let logits_slot = model.output_index(OutputRole::Logits).ok_or_else(|| bad("the outputs"))?;
         let input = Tensor::zero::<f32>(&card.input.shape)
             .map_err(|e| ModelError::Run { name: card.name.clone(), message: format!("{e:#}") })?;
-        Ok(GraspClassifier { scale_mm: card.pose_scale_mm.unwrap_or(100.0), input, logits_slot, taxonomy, model })
+        Ok(GraspClassifier {
+            scale_mm: card.pose_scale_mm.unwrap_or(100.0),
+            input,
+            logits_slot,
+            taxonomy,
+            name: card.name.clone(),
+            model,
+        })
     }
 
     /// Class probabilities (softmax of the logits) for wrist-relative joints in mm, written
     /// into `probs` (one per class). Returns false for a degenerate pose.
     pub fn classify(&mut self, joints_mm: &[[f32; 3]; NUM_JOINTS], probs: &mut [f32]) -> Result<bool, ModelError> {
         let Some(pose) = canonical_pose(joints_mm, self.scale_mm) else { return Ok(false) };
-        let name = self.model.card.name.clone();
+        let name = &self.name;
         let err = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
         {
             let mut view = self.input.try_as_plain_ram_mut().map_err(err)?;

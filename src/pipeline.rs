@@ -229,13 +229,11 @@ impl Pipeline {
         let t2 = Instant::now();
         let hand = conf >= self.cfg.min_hand_confidence;
         self.roi = hand.then(|| Square::around(&self.estimate, min_side));
-        let t3;
         let mut class = None;
         let ended = if hand {
             self.hand_frames += 1;
             let classes = self.classifier.taxonomy.num_classes();
             let ok = self.classifier.classify(&self.estimate.joints_mm, &mut self.probs[..classes])?;
-            t3 = Instant::now();
             if ok {
                 class = Some(
                     self.probs[..classes]
@@ -249,7 +247,6 @@ impl Pipeline {
                 self.smoother.update(meta.time_s, None)
             }
         } else {
-            t3 = Instant::now();
             self.smoother.update(meta.time_s, None)
         };
         if let Some(e) = ended {
@@ -262,7 +259,6 @@ impl Pipeline {
         }
         self.latencies.record(Stage::Keypoints, ms(t0, t1) + if detected { 0.0 } else { ms(t1, t2) });
         self.latencies.record(Stage::Grasp, ms(t2, t4));
-        let _ = t3;
         Ok(FrameResult { hand, detected, confidence: conf, class })
     }
 

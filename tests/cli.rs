@@ -7,18 +7,7 @@
 use std::process::{Command, Output};
 
 fn egograsp(args: &[&str], root: &std::path::Path) -> Output {
-    let bin = env!("CARGO_BIN_EXE_egograsp");
-    let mut cmd = match std::env::var("EGOGRASP_TEST_RUNNER") {
-        Ok(runner) if !runner.trim().is_empty() => {
-            let mut parts = runner.split_whitespace();
-            let mut c = Command::new(parts.next().unwrap_or_default());
-            c.args(parts).arg(bin);
-            c
-        }
-        _ => Command::new(bin),
-    };
-    cmd.args(args).current_dir(root).env("EGOGRASP_ROOT", root).env("RUST_LOG", "warn");
-    cmd.output().expect("start egograsp")
+    command(args, root).output().expect("start egograsp")
 }
 
 fn text(o: &Output) -> (String, String) {

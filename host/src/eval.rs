@@ -201,7 +201,7 @@ pub fn for_each_frame(
 /// training margin.
 pub fn gt_crop(a: &Annotated, input_size: usize) -> CropTransform {
     let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
-    CropTransform::square(centre[0] - 0.5 * side + 0.5, centre[1] - 0.5 * side + 0.5, side, input_size as u32, false)
+    egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side }.crop(input_size, false)
 }
 
 /// What `egograsp-host grasp eval --json` prints.

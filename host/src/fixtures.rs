@@ -24,8 +24,8 @@ pub fn keypoint_card(name: &str, precision: Precision, provenance: Provenance) -
             shape: vec![1, 3, 128, 128],
             channel_order: Some(ChannelOrder::Rgb),
             pixel_scale: 1.0 / 255.0,
-            mean: vec![0.5; 3],
-            std: vec![0.25; 3],
+            mean: vec![crate::train::sample::PIXEL_MEAN; 3],
+            std: vec![crate::train::sample::PIXEL_STD; 3],
         },
         outputs: vec![
             OutputSpec { name: "heatmaps".into(), role: OutputRole::Heatmaps, shape: vec![1, NUM_JOINTS, 32, 32] },
@@ -33,7 +33,7 @@ pub fn keypoint_card(name: &str, precision: Precision, provenance: Provenance) -
         ],
         joint_order: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
         taxonomy: None,
-        pose_scale_mm: Some(100.0),
+        pose_scale_mm: Some(crate::train::sample::POSE_SCALE_MM),
         provenance,
         metrics: Default::default(),
     }

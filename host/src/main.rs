@@ -203,6 +203,14 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+/// `--backgrounds DIR`: the keying backgrounds, none without the option.
+fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<image::RgbImage>>> {
+    Ok(std::sync::Arc::new(match dir {
+        Some(d) => egograsp_host::train::sample::load_backgrounds(d)?,
+        None => Vec::new(),
+    }))
+}
+
 fn main() -> std::process::ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     match run(Cli::parse()) {
@@ -307,11 +315,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
             cfg.workers = workers;
-            let bgs = match &backgrounds {
-                Some(dir) => egograsp_host::train::sample::load_backgrounds(dir)?,
-                None => Vec::new(),
-            };
-            let aug = train::augment_for(&cfg, std::sync::Arc::new(bgs));
+            let aug = train::augment_for(&cfg, backgrounds_arg(backgrounds.as_deref())?);
             println!(
                 "training {} ({:.0} M MACs) in mode {} for {steps} steps into {}",
                 cfg.net.name,
@@ -430,11 +434,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::AugmentPreview { seed, backgrounds, out } => {
-            let bgs = match &backgrounds {
-                Some(dir) => egograsp_host::train::sample::load_backgrounds(dir)?,
-                None => Vec::new(),
-            };
-            egograsp_host::train::sample::augment_preview(&out, seed, std::sync::Arc::new(bgs))?;
+            egograsp_host::train::sample::augment_preview(&out, seed, backgrounds_arg(backgrounds.as_deref())?)?;
             println!("wrote {}", out.display());
         }
         Command::SynthBench { runs } => {

@@ -510,6 +510,8 @@ pub struct ExportReport {
     pub max_abs_diff_f32: f32,
     /// Mean distance (input px) between int8 and f32 keypoints on the check images.
     pub int8_mean_keypoint_diff_px: f32,
+    /// Mean |int8 - f32| over the heatmap values.
+    pub int8_mean_abs_heatmap_diff: f32,
     /// Mean |int8 - f32| of the pose output, in mm.
     pub int8_mean_pose_diff_mm: f32,
     pub calibration_images: usize,
@@ -529,13 +531,12 @@ pub fn synthetic_images(seed: u64, count: usize, input_size: usize) -> Vec<Vec<f
         .collect()
 }
 
-fn keypoints_px(hm: &[f32], hs: usize) -> Vec<[f32; 2]> {
+/// Peaks of `[21, hs, hs]` heatmaps in input pixels (the device's decode, identity crop);
+/// a map without a finite value gives None.
+pub fn keypoints_px(hm: &[f32], hs: usize) -> Vec<Option<[f32; 2]>> {
+    let to_input = egograsp::heatmap::CropTransform::heatmap_to_input(hs as u32, 4 * hs as u32);
     (0..NUM_JOINTS)
-        .map(|j| {
-            let (xy, _) =
-                egograsp::heatmap::peak(&hm[j * hs * hs..(j + 1) * hs * hs], hs, hs).unwrap_or(([0.0; 2], 0.0));
-            [(xy[0] + 0.5) * 4.0 - 0.5, (xy[1] + 0.5) * 4.0 - 0.5]
-        })
+        .map(|j| egograsp::heatmap::peak(&hm[j * hs * hs..(j + 1) * hs * hs], hs, hs).map(|(xy, _)| to_input.apply(xy)))
         .collect()
 }
 
@@ -558,6 +559,7 @@ pub fn export_net(
     let hs = cfg.heatmap_size();
     let mut max_diff = 0.0f32;
     let (mut kp_sum, mut kp_n, mut pose_sum, mut pose_n) = (0.0f32, 0usize, 0.0f32, 0usize);
+    let (mut hm_sum, mut hm_n) = (0.0f32, 0usize);
     for (i, img) in check.iter().enumerate() {
         let (hm, pose) = super::predict(&net, img, 1, &device);
         for (a, b) in f[i][0].iter().zip(&hm).chain(f[i][1].iter().zip(&pose)) {
@@ -566,8 +568,14 @@ pub fn export_net(
         let kf = keypoints_px(&f[i][0], hs);
         let kq = keypoints_px(&q[i][0], hs);
         for (a, b) in kf.iter().zip(&kq) {
-            kp_sum += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-            kp_n += 1;
+            if let (Some(a), Some(b)) = (a, b) {
+                kp_sum += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+                kp_n += 1;
+            }
+        }
+        for (a, b) in f[i][0].iter().zip(&q[i][0]) {
+            hm_sum += (a - b).abs();
+            hm_n += 1;
         }
         for (a, b) in f[i][1].iter().zip(&q[i][1]) {
             pose_sum += (a - b).abs() * super::sample::POSE_SCALE_MM;
@@ -577,6 +585,7 @@ pub fn export_net(
     let report = ExportReport {
         max_abs_diff_f32: max_diff,
         int8_mean_keypoint_diff_px: kp_sum / kp_n.max(1) as f32,
+        int8_mean_abs_heatmap_diff: hm_sum / hm_n.max(1) as f32,
         int8_mean_pose_diff_mm: pose_sum / pose_n.max(1) as f32,
         calibration_images: calibration.len(),
         check_images: check.len(),

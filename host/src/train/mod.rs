@@ -314,10 +314,9 @@ pub fn score(samples: &[&Sample], heatmaps: &[f32], pose: &[f32], hs: usize) -> 
     for (i, s) in samples.iter().enumerate() {
         let mut errs = [0.0f32; NUM_JOINTS];
         let mut valid = [false; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            let map = &heatmaps[i * per + j * hs * hs..i * per + (j + 1) * hs * hs];
-            if let Some((xy, _)) = egograsp::heatmap::peak(map, hs, hs) {
-                let px = [(xy[0] + 0.5) * 4.0 - 0.5, (xy[1] + 0.5) * 4.0 - 0.5];
+        let kps = export::keypoints_px(&heatmaps[i * per..(i + 1) * per], hs);
+        for (j, kp) in kps.iter().enumerate() {
+            if let Some(px) = kp {
                 errs[j] = ((px[0] - s.joints_px[j][0]).powi(2) + (px[1] - s.joints_px[j][1]).powi(2)).sqrt();
                 valid[j] = s.weights[j] > 0.0;
             }

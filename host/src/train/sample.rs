@@ -20,8 +20,9 @@ pub const PIXEL_MEAN: f32 = 0.5;
 pub const PIXEL_STD: f32 = 0.25;
 /// Joints are regressed wrist-relative, divided by this (the card's `pose_scale_mm`).
 pub const POSE_SCALE_MM: f32 = 100.0;
-/// The crop side over the joints' bounding square (the device ROI uses the same).
-pub const CROP_MARGIN: f32 = 1.5;
+/// The crop side over the joints' bounding square: the device ROI's margin, so that the
+/// model trains on the framing it will see.
+pub const CROP_MARGIN: f32 = egograsp::pipeline::ROI_MARGIN;
 /// Gaussian target width in heatmap pixels.
 pub const HEATMAP_SIGMA: f32 = 1.5;
 
