@@ -23,7 +23,7 @@ pub enum AppError {
     #[error("camera {device}: {reason}")]
     Camera { device: String, reason: String },
     #[error("{0}")]
-    Unavailable(&'static str),
+    Usage(String),
     #[error("replay {message}")]
     Replay { message: String },
     #[error("{message}")]
@@ -40,7 +40,7 @@ impl AppError {
             AppError::Camera { .. } => 5,
             AppError::Io { .. } | AppError::Log { .. } => 6,
             AppError::Replay { .. } => 7,
-            AppError::Unavailable(_) => 1,
+            AppError::Usage(_) => 2,
         }
     }
 }
@@ -107,17 +107,46 @@ pub fn check(board: &BoardProfile, root: &Path) -> Result<String, AppError> {
 /// The bundled replay clip that plain `egograsp` plays.
 pub const DEMO_CLIP: &str = "clips/demo";
 
+/// Where frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// A folder of frames with clip.json (or images in name order).
+    Replay(PathBuf),
+    /// A V4L2 device node; the profile gives format, size and rate.
+    Camera(String),
+}
+
 /// Options of `egograsp run` / `egograsp bench`.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
     pub board: BoardProfile,
     pub root: PathBuf,
-    pub replay: Option<PathBuf>,
+    pub input: Input,
+    /// Replay at the clip's own rate behind the capture thread (frames the pipeline cannot
+    /// keep up with are dropped, as from a camera).
+    pub realtime: bool,
     pub events: Option<PathBuf>,
     pub hand: Option<crate::board::Hand>,
     pub keypoint_model: Option<PathBuf>,
     pub print_events: bool,
     pub stats_every_s: f64,
+}
+
+impl RunOptions {
+    /// The bundled defaults: the default board's models on the bundled clip.
+    pub fn demo(root: &Path) -> Result<Self, AppError> {
+        Ok(RunOptions {
+            board: load_board(DEFAULT_BOARD)?,
+            root: root.to_path_buf(),
+            input: Input::Replay(root.join(DEMO_CLIP)),
+            realtime: false,
+            events: None,
+            hand: None,
+            keypoint_model: None,
+            print_events: true,
+            stats_every_s: 10.0,
+        })
+    }
 }
 
 /// What a finished run reports.
@@ -163,17 +192,37 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
     Ok(crate::pipeline::Pipeline::new(cfg, estimator, classifier))
 }
 
-/// `egograsp run` on a replay folder (the V4L2 source is selected by the caller).
-pub fn run_replay(opts: &RunOptions) -> Result<RunSummary, AppError> {
-    use crate::source::ReplaySource;
-    // Models first: a missing model is the error a fresh install most needs to hear about.
+/// `egograsp run`: models first (a missing model is what a fresh install most needs to hear
+/// about), then the source, then the frame loop until the source ends.
+pub fn run(opts: &RunOptions) -> Result<RunSummary, AppError> {
+    use crate::capture::ThreadedSource;
+    use crate::source::{PacedSource, ReplaySource};
     let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
     load_card(&kp)?;
     load_card(&opts.root.join(&opts.board.model.grasp))?;
-    let dir = opts.replay.clone().unwrap_or_else(|| opts.root.join(DEMO_CLIP));
-    let mut source = ReplaySource::open(&dir, f64::from(opts.board.camera.fps))
-        .map_err(|e| AppError::Replay { message: e.to_string() })?;
-    run_source(opts, &mut source)
+    match &opts.input {
+        Input::Replay(dir) => {
+            let source = ReplaySource::open(dir, f64::from(opts.board.camera.fps)).map_err(source_error)?;
+            if opts.realtime {
+                run_source(opts, &mut ThreadedSource::spawn(PacedSource::new(source)).map_err(source_error)?)
+            } else {
+                run_source(opts, &mut { source })
+            }
+        }
+        Input::Camera(device) => {
+            let mut cfg = crate::camera::CameraConfig::from_profile(&opts.board.camera);
+            cfg.device = device.clone();
+            let camera = crate::camera::V4l2Source::open(cfg).map_err(source_error)?;
+            run_source(opts, &mut ThreadedSource::spawn(camera).map_err(source_error)?)
+        }
+    }
+}
+
+fn source_error(e: crate::source::SourceError) -> AppError {
+    match e {
+        crate::source::SourceError::Camera { device, message } => AppError::Camera { device, reason: message },
+        other @ crate::source::SourceError::Replay { .. } => AppError::Replay { message: other.to_string() },
+    }
 }
 
 /// The frame loop over any source until it ends.
@@ -197,6 +246,8 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     };
     let (w, h) = source.size();
     let mut frame = FrameBuf::new(w, h);
+    let mut notifier = crate::service::Notifier::from_env();
+    notifier.ready();
     let mut summary = RunSummary::default();
     let start = std::time::Instant::now();
     let mut last_stats = start;
@@ -213,7 +264,8 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     };
     loop {
         let t0 = std::time::Instant::now();
-        let Some(meta) = source.next_frame(&mut frame).map_err(|e| AppError::Replay { message: e.to_string() })? else {
+        notifier.tick();
+        let Some(meta) = source.next_frame(&mut frame).map_err(source_error)? else {
             break;
         };
         let t1 = std::time::Instant::now();
@@ -245,6 +297,7 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
             }
         }
     }
+    notifier.stopping();
     if let Some(e) = pipeline.flush() {
         emit(e, &mut summary)?;
     }

@@ -3,9 +3,12 @@
 //! The shared part (skeleton, taxonomy, contract, heatmap, metrics) does no IO and has no
 //! hardware or training dependency; the host tooling (`egograsp-host`) uses the very same code.
 
+pub mod alloc;
 pub mod app;
 pub mod board;
 pub mod build_info;
+pub mod camera;
+pub mod capture;
 pub mod contract;
 pub mod estimate;
 pub mod events;
@@ -14,7 +17,9 @@ pub mod heatmap;
 pub mod metrics;
 pub mod model;
 pub mod pipeline;
+pub mod pixels;
 pub mod preprocess;
+pub mod service;
 pub mod skeleton;
 pub mod smoothing;
 pub mod source;

@@ -7,6 +7,11 @@ use clap::{Parser, Subcommand};
 use egograsp::app::{self, AppError};
 use egograsp::build_info;
 
+/// Freed blocks are recycled by size class: the steady state makes no system allocation
+/// (see `egograsp::alloc` and tests/alloc.rs).
+#[global_allocator]
+static ALLOC: egograsp::alloc::PoolAllocator = egograsp::alloc::PoolAllocator::new();
+
 #[derive(Parser)]
 #[command(name = "egograsp", version = build_info::VERSION, long_version = build_info::long_version(), about)]
 struct Cli {
@@ -28,9 +33,9 @@ enum Command {
     },
     /// List the board profiles built into this binary.
     Boards,
-    /// Run the pipeline on a replay clip and log grasp events.
+    /// Run the pipeline on the board's camera, a V4L2 device or a replay clip; log grasp events.
     Run(RunArgs),
-    /// Run the pipeline on a replay clip and print the per-stage latency table.
+    /// Run the pipeline (default: on the bundled clip) and print the per-stage latency table.
     Bench(RunArgs),
 }
 
@@ -41,9 +46,13 @@ struct RunArgs {
     /// A folder of frames with clip.json (default: the bundled clip).
     #[arg(long)]
     replay: Option<PathBuf>,
-    /// Camera source, e.g. v4l:/dev/video0.
+    /// Camera source, e.g. v4l:/dev/video0 (default for `run`: the board's camera).
     #[arg(long)]
     source: Option<String>,
+    /// Play the replay at its own frame rate behind the capture thread, dropping the frames
+    /// the pipeline cannot keep up with (as a camera would).
+    #[arg(long)]
+    realtime: bool,
     /// Append events to this JSON Lines file.
     #[arg(long)]
     events: Option<PathBuf>,
@@ -61,19 +70,45 @@ enum HandArg {
     Right,
 }
 
-fn options(args: &RunArgs, root: &std::path::Path, print_events: bool) -> Result<app::RunOptions, AppError> {
-    if let Some(src) = &args.source {
-        let device = src.strip_prefix("v4l:").unwrap_or(src).to_string();
-        if !std::path::Path::new(&device).exists() {
-            return Err(AppError::Camera { device, reason: "no such device node".into() });
-        }
-        return Err(AppError::Unavailable("the V4L2 source is not in this build yet; use --replay DIR"));
-    }
+/// What `run` reads when neither --replay nor --source is given.
+#[derive(Clone, Copy, PartialEq)]
+enum DefaultInput {
+    BoardCamera,
+    DemoClip,
+}
+
+fn options(
+    args: &RunArgs,
+    root: &std::path::Path,
+    print_events: bool,
+    default: DefaultInput,
+) -> Result<app::RunOptions, AppError> {
+    let board = app::load_board(&args.board)?;
+    let input = match (&args.replay, &args.source) {
+        (Some(_), Some(_)) => return Err(AppError::Usage("give --replay or --source, not both".into())),
+        (Some(dir), None) => app::Input::Replay(dir.clone()),
+        (None, Some(src)) => match src.strip_prefix("v4l:") {
+            Some(dev) => app::Input::Camera(dev.to_string()),
+            None if src.starts_with("/dev/") => app::Input::Camera(src.clone()),
+            None => return Err(AppError::Usage(format!("unknown source `{src}`: use v4l:/dev/videoN"))),
+        },
+        (None, None) => match default {
+            DefaultInput::BoardCamera => app::Input::Camera(board.camera.device.clone()),
+            DefaultInput::DemoClip => app::Input::Replay(root.join(app::DEMO_CLIP)),
+        },
+    };
+    // A camera run is the service: its events go to the board's log folder unless told.
+    let events = match (&args.events, &input) {
+        (Some(p), _) => Some(p.clone()),
+        (None, app::Input::Camera(_)) => Some(std::path::Path::new(&board.log.dir).join("events.jsonl")),
+        (None, app::Input::Replay(_)) => None,
+    };
     Ok(app::RunOptions {
-        board: app::load_board(&args.board)?,
+        board,
         root: root.to_path_buf(),
-        replay: args.replay.clone(),
-        events: args.events.clone(),
+        input,
+        realtime: args.realtime,
+        events,
         hand: args.hand.map(|h| match h {
             HandArg::Left => egograsp::board::Hand::Left,
             HandArg::Right => egograsp::board::Hand::Right,
@@ -123,13 +158,13 @@ fn run(cli: Cli) -> Result<(), AppError> {
             }
         }
         Some(Command::Run(args)) => {
-            let opts = options(&args, &root, true)?;
-            print_summary(&app::run_replay(&opts)?);
+            let opts = options(&args, &root, true, DefaultInput::BoardCamera)?;
+            print_summary(&app::run(&opts)?);
         }
         Some(Command::Bench(args)) => {
-            let mut opts = options(&args, &root, false)?;
+            let mut opts = options(&args, &root, false, DefaultInput::DemoClip)?;
             opts.stats_every_s = 0.0;
-            let s = app::run_replay(&opts)?;
+            let s = app::run(&opts)?;
             print_summary(&s);
             println!("{:<32} {:>9} {:>9} {:>8}", "stage", "p50 ms", "p95 ms", "frames");
             for (name, p50, p95, n) in &s.stages {
@@ -138,16 +173,7 @@ fn run(cli: Cli) -> Result<(), AppError> {
         }
         None => {
             // The bundled defaults: the default board's models on the bundled replay clip.
-            let args = RunArgs {
-                board: app::DEFAULT_BOARD.into(),
-                replay: None,
-                source: None,
-                events: None,
-                hand: None,
-                model: None,
-            };
-            let opts = options(&args, &root, true)?;
-            print_summary(&app::run_replay(&opts)?);
+            print_summary(&app::run(&app::RunOptions::demo(&root)?)?);
         }
     }
     Ok(())

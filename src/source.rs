@@ -229,3 +229,62 @@ impl FrameSource for SyntheticSource {
         0
     }
 }
+
+/// Delivers an inner source's frames no sooner than their timestamps (from the first call),
+/// as a camera would: a replay behind a capture thread then shows what a slow pipeline drops.
+#[derive(Debug)]
+pub struct PacedSource<S> {
+    inner: S,
+    start: Option<std::time::Instant>,
+}
+
+impl<S: FrameSource> PacedSource<S> {
+    pub fn new(inner: S) -> Self {
+        PacedSource { inner, start: None }
+    }
+}
+
+impl<S: FrameSource> FrameSource for PacedSource<S> {
+    fn size(&self) -> (usize, usize) {
+        self.inner.size()
+    }
+
+    fn next_frame(&mut self, buf: &mut FrameBuf) -> Result<Option<FrameMeta>, SourceError> {
+        let start = *self.start.get_or_insert_with(std::time::Instant::now);
+        let got = self.inner.next_frame(buf)?;
+        if let Some(meta) = got {
+            let due = std::time::Duration::from_secs_f64(meta.time_s.max(0.0));
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        Ok(got)
+    }
+
+    fn decode_failures(&self) -> u64 {
+        self.inner.decode_failures()
+    }
+
+    fn dropped(&self) -> u64 {
+        self.inner.dropped()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paced_frames_arrive_no_sooner_than_their_time() {
+        let mut src = PacedSource::new(SyntheticSource::new(8, 8, 50.0, 6));
+        let mut buf = FrameBuf::new(8, 8);
+        let t0 = std::time::Instant::now();
+        let mut last = None;
+        while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+            assert!(t0.elapsed().as_secs_f64() + 1e-3 >= meta.time_s, "frame {} early", meta.index);
+            last = Some(meta);
+        }
+        assert_eq!(last.map(|m| m.index), Some(5));
+        assert!(t0.elapsed().as_secs_f64() >= 0.1 - 1e-3);
+    }
+}

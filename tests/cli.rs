@@ -94,7 +94,7 @@ fn kill_9_while_logging_then_restart_keeps_every_synced_event() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("events.jsonl");
     let log_arg = log.to_string_lossy().to_string();
-    let mut child = command(&["run", "--events", &log_arg], repo)
+    let mut child = command(&["run", "--replay", "clips/demo", "--events", &log_arg], repo)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -114,7 +114,7 @@ fn kill_9_while_logging_then_restart_keeps_every_synced_event() {
     assert!(!before.is_empty(), "no event was logged before the kill");
     use std::io::Write;
     std::fs::OpenOptions::new().append(true).open(&log).unwrap().write_all(b"{\"start\": 17").unwrap();
-    let out = command(&["run", "--events", &log_arg], repo).output().expect("restart");
+    let out = command(&["run", "--replay", "clips/demo", "--events", &log_arg], repo).output().expect("restart");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let after = egograsp::events::read_events(&log).expect("valid JSON Lines after restart");
     assert!(after.len() > before.len());
@@ -123,9 +123,17 @@ fn kill_9_while_logging_then_restart_keeps_every_synced_event() {
 
 #[test]
 fn a_missing_camera_is_exit_code_5_naming_the_device() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = egograsp(&["run", "--source", "v4l:/dev/video97"], dir.path());
+    // In the checkout, so that the models load and the camera is what fails.
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = egograsp(&["run", "--source", "v4l:/dev/video97", "--events", "/dev/null"], repo);
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(5), "{stderr}");
-    assert!(stderr.contains("/dev/video97"), "{stderr}");
+    assert!(stderr.contains("camera /dev/video97: no such device node"), "{stderr}");
+    // A node that exists but is no camera.
+    let out = egograsp(&["run", "--source", "/dev/null", "--events", "/dev/null"], repo);
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(5), "{stderr}");
+    assert!(stderr.contains("camera /dev/null: is not a V4L2 device"), "{stderr}");
+    let out = egograsp(&["run", "--source", "rtsp://cam"], repo);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
 }

@@ -28,16 +28,12 @@ fn events_on_the_bundled_clip_match_its_script() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("events.jsonl");
     let opts = RunOptions {
-        board: app::load_board(app::DEFAULT_BOARD).unwrap(),
-        root: root(),
-        replay: None,
         events: Some(log.clone()),
-        hand: None,
-        keypoint_model: None,
         print_events: false,
         stats_every_s: 0.0,
+        ..RunOptions::demo(&root()).unwrap()
     };
-    let summary = app::run_replay(&opts).unwrap();
+    let summary = app::run(&opts).unwrap();
     let clip: Clip =
         serde_json::from_str(&std::fs::read_to_string(root().join(app::DEMO_CLIP).join("clip.json")).unwrap()).unwrap();
     let logged = egograsp::events::read_events(&log).unwrap();
