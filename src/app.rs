@@ -315,3 +315,52 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     }
     Ok(summary)
 }
+
+/// One model's timing in `egograsp bench --models`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelTiming {
+    pub path: PathBuf,
+    pub median_ms: f64,
+    pub p95_ms: f64,
+    pub runs: usize,
+}
+
+/// Times models alone (one thread, a fixed input of the card's shape), interleaved round by
+/// round so that every model sees the same machine load: the medians compare side by side.
+pub fn bench_models(paths: &[PathBuf], rounds: usize, runs_per_round: usize) -> Result<Vec<ModelTiming>, AppError> {
+    use crate::model::LoadedModel;
+    let mut models = Vec::new();
+    for p in paths {
+        let m = LoadedModel::load(p)?;
+        let shape = m.card.input.shape.clone();
+        let n: usize = shape.iter().product();
+        // A smooth ramp in the normalised range rather than zeros: int8 kernels can take
+        // shortcuts on constant input.
+        let data: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 / 48.0) - 1.0).collect();
+        let input = tract_onnx::prelude::Tensor::from_shape(&shape, &data)
+            .map_err(|e| ModelError::Run { name: m.card.name.clone(), message: format!("{e:#}") })?;
+        models.push((m, input, Vec::with_capacity(rounds * runs_per_round)));
+    }
+    // One warm-up run each (first runs pay for lazy allocations).
+    for (m, input, _) in models.iter_mut() {
+        m.run(input.clone())?;
+    }
+    for _ in 0..rounds {
+        for (m, input, times) in models.iter_mut() {
+            for _ in 0..runs_per_round {
+                let t = std::time::Instant::now();
+                m.run(input.clone())?;
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
+    Ok(models
+        .into_iter()
+        .zip(paths)
+        .map(|((_, _, mut times), path)| {
+            times.sort_by(|a, b| a.total_cmp(b));
+            let at = |q: f64| times[((q * (times.len() - 1) as f64).round() as usize).min(times.len() - 1)];
+            ModelTiming { path: path.clone(), median_ms: at(0.5), p95_ms: at(0.95), runs: times.len() }
+        })
+        .collect())
+}

@@ -35,8 +35,18 @@ enum Command {
     Boards,
     /// Run the pipeline on the board's camera, a V4L2 device or a replay clip; log grasp events.
     Run(RunArgs),
-    /// Run the pipeline (default: on the bundled clip) and print the per-stage latency table.
-    Bench(RunArgs),
+    /// Run the pipeline (default: on the bundled clip) and print the per-stage latency table
+    /// and the keypoint model alone; with --models, time those models alone side by side.
+    Bench {
+        #[command(flatten)]
+        args: RunArgs,
+        /// Models to time alone, interleaved (e.g. models/edge-int8.onnx,models/edge-f32.onnx).
+        #[arg(long, value_delimiter = ',')]
+        models: Vec<PathBuf>,
+        /// Rounds of the interleaved model timing (20 runs of each model per round).
+        #[arg(long, default_value_t = 10)]
+        rounds: usize,
+    },
 }
 
 #[derive(clap::Args, Clone)]
@@ -161,14 +171,42 @@ fn run(cli: Cli) -> Result<(), AppError> {
             let opts = options(&args, &root, true, DefaultInput::BoardCamera)?;
             print_summary(&app::run(&opts)?);
         }
-        Some(Command::Bench(args)) => {
-            let mut opts = options(&args, &root, false, DefaultInput::DemoClip)?;
+        Some(Command::Bench { args, models, rounds }) => {
+            let opts = options(&args, &root, false, DefaultInput::DemoClip)?;
+            if !models.is_empty() {
+                let timings = app::bench_models(&models, rounds, 20)?;
+                println!(
+                    "{:<40} {:>9} {:>9} {:>6} {:>9}",
+                    "model alone (1 thread)", "p50 ms", "p95 ms", "runs", "vs first"
+                );
+                for t in &timings {
+                    println!(
+                        "{:<40} {:>9.2} {:>9.2} {:>6} {:>9.2}",
+                        t.path.display().to_string(),
+                        t.median_ms,
+                        t.p95_ms,
+                        t.runs,
+                        t.median_ms / timings[0].median_ms
+                    );
+                }
+                return Ok(());
+            }
+            let mut opts = opts;
             opts.stats_every_s = 0.0;
             let s = app::run(&opts)?;
+            let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
+            let alone = app::bench_models(std::slice::from_ref(&kp), 5, 20)?;
             print_summary(&s);
             println!("{:<32} {:>9} {:>9} {:>8}", "stage", "p50 ms", "p95 ms", "frames");
             for (name, p50, p95, n) in &s.stages {
                 println!("{name:<32} {p50:>9.2} {p95:>9.2} {n:>8}");
+            }
+            if let (Some(m), Some(total)) = (alone.first(), s.stages.iter().find(|st| st.0 == "total")) {
+                println!(
+                    "{:<32} {:>9.2} {:>9.2} {:>8}",
+                    "model alone (same input size)", m.median_ms, m.p95_ms, m.runs
+                );
+                println!("total p50 / model alone p50: {:.2}", f64::from(total.1) / m.median_ms);
             }
         }
         None => {

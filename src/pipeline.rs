@@ -50,6 +50,11 @@ impl Square {
     }
 }
 
+/// Detection windows evaluated per frame while no hand is tracked. The search is spread over
+/// frames (the large windows first) so that a frame without a hand costs a few model runs,
+/// not all of them: the frame rate holds while the wearer's hand is out of view.
+pub const SEARCH_WINDOWS_PER_FRAME: usize = 3;
+
 /// Windows searched when no hand is tracked: two scales, overlapping, over the frame.
 pub fn detection_windows(width: usize, height: usize) -> heapless::Vec<Square, 16> {
     let mut out = heapless::Vec::new();
@@ -153,6 +158,8 @@ pub struct Pipeline {
     classifier: GraspClassifier,
     smoother: GraspSmoother,
     roi: Option<Square>,
+    /// The next detection window of the spread-out search.
+    search_cursor: usize,
     estimate: HandEstimate,
     candidate: HandEstimate,
     probs: [f32; NUM_FEIX],
@@ -171,6 +178,7 @@ impl Pipeline {
             estimator,
             classifier,
             roi: None,
+            search_cursor: 0,
             estimate: HandEstimate::default(),
             candidate: HandEstimate::default(),
             probs: [0.0; NUM_FEIX],
@@ -209,7 +217,14 @@ impl Pipeline {
             detected = true;
             self.detections += 1;
             let mut best: Option<(Square, f32)> = None;
-            for w in detection_windows(frame.width, frame.height) {
+            let windows = detection_windows(frame.width, frame.height);
+            if self.roi.is_some() {
+                // Just lost: restart the sweep with the large windows.
+                self.search_cursor = 0;
+            }
+            for _ in 0..SEARCH_WINDOWS_PER_FRAME.min(windows.len()) {
+                let w = windows[self.search_cursor % windows.len()];
+                self.search_cursor = (self.search_cursor + 1) % windows.len();
                 self.estimator.estimate(frame.view(), &w.crop(size, mirror), &mut self.candidate)?;
                 let c = self.candidate.mean_confidence();
                 if best.is_none_or(|(_, b)| c > b) {
@@ -224,6 +239,9 @@ impl Pipeline {
                 // Refine on the square the detection's keypoints give.
                 self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
                 conf = self.estimate.mean_confidence();
+            }
+            if conf >= self.cfg.min_hand_confidence {
+                self.search_cursor = 0;
             }
         }
         let t2 = Instant::now();

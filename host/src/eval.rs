@@ -265,3 +265,48 @@ pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Resul
         report,
     })
 }
+
+/// The keypoint model's 3-D poses on synthetic grasp frames, in the classifier's input form
+/// (palm frame, `POSE_SCALE_MM`), with their Feix labels: the data a classifier needs to learn
+/// the model's own errors. Frames `first..first + count` of `synth:seed`, rendered and
+/// estimated in parallel (one estimator per thread), with and without the object alternating.
+pub fn predicted_poses(
+    model: &Path,
+    seed: u64,
+    first: u64,
+    count: u64,
+    size: u32,
+) -> Result<Vec<([f32; 3 * NUM_JOINTS], egograsp::taxonomy::Feix)>, EvalError> {
+    use rayon::prelude::*;
+    let threads = rayon::current_num_threads().max(1) as u64;
+    let chunk = count.div_ceil(threads).max(1);
+    let parts: Vec<Result<Vec<_>, EvalError>> = (0..threads)
+        .into_par_iter()
+        .map(|t| {
+            let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
+            let mut out = HandEstimate::default();
+            let mut poses = Vec::new();
+            for i in (first + t * chunk)..(first + ((t + 1) * chunk).min(count)) {
+                let (w, wo) = synthetic_pair(seed, i, size);
+                let a = if i % 2 == 0 { &w } else { &wo };
+                let Some(feix) = a.feix else { continue };
+                let crop = gt_crop(a, est.input_size());
+                let (iw, ih) = a.rgb.dimensions();
+                est.estimate(
+                    RgbView { data: a.rgb.as_raw(), width: iw as usize, height: ih as usize },
+                    &crop,
+                    &mut out,
+                )?;
+                if let Some(p) = egograsp::grasp::canonical_pose(&out.joints_mm, crate::train::sample::POSE_SCALE_MM) {
+                    poses.push((p, feix));
+                }
+            }
+            Ok(poses)
+        })
+        .collect();
+    let mut all = Vec::new();
+    for p in parts {
+        all.extend(p?);
+    }
+    Ok(all)
+}

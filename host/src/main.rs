@@ -94,6 +94,9 @@ enum Command {
         /// Checkpoint folder (config.json, model.bpk, optimizer.bpk, state.json, metrics.jsonl, plots).
         #[arg(long)]
         out: PathBuf,
+        /// Start from this checkpoint's weights (fine-tuning: fresh optimiser and schedule).
+        #[arg(long)]
+        init: Option<PathBuf>,
     },
     /// Export a checkpoint to ONNX (f32 and int8) with model cards.
     Export {
@@ -163,6 +166,13 @@ enum GraspCommand {
         noise_mm: f32,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also learn from this keypoint model's own poses on rendered grasp frames (half of
+        /// every batch), so the classifier knows the model's errors.
+        #[arg(long)]
+        from_model: Option<PathBuf>,
+        /// Rendered frames for --from-model (synthetic seed 77; 80 % train, 20 % held out).
+        #[arg(long, default_value_t = 4000)]
+        frames: u64,
     },
     /// Keypoint model + classifier on labelled frames: 33- and 17-class accuracy.
     Eval {
@@ -302,6 +312,7 @@ fn run(cli: Cli) -> Result<()> {
             val_pairs,
             workers,
             out,
+            init,
         } => {
             use egograsp_host::train::{self, LogLine, TrainConfig, model::NetConfig};
             let net = NetConfig::named(&config)
@@ -315,6 +326,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
             cfg.workers = workers;
+            cfg.init_from = init;
             let aug = train::augment_for(&cfg, backgrounds_arg(backgrounds.as_deref())?);
             println!(
                 "training {} ({:.0} M MACs) in mode {} for {steps} steps into {}",
@@ -378,7 +390,9 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::Grasp { command: GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed } } => {
+        Command::Grasp {
+            command: GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed, from_model, frames },
+        } => {
             use egograsp::taxonomy::Taxonomy;
             use egograsp_host::train::grasp;
             let taxonomy = match taxonomy {
@@ -395,12 +409,33 @@ fn run(cli: Cli) -> Result<()> {
                 noise_mm,
                 seed,
             };
-            let (net, rep) = grasp::train_classifier(&cfg);
+            const POSE_SEED: u64 = 77;
+            let (train_poses, held_out) = match &from_model {
+                Some(kp) => {
+                    let n_train = frames * 4 / 5;
+                    eprintln!("estimating poses with {} on {frames} rendered frames", kp.display());
+                    let tr = egograsp_host::eval::predicted_poses(kp, POSE_SEED, 0, n_train, 256)?;
+                    let ho = egograsp_host::eval::predicted_poses(kp, POSE_SEED, n_train, frames - n_train, 256)?;
+                    (tr, ho)
+                }
+                None => (Vec::new(), Vec::new()),
+            };
+            let (net, rep) = grasp::train_classifier(&cfg, &train_poses);
+            let held_out_rep = (!held_out.is_empty()).then(|| grasp::evaluate_mlp(&net, &held_out, taxonomy));
             let name = out.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or("grasp".into());
+            let model_data = match &from_model {
+                Some(kp) => format!(
+                    "; half of every batch: the poses {} estimates on {} rendered frames (synth seed {POSE_SEED}, frames 0..{})",
+                    kp.display(),
+                    train_poses.len(),
+                    frames * 4 / 5
+                ),
+                None => String::new(),
+            };
             let provenance = egograsp::contract::Provenance {
                 command: std::env::args().collect::<Vec<_>>().join(" "),
                 data: format!(
-                    "{samples} synthetic grasp poses (egograsp-host synth rig, 33 Feix types in turn), seed {seed}, joint noise {noise_mm} mm"
+                    "{samples} synthetic grasp poses (egograsp-host synth rig, 33 Feix types in turn), seed {seed}, joint noise {noise_mm} mm{model_data}"
                 ),
                 seed,
                 commit: egograsp::build_info::GIT_DESCRIBE.into(),
@@ -409,6 +444,11 @@ fn run(cli: Cli) -> Result<()> {
             let (bytes, mut card) = grasp::export_classifier(&net, taxonomy, &name, provenance);
             card.metrics.insert("synthetic_test_poses.accuracy".into(), f64::from(rep.accuracy));
             card.metrics.insert("synthetic_test_poses.samples".into(), rep.samples as f64);
+            if let Some(h) = &held_out_rep {
+                card.metrics.insert("model_poses_held_out.accuracy".into(), f64::from(h.accuracy));
+                card.metrics.insert("model_poses_held_out.samples".into(), h.samples as f64);
+                println!("accuracy {:.3} on {} held-out poses estimated by the keypoint model", h.accuracy, h.samples);
+            }
             let dir = out.parent().map(|p| p.to_path_buf()).unwrap_or_default();
             let onnx = dir.join(format!("{name}.onnx"));
             std::fs::write(&onnx, bytes)?;

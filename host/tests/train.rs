@@ -128,7 +128,7 @@ fn grasp_classifier_separates_the_33_synthetic_grasps() {
         noise_mm: 8.0,
         seed: 3,
     };
-    let (_, report) = train_classifier(&cfg);
+    let (_, report) = train_classifier(&cfg, &[]);
     // Chance is 3 %; measured 0.89 with the shipped settings (33 000 samples, 3000 steps).
     assert!(report.accuracy > 0.6, "accuracy {}", report.accuracy);
     assert_eq!(report.confusion.len(), 33);

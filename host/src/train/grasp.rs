@@ -151,7 +151,9 @@ pub struct GraspTrainConfig {
 }
 
 /// Trains the classifier; returns it with its accuracy on a held-out set (another seed).
-pub fn train_classifier(cfg: &GraspTrainConfig) -> (GraspMlp, GraspReport) {
+/// `predicted` (the keypoint model's own poses, see `eval::predicted_poses`) fills half of
+/// every batch when given, so the classifier learns the model's errors, not only jitter.
+pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)]) -> (GraspMlp, GraspReport) {
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
     let data = synthetic_poses(cfg.seed, cfg.samples, cfg.noise_mm);
@@ -163,8 +165,12 @@ pub fn train_classifier(cfg: &GraspTrainConfig) -> (GraspMlp, GraspReport) {
     for step in 0..cfg.steps {
         let mut xs = Vec::with_capacity(cfg.batch * 63);
         let mut ys = Vec::with_capacity(cfg.batch);
-        for _ in 0..cfg.batch {
-            let (p, f) = &data[rng.below(data.len())];
+        for b in 0..cfg.batch {
+            let (p, f) = if b % 2 == 1 && !predicted.is_empty() {
+                &predicted[rng.below(predicted.len())]
+            } else {
+                &data[rng.below(data.len())]
+            };
             xs.extend_from_slice(p);
             ys.push(class_of(*f, cfg.taxonomy) as i64);
         }

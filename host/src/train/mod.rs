@@ -69,6 +69,10 @@ pub struct TrainConfig {
     pub val_every: usize,
     pub checkpoint_every: usize,
     pub workers: usize,
+    /// A checkpoint folder whose weights start this run (fine-tuning: fresh optimiser and
+    /// schedule); `None` starts from random weights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
 }
 
 impl TrainConfig {
@@ -90,6 +94,7 @@ impl TrainConfig {
             val_every: 250,
             checkpoint_every: 250,
             workers: 1,
+            init_from: None,
         }
     }
 
@@ -474,7 +479,14 @@ pub fn train(
     } else {
         // Same seed, same initial weights: burn's initialisers draw from the device's seed.
         device.seed(cfg.seed);
-        (HandNet::new(&cfg.net, &device), TrainState { step: 0, images_seen: 0 })
+        let net = match &cfg.init_from {
+            Some(init) => {
+                log::info!("initialising from {}", init.display());
+                load_net(init, &cfg.net, &device)?
+            }
+            None => HandNet::new(&cfg.net, &device),
+        };
+        (net, TrainState { step: 0, images_seen: 0 })
     };
     let val_set = validation_set(cfg);
     let log_path = dir.join("metrics.jsonl");

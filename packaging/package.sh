@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Builds the board binary and the release tarball:
+#   packaging/package.sh [--target TRIPLE] [--out DIR] [--no-build]
+# -> DIR/egograsp-VERSION-ARCH.tar.gz with bin/egograsp, models/, clips/demo, the systemd
+#    unit, install.sh and README.md. --no-build packages an already built binary.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+target=aarch64-unknown-linux-gnu
+out=dist
+build=1
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --target) target="$2"; shift 2 ;;
+        --out) out="$2"; shift 2 ;;
+        --no-build) build=0; shift ;;
+        *) echo "package.sh: unknown option $1" >&2; exit 2 ;;
+    esac
+done
+target_dir="${CARGO_TARGET_DIR:-target}"
+if [ "$build" = 1 ]; then
+    cargo build --release --target "$target" -p egograsp
+fi
+bin="$target_dir/$target/release/egograsp"
+[ -x "$bin" ] || { echo "package.sh: $bin is not built (drop --no-build)" >&2; exit 1; }
+version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+arch=${target%%-*}
+name="egograsp-$version-$arch"
+stage=$(mktemp -d)
+trap 'rm -rf "$stage"' EXIT
+mkdir -p "$stage/$name/bin" "$stage/$name/models" "$stage/$name/clips"
+cp "$bin" "$stage/$name/bin/egograsp"
+cp models/*.onnx models/*.json "$stage/$name/models/"
+rm -f "$stage/$name/models/"*-f32.onnx "$stage/$name/models/"*-f32.json   # the board runs int8
+cp -r clips/demo "$stage/$name/clips/demo"
+cp packaging/egograsp.service packaging/install.sh README.md "$stage/$name/"
+chmod +x "$stage/$name/install.sh"
+mkdir -p "$out"
+tar -C "$stage" -czf "$out/$name.tar.gz" "$name"
+(cd "$out" && sha256sum "$name.tar.gz" > "$name.tar.gz.sha256")
+echo "$out/$name.tar.gz ($(stat -c %s "$out/$name.tar.gz") bytes)"
