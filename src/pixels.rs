@@ -82,7 +82,7 @@ pub struct Orientation {
 
 impl Orientation {
     pub fn is_identity(&self) -> bool {
-        self.rotation_deg % 360 == 0 && !self.flip_horizontal && !self.flip_vertical
+        self.rotation_deg.is_multiple_of(360) && !self.flip_horizontal && !self.flip_vertical
     }
 
     /// The frame size after the fix for a sensor frame of `width x height`.

@@ -57,6 +57,10 @@ fn events_on_the_bundled_clip_match_its_script() {
     eprintln!("recall {recall}, precision {precision}, class correct {correct}/{}", clip.events.len());
     assert!(recall >= 0.9, "recall {recall}: {logged:?}");
     assert!(precision >= 0.9, "precision {precision}: {logged:?}");
+    // Class: the shipped models get the Large Diameter hold right and call the Palmar Pinch a
+    // Tripod Variation (measured); a regression in pose or classifier loses the first too.
+    let accuracy = correct as f64 / clip.events.len() as f64;
+    assert!(accuracy >= 0.5, "class accuracy {accuracy}: {logged:?}");
     assert!(
         summary.hand_frames > 0 && summary.hand_frames < summary.frames,
         "{} of {}",

@@ -98,6 +98,25 @@ enum Command {
         #[arg(long)]
         init: Option<PathBuf>,
     },
+    /// The paper's ablation: modes pairs, random-pairs and single at one equal budget; writes
+    /// OUT/ablation.png (validation PCK against steps) and OUT/ablation.json.
+    Ablation {
+        #[arg(long, default_value = "tiny")]
+        config: String,
+        #[arg(long, default_value_t = 800)]
+        steps: usize,
+        #[arg(long, default_value_t = 50)]
+        val_every: usize,
+        #[arg(long, default_value_t = 64)]
+        val_pairs: usize,
+        /// With-object PCK at 5 px (of the input) that "steps to target" refers to.
+        #[arg(long, default_value_t = 0.3)]
+        target_pck: f32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Export a checkpoint to ONNX (f32 and int8) with model cards.
     Export {
         /// Checkpoint folder written by `train`.
@@ -359,6 +378,36 @@ fn run(cli: Cli) -> Result<()> {
                     v.step, v.pck5_with_object, v.pck5_without_object, v.mean_mm_with_object
                 );
             }
+        }
+        Command::Ablation { config, steps, val_every, val_pairs, target_pck, seed, out } => {
+            use egograsp_host::train::{self, TrainConfig, model::NetConfig};
+            let net = NetConfig::named(&config)
+                .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
+            let mut cfg = TrainConfig::new(net, train::Mode::Pairs, steps, seed);
+            cfg.val_every = val_every;
+            cfg.checkpoint_every = val_every;
+            cfg.val_pairs = val_pairs;
+            let aug = train::augment_for(&cfg, backgrounds_arg(None)?);
+            let r = train::ablation::run_ablation(&out, &cfg, &aug, target_pck, |mode, step| {
+                if step % 100 == 0 {
+                    eprintln!("{mode}: step {step}/{steps}");
+                }
+            })?;
+            println!(
+                "{:<14} {:>16} {:>12} {:>12} {:>12}",
+                "mode", "steps to target", "final w/obj", "final w/o", "best w/obj"
+            );
+            for row in &r.rows {
+                println!(
+                    "{:<14} {:>16} {:>12.3} {:>12.3} {:>12.3}",
+                    row.mode,
+                    row.steps_to_target.map(|s| s.to_string()).unwrap_or("not reached".into()),
+                    row.final_pck5_with_object,
+                    row.final_pck5_without_object,
+                    row.best_pck5_with_object
+                );
+            }
+            println!("target: with-object PCK@5px {target_pck}; plot {}", r.plot.display());
         }
         Command::Export { checkpoint, out, calibration_images, test_frames } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");

@@ -641,6 +641,25 @@ pub fn export_checkpoint(
     let calib = synthetic_images(CALIBRATION_SEED, calibration_images.max(1), cfg.net.input_size);
     let check = synthetic_images(CALIBRATION_SEED ^ 1, 16, cfg.net.input_size);
     let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check)?;
+    // A fine-tuned run names the run it started from, so the card tells the whole recipe.
+    let lineage = match &cfg.init_from {
+        Some(init) => {
+            let base = super::read_config(init).ok();
+            let base_state: Option<super::TrainState> =
+                std::fs::read_to_string(init.join("state.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+            format!(
+                "; fine-tuned (fresh AdamW, peak lr {}) from {}, itself trained from random weights with seed {}, {} steps x {} images, mode {}, peak lr {}",
+                cfg.learning_rate,
+                init.display(),
+                base.as_ref().map(|b| b.seed).unwrap_or(0),
+                base_state.map(|s| s.step).unwrap_or(0),
+                base.as_ref().map(|b| 2 * b.pairs_per_step).unwrap_or(0),
+                base.as_ref().map(|b| b.mode.name()).unwrap_or("?"),
+                base.as_ref().map(|b| b.learning_rate).unwrap_or(0.0)
+            )
+        }
+        None => String::new(),
+    };
     let stem = prefix.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "model".into());
     let parent = prefix.parent().map(|p| p.to_path_buf()).unwrap_or_default();
     if !parent.as_os_str().is_empty() {
@@ -660,7 +679,7 @@ pub fn export_checkpoint(
         let provenance = Provenance {
             command: command.into(),
             data: format!(
-                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
                 cfg.seed,
                 state.as_ref().map(|s| s.step).unwrap_or(0),
                 2 * cfg.pairs_per_step,

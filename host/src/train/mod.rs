@@ -1,6 +1,7 @@
 //! Training of the keypoint network in pairs (the paper's method), its ablation modes,
 //! checkpoints with resume, a metrics log and plots.
 
+pub mod ablation;
 pub mod export;
 pub mod grasp;
 pub mod model;
