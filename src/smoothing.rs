@@ -1,7 +1,10 @@
 //! Temporal smoothing of per-frame grasp probabilities into events, with hysteresis: a class
 //! must stay above `enter` for `min_frames` frames to start an event, and the event lasts
-//! until its class falls below `exit` (or the hand is gone for longer than `min_frames`
-//! frames). A held grasp gives one event, not flicker. Fixed-size state, no allocation.
+//! while the leading class stays above `exit` (or the hand is gone for no longer than
+//! `min_frames` frames). The event's class is the one with the most probability summed over
+//! its frames, so a classifier that wavers between neighbouring types during one hold still
+//! gives one event; only a class that leads above `enter` for `SPLIT_FACTOR * min_frames`
+//! frames in a row splits it (a re-grasp without release). Fixed-size state, no allocation.
 
 use crate::taxonomy::NUM_FEIX;
 
@@ -35,13 +38,31 @@ enum State {
         sum: f32,
     },
     Active {
-        class: usize,
         start: f64,
         last: f64,
         frames: u32,
-        sum: f32,
+        sums: [f32; NUM_FEIX],
         missing: u32,
+        rival: Option<Rival>,
     },
+}
+
+/// Another class leading during an event: where it began and what it gathered since.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rival {
+    class: usize,
+    since: f64,
+    /// The event's last frame time before the rival began.
+    prev_last: f64,
+    frames: u32,
+    sums: [f32; NUM_FEIX],
+}
+
+/// A rival class splits an event after leading for this many times `min_frames`.
+pub const SPLIT_FACTOR: u32 = 3;
+
+fn argmax(v: &[f32]) -> usize {
+    v.iter().enumerate().fold((0, f32::MIN), |b, (i, &x)| if x > b.1 { (i, x) } else { b }).0
 }
 
 #[derive(Debug, Clone)]
@@ -92,20 +113,63 @@ impl GraspSmoother {
                 }
                 None
             }
-            State::Active { class, start, frames, sum, .. } => {
-                if self.ema[class] >= self.cfg.exit {
-                    self.state =
-                        State::Active { class, start, last: time, frames: frames + 1, sum: sum + p[class], missing: 0 };
-                    None
-                } else {
+            State::Active { start, frames, mut sums, rival, .. } => {
+                if lead_p < self.cfg.exit {
                     let ended = self.finish();
-                    // The frame that ended it may start the next one.
                     if lead_p >= self.cfg.enter {
                         self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
                         self.promote();
                     }
-                    ended
+                    return ended;
                 }
+                let n = self.classes;
+                for (s, &v) in sums[..n].iter_mut().zip(p) {
+                    *s += v;
+                }
+                let prev_last = match self.state {
+                    State::Active { last, .. } => last,
+                    _ => time,
+                };
+                // The leader as a rival of the event's class, that class being judged on the
+                // frames before the rival began (else a long rival would become the class).
+                let mut r = match rival {
+                    Some(r) if r.class == lead => r,
+                    _ => Rival { class: lead, since: time, prev_last, frames: 0, sums: [0.0; NUM_FEIX] },
+                };
+                r.frames += 1;
+                for (s, &v) in r.sums[..n].iter_mut().zip(p) {
+                    *s += v;
+                }
+                let mut before = sums;
+                for (b, &v) in before[..n].iter_mut().zip(&r.sums[..n]) {
+                    *b -= v;
+                }
+                let base = argmax(&before[..n]);
+                let rival = (lead != base && lead_p >= self.cfg.enter && r.frames < frames + 1).then_some(r);
+                if let Some(r) = rival
+                    && r.frames >= SPLIT_FACTOR * self.cfg.min_frames
+                {
+                    // A re-grasp: the event ends where the rival began, which goes on as its own.
+                    let kept = frames + 1 - r.frames;
+                    let ended = SmoothedEvent {
+                        class: base,
+                        start,
+                        end: r.prev_last,
+                        confidence: before[base] / kept.max(1) as f32,
+                        frames: kept,
+                    };
+                    self.state = State::Active {
+                        start: r.since,
+                        last: time,
+                        frames: r.frames,
+                        sums: r.sums,
+                        missing: 0,
+                        rival: None,
+                    };
+                    return Some(ended);
+                }
+                self.state = State::Active { start, last: time, frames: frames + 1, sums, missing: 0, rival };
+                None
             }
         }
     }
@@ -114,18 +178,21 @@ impl GraspSmoother {
         if let State::Candidate { class, since, frames, sum } = self.state
             && frames >= self.cfg.min_frames
         {
-            self.state = State::Active { class, start: since, last: since, frames, sum, missing: 0 };
+            // The candidate's frames all led with `class`: its mean stands for their sum.
+            let mut sums = [0.0; NUM_FEIX];
+            sums[class] = sum;
+            self.state = State::Active { start: since, last: since, frames, sums, missing: 0, rival: None };
         }
     }
 
     fn no_hand(&mut self, _time: f64) -> Option<SmoothedEvent> {
         self.have_ema = false;
         match self.state {
-            State::Active { class, start, last, frames, sum, missing } => {
+            State::Active { start, last, frames, sums, missing, rival } => {
                 if missing + 1 > self.cfg.min_frames {
                     self.finish()
                 } else {
-                    self.state = State::Active { class, start, last, frames, sum, missing: missing + 1 };
+                    self.state = State::Active { start, last, frames, sums, missing: missing + 1, rival };
                     None
                 }
             }
@@ -139,8 +206,9 @@ impl GraspSmoother {
     fn finish(&mut self) -> Option<SmoothedEvent> {
         let s = std::mem::replace(&mut self.state, State::Idle);
         match s {
-            State::Active { class, start, last, frames, sum, .. } => {
-                Some(SmoothedEvent { class, start, end: last, confidence: sum / frames.max(1) as f32, frames })
+            State::Active { start, last, frames, sums, .. } => {
+                let class = argmax(&sums[..self.classes]);
+                Some(SmoothedEvent { class, start, end: last, confidence: sums[class] / frames.max(1) as f32, frames })
             }
             _ => None,
         }
@@ -190,6 +258,22 @@ mod tests {
     }
 
     #[test]
+    fn a_wavering_hold_is_one_event_of_its_dominant_class() {
+        let mut s = GraspSmoother::new(cfg(), 4);
+        let mut events = Vec::new();
+        // 24 frames, class 1 and class 2 leading in turns of 4 frames (shorter than the
+        // 3 x 3 frames a split needs); class 1 with more probability overall.
+        for i in 0..24 {
+            let c = if (i / 4) % 2 == 0 { 1 } else { 2 };
+            let p = if c == 1 { 0.9 } else { 0.7 };
+            events.extend(s.update(i as f64 * 0.1, Some(&probs(c, p))));
+        }
+        events.extend(s.flush());
+        assert_eq!(events.len(), 1, "{events:?}");
+        assert_eq!((events[0].class, events[0].frames), (1, 24), "{events:?}");
+    }
+
+    #[test]
     fn short_blips_make_no_event_and_a_switch_makes_two() {
         let mut s = GraspSmoother::new(cfg(), 4);
         let mut events = Vec::new();
@@ -201,11 +285,15 @@ mod tests {
         for i in 3..10 {
             events.extend(s.update(i as f64, Some(&probs(0, 0.9))));
         }
-        for i in 10..17 {
+        for i in 10..25 {
             events.extend(s.update(i as f64, Some(&probs(3, 0.95))));
         }
         events.extend(s.flush());
         let classes: Vec<usize> = events.iter().map(|e| e.class).collect();
         assert_eq!(classes, vec![0, 3], "{events:?}");
+        // The first ends where the second began (class 3 leads from frame 11, as the EMA
+        // of frame 10 still favours class 0).
+        assert_eq!((events[0].start, events[0].end, events[0].frames), (3.0, 10.0, 8), "{events:?}");
+        assert_eq!((events[1].start, events[1].end, events[1].frames), (11.0, 24.0, 14), "{events:?}");
     }
 }

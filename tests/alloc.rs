@@ -1,5 +1,5 @@
 //! The steady state of the frame loop makes no system allocation: with the device binary's
-//! allocator (`egograsp::alloc::PoolAllocator`) counting, 152 frames after a warm-up loop of
+//! allocator (`egograsp::alloc::PoolAllocator`) counting, 110 frames after a warm-up loop of
 //! the bundled clip (hand found and lost, detection passes, grasp events written to a log)
 //! take every block from the pool and none from the system, so memory stays where the
 //! warm-up left it.
@@ -52,7 +52,9 @@ fn no_system_allocation_per_frame_after_warm_up() {
     }
     let warm_events = events;
     let before = ALLOC.stats();
-    let counted = 2 * n;
+    // Over 100 frames, covering both scripted holds of the next loop (kept short: CI runs it
+    // under qemu too).
+    let counted = 110;
     for i in n..n + counted {
         step(i, &mut events);
     }

@@ -476,19 +476,32 @@ pub fn run_tract(bytes: &[u8], images: &[Vec<f32>], size: usize) -> Result<Vec<V
 
 /// Activation ranges over calibration images, from the f32 graph with every tensor exposed.
 pub fn calibrate(ir: &Ir, images: &[Vec<f32>]) -> Result<Ranges, ExportError> {
+    Ok(calibrate_quantiles(ir, images, &[])?.0)
+}
+
+/// Activation ranges from one pass over the calibration images: min/max, and for each of
+/// `quantiles` the range between the (1 - q) and q quantiles. Clipping the rare extreme
+/// activations buys resolution for the rest; the input keeps its exact range (the image).
+pub fn calibrate_quantiles(
+    ir: &Ir,
+    images: &[Vec<f32>],
+    quantiles: &[f32],
+) -> Result<(Ranges, Vec<Ranges>), ExportError> {
     let bytes = ir.to_f32_onnx("calibration", true);
     let outs = run_tract(&bytes, images, ir.input_size)?;
     let mut r = Ranges { min: vec![0.0; ir.tensors], max: vec![0.0; ir.tensors] };
     // Output order: heatmaps, pose, then t1.. (skipping the heatmaps tensor).
     let order: Vec<usize> = (1..ir.tensors).filter(|&i| i != ir.heatmaps).collect();
+    let mut values: Vec<Vec<f32>> = vec![Vec::new(); ir.tensors];
     for per_image in &outs {
         let mut upd = |t: usize, v: &[f32]| {
             for &x in v {
                 r.min[t] = r.min[t].min(x);
                 r.max[t] = r.max[t].max(x);
             }
+            // Every 4th value is plenty for a quantile and keeps memory in check.
+            values[t].extend(v.iter().step_by(4).copied());
         };
-        upd(0, &[]);
         upd(ir.heatmaps, &per_image[0]);
         for (k, &t) in order.iter().enumerate() {
             upd(t, &per_image[2 + k]);
@@ -500,8 +513,24 @@ pub fn calibrate(ir: &Ir, images: &[Vec<f32>]) -> Result<Ranges, ExportError> {
             r.max[0] = r.max[0].max(x);
         }
     }
-    Ok(r)
+    let mut clipped = vec![r.clone(); quantiles.len()];
+    for (t, v) in values.iter_mut().enumerate() {
+        if t == 0 || v.len() < 2 {
+            continue;
+        }
+        let n = v.len();
+        for (c, &q) in clipped.iter_mut().zip(quantiles) {
+            let hi = ((f64::from(q) * (n - 1) as f64).round() as usize).min(n - 1);
+            let lo = ((f64::from(1.0 - q) * (n - 1) as f64).round() as usize).min(n - 1);
+            c.max[t] = *v.select_nth_unstable_by(hi, |a, b| a.total_cmp(b)).1;
+            c.min[t] = (*v.select_nth_unstable_by(lo, |a, b| a.total_cmp(b)).1).min(0.0);
+        }
+    }
+    Ok((r, clipped))
 }
+
+/// The clipped calibrations the export tries beside min/max.
+pub const CALIBRATION_QUANTILES: [f32; 3] = [0.99999, 0.99995, 0.9999];
 
 /// What `export_checkpoint` measured while exporting.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -514,6 +543,9 @@ pub struct ExportReport {
     pub int8_mean_abs_heatmap_diff: f32,
     /// Mean |int8 - f32| of the pose output, in mm.
     pub int8_mean_pose_diff_mm: f32,
+    /// The activation ranges the int8 graph uses: `min-max` or a quantile clip (see
+    /// `CALIBRATION_QUANTILES`), whichever gives the check images' keypoints closest to f32.
+    pub calibration: &'static str,
     pub calibration_images: usize,
     pub check_images: usize,
     pub macs: u64,
@@ -552,11 +584,38 @@ pub fn export_net(
     let net = net.clone().to_device(&device);
     let ir = Ir::from_net(&net, cfg)?;
     let f32_bytes = ir.to_f32_onnx(&format!("{}-f32", cfg.name), false);
-    let ranges = calibrate(&ir, calibration)?;
-    let int8_bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.name), &ranges);
+    let (minmax, clipped) = calibrate_quantiles(&ir, calibration, &CALIBRATION_QUANTILES)?;
     let f = run_tract(&f32_bytes, check, cfg.input_size)?;
-    let q = run_tract(&int8_bytes, check, cfg.input_size)?;
     let hs = cfg.heatmap_size();
+    let keypoint_diff = |q: &[Vec<Vec<f32>>]| {
+        let (mut sum, mut n) = (0.0f32, 0usize);
+        for (fi, qi) in f.iter().zip(q) {
+            for (a, b) in keypoints_px(&fi[0], hs).iter().zip(&keypoints_px(&qi[0], hs)) {
+                if let (Some(a), Some(b)) = (a, b) {
+                    sum += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+                    n += 1;
+                }
+            }
+        }
+        sum / n.max(1) as f32
+    };
+    let names = ["min-max", "quantile 0.99999", "quantile 0.99995", "quantile 0.9999"];
+    let mut candidates = Vec::with_capacity(names.len());
+    for (name, ranges) in names.into_iter().zip(std::iter::once(&minmax).chain(&clipped)) {
+        let bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.name), ranges);
+        let q = run_tract(&bytes, check, cfg.input_size)?;
+        let d = keypoint_diff(&q);
+        log::info!("int8 with {name} ranges: keypoints {d:.3} px from f32 on the check images");
+        candidates.push((d, name, bytes, q));
+    }
+    // The closest to f32; ties keep the earlier (less clipping).
+    let mut pick = 0;
+    for (i, c) in candidates.iter().enumerate() {
+        if c.0 < candidates[pick].0 {
+            pick = i;
+        }
+    }
+    let (_, calibration_name, int8_bytes, q) = candidates.swap_remove(pick);
     let mut max_diff = 0.0f32;
     let (mut kp_sum, mut kp_n, mut pose_sum, mut pose_n) = (0.0f32, 0usize, 0.0f32, 0usize);
     let (mut hm_sum, mut hm_n) = (0.0f32, 0usize);
@@ -590,6 +649,7 @@ pub fn export_net(
         calibration_images: calibration.len(),
         check_images: check.len(),
         macs: cfg.macs(),
+        calibration: calibration_name,
     };
     Ok((f32_bytes, int8_bytes, report))
 }
