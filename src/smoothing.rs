@@ -27,6 +27,8 @@ pub struct SmoothedEvent {
     pub frames: u32,
 }
 
+// The active state carries two fixed class arrays on purpose: boxing them would allocate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
     Idle,
