@@ -21,7 +21,8 @@ done
 [ -n "$host" ] || { echo "usage: packaging/deploy.sh [--dry-run] [--board NAME] [--tarball FILE] USER@HOST" >&2; exit 2; }
 [ -f "board/$board/board.toml" ] || { echo "deploy.sh: no board profile board/$board/board.toml" >&2; exit 2; }
 run() {
-    if [ "$dry" = 1 ]; then printf '+'; printf ' %q' "$@"; printf '\n'; else "$@"; fi
+    # Arguments are printed one per quote pair, as they would be passed.
+    if [ "$dry" = 1 ]; then printf '+'; printf " '%s'" "$@"; printf '\n'; else "$@"; fi
 }
 version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 name="egograsp-$version-aarch64"

@@ -80,28 +80,29 @@ pub fn install_root(explicit: Option<&Path>) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
-/// `egograsp check`: validates a profile, its models and its camera; returns a report.
-pub fn check(board: &BoardProfile, root: &Path) -> Result<String, AppError> {
-    let mut report = format!(
-        "board {}: {} {}x{} @ {} fps from {}\n",
+/// `egograsp check`: validates a profile, its models and its camera, reporting each line to
+/// `report` as it passes, so that a failing camera still shows that profile and models are fine.
+pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) -> Result<(), AppError> {
+    report(&format!(
+        "board {}: {} {}x{} @ {} fps from {}",
         board.name,
         String::from_utf8_lossy(&board.camera.pixel_format.fourcc()),
         board.camera.width,
         board.camera.height,
         board.camera.fps,
         board.camera.device
-    );
+    ));
     for rel in [&board.model.keypoints, &board.model.grasp] {
         let path = root.join(rel);
         let card = load_card(&path)?;
-        report.push_str(&format!("model {}: {} ({:?}, {:?})\n", path.display(), card.name, card.kind, card.precision));
+        report(&format!("model {}: {} ({:?}, {:?})", path.display(), card.name, card.kind, card.precision));
     }
     let device = Path::new(&board.camera.device);
     if !device.exists() {
         return Err(AppError::Camera { device: board.camera.device.clone(), reason: "no such device node".into() });
     }
-    report.push_str(&format!("camera {}: present\n", device.display()));
-    Ok(report)
+    report(&format!("camera {}: present", device.display()));
+    Ok(())
 }
 
 /// The bundled replay clip that plain `egograsp` plays.

@@ -160,7 +160,7 @@ fn run(cli: Cli) -> Result<(), AppError> {
     match cli.command {
         Some(Command::Check { board }) => {
             let profile = app::load_board(&board)?;
-            print!("{}", app::check(&profile, &root)?);
+            app::check(&profile, &root, &mut |line| println!("{line}"))?;
         }
         Some(Command::Boards) => {
             for (name, _) in build_info::BOARDS {
