@@ -53,7 +53,7 @@ impl Square {
 /// Detection windows evaluated per frame while no hand is tracked. The search is spread over
 /// frames (the large windows first) so that a frame without a hand costs a few model runs,
 /// not all of them: the frame rate holds while the wearer's hand is out of view.
-pub const SEARCH_WINDOWS_PER_FRAME: usize = 2;
+pub const SEARCH_WINDOWS_PER_FRAME: usize = 1;
 
 /// Windows searched when no hand is tracked: two scales, overlapping, over the frame.
 pub fn detection_windows(width: usize, height: usize) -> heapless::Vec<Square, 16> {
