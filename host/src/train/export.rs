@@ -474,13 +474,9 @@ pub fn run_tract(bytes: &[u8], images: &[Vec<f32>], size: usize) -> Result<Vec<V
     Ok(out)
 }
 
-/// Activation ranges over calibration images, from the f32 graph with every tensor exposed.
-pub fn calibrate(ir: &Ir, images: &[Vec<f32>]) -> Result<Ranges, ExportError> {
-    Ok(calibrate_quantiles(ir, images, &[])?.0)
-}
-
-/// Activation ranges from one pass over the calibration images: min/max, and for each of
-/// `quantiles` the range between the (1 - q) and q quantiles. Clipping the rare extreme
+/// Activation ranges from one pass of the f32 graph (every tensor exposed) over the
+/// calibration images: min/max, and for each of `quantiles` the range between the (1 - q)
+/// and q quantiles. Clipping the rare extreme
 /// activations buys resolution for the rest; the input keeps its exact range (the image).
 pub fn calibrate_quantiles(
     ir: &Ir,
@@ -533,7 +529,7 @@ pub fn calibrate_quantiles(
 pub const CALIBRATION_QUANTILES: [f32; 3] = [0.99999, 0.99995, 0.9999];
 
 /// What `export_checkpoint` measured while exporting.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct ExportReport {
     /// Largest |tract f32 - burn| over heatmaps and pose on the check images.
     pub max_abs_diff_f32: f32,
@@ -545,7 +541,7 @@ pub struct ExportReport {
     pub int8_mean_pose_diff_mm: f32,
     /// The activation ranges the int8 graph uses: `min-max` or a quantile clip (see
     /// `CALIBRATION_QUANTILES`), whichever gives the check images' keypoints closest to f32.
-    pub calibration: &'static str,
+    pub calibration: String,
     pub calibration_images: usize,
     pub check_images: usize,
     pub macs: u64,
@@ -599,9 +595,10 @@ pub fn export_net(
         }
         sum / n.max(1) as f32
     };
-    let names = ["min-max", "quantile 0.99999", "quantile 0.99995", "quantile 0.9999"];
-    let mut candidates = Vec::with_capacity(names.len());
-    for (name, ranges) in names.into_iter().zip(std::iter::once(&minmax).chain(&clipped)) {
+    let names =
+        std::iter::once("min-max".to_string()).chain(CALIBRATION_QUANTILES.iter().map(|q| format!("quantile {q}")));
+    let mut candidates = Vec::with_capacity(1 + CALIBRATION_QUANTILES.len());
+    for (name, ranges) in names.zip(std::iter::once(&minmax).chain(&clipped)) {
         let bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.name), ranges);
         let q = run_tract(&bytes, check, cfg.input_size)?;
         let d = keypoint_diff(&q);
@@ -728,7 +725,7 @@ pub fn export_checkpoint(
     let mut summary = ExportSummary {
         f32_model: Default::default(),
         int8_model: Default::default(),
-        check: report,
+        check: report.clone(),
         test_f32: Vec::new(),
         test_int8: Vec::new(),
     };
