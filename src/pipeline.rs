@@ -75,6 +75,32 @@ pub fn detection_windows(width: usize, height: usize) -> heapless::Vec<Square, 1
     out
 }
 
+/// Finds the hand in a still image as the device does when it has lost it, but over every
+/// detection window at once (a still image has no next frame to spread the search over):
+/// the most confident window's keypoints give the square the estimate is refined on. The
+/// refined estimate is left in `out`; returns its mean confidence.
+pub fn detect_still(
+    estimator: &mut KeypointEstimator,
+    frame: crate::preprocess::RgbView<'_>,
+    mirror: bool,
+    scratch: &mut HandEstimate,
+    out: &mut HandEstimate,
+) -> Result<f32, ModelError> {
+    let size = estimator.input_size();
+    let min_side = size as f32 * 0.5;
+    let mut best: Option<(Square, f32)> = None;
+    for w in detection_windows(frame.width, frame.height) {
+        estimator.estimate(frame, &w.crop(size, mirror), scratch)?;
+        let c = scratch.mean_confidence();
+        if best.is_none_or(|(_, b)| c > b) {
+            best = Some((Square::around(scratch, min_side), c));
+        }
+    }
+    let Some((roi, _)) = best else { return Ok(0.0) };
+    estimator.estimate(frame, &roi.crop(size, mirror), out)?;
+    Ok(out.mean_confidence())
+}
+
 /// Stages timed per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {

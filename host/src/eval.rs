@@ -22,14 +22,35 @@ pub enum Source {
     Synthetic { seed: u64, count: usize, size: u32 },
     /// An Ego-Siam folder (pairs or grasps scenes).
     EgoSiam(PathBuf),
+    /// GANerated Hands (`noObject/`, `withObject/`).
+    Ganerated(PathBuf),
+    /// EgoDexter (fingertips only).
+    EgoDexter(PathBuf),
+    /// FreiHAND training set.
+    FreiHand(PathBuf),
+    /// GUN-71 (grasp labels, no joints).
+    Gun71(PathBuf),
 }
 
+pub const SOURCE_KINDS: &str = "egosiam, ganerated, egodexter, freihand, gun71, synth";
+
 impl Source {
-    /// `synth:SEED:COUNT[:SIZE]` or `egosiam:DIR`.
+    /// `KIND:DIR` for a dataset folder, or `synth:SEED:COUNT[:SIZE]`.
     pub fn parse(s: &str) -> Result<Source, String> {
         let (kind, rest) = s.split_once(':').ok_or_else(|| format!("`{s}`: expected KIND:ARG, e.g. egosiam:DIR"))?;
+        let dir = || -> Result<PathBuf, String> {
+            if rest.is_empty() {
+                Err(format!("`{s}`: the folder is missing after `{kind}:`"))
+            } else {
+                Ok(PathBuf::from(rest))
+            }
+        };
         match kind {
-            "egosiam" => Ok(Source::EgoSiam(PathBuf::from(rest))),
+            "egosiam" => Ok(Source::EgoSiam(dir()?)),
+            "ganerated" => Ok(Source::Ganerated(dir()?)),
+            "egodexter" => Ok(Source::EgoDexter(dir()?)),
+            "freihand" => Ok(Source::FreiHand(dir()?)),
+            "gun71" => Ok(Source::Gun71(dir()?)),
             "synth" => {
                 let parts: Vec<&str> = rest.split(':').collect();
                 let num = |i: usize, d: u64| -> Result<u64, String> {
@@ -37,10 +58,13 @@ impl Source {
                 };
                 Ok(Source::Synthetic { seed: num(0, 1)?, count: num(1, 256)? as usize, size: num(2, 256)? as u32 })
             }
-            other => Err(format!(
-                "`{other}` is not a dataset kind this build reads (egosiam, synth); the public-format loaders are tracked in the dataset issue"
-            )),
+            other => Err(format!("`{other}` is not a dataset kind (one of {SOURCE_KINDS})")),
         }
+    }
+
+    /// Whether `--subset` means something for this source.
+    pub fn has_subsets(&self) -> bool {
+        matches!(self, Source::Synthetic { .. } | Source::EgoSiam(_) | Source::Ganerated(_))
     }
 }
 
@@ -53,6 +77,15 @@ pub enum Subset {
     NoObject,
 }
 
+impl Subset {
+    pub fn name(self) -> &'static str {
+        match self {
+            Subset::WithObject => "withObject",
+            Subset::NoObject => "noObject",
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error(transparent)]
@@ -61,6 +94,70 @@ pub enum EvalError {
     Dataset(#[from] DatasetError),
     #[error("{0}: no frame could be evaluated")]
     Empty(String),
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Fewer labelled joints in view than this (EgoDexter's fingertips, GUN-71's none) and the
+/// crop comes from the device's own hand detection instead of the labels.
+pub const MIN_JOINTS_FOR_LABEL_CROP: usize = 11;
+
+/// Runs the keypoint model on `a` the way evaluation does: on the labels' square when the
+/// frame has enough labelled joints, else through the device's detection over the whole
+/// image. A left hand goes through a mirrored crop, as on the device.
+pub fn estimate_frame(
+    est: &mut KeypointEstimator,
+    a: &Annotated,
+    scratch: &mut HandEstimate,
+    out: &mut HandEstimate,
+) -> Result<(), ModelError> {
+    let (w, h) = a.rgb.dimensions();
+    let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
+    if a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP {
+        est.estimate(view, &gt_crop(a, est.input_size()), out)
+    } else {
+        egograsp::pipeline::detect_still(est, view, a.left_hand, scratch, out).map(|_| ())
+    }
+}
+
+/// 3-D errors (mm) of `pred_mm` (wrist-relative) against the labelled joints of `a`:
+/// wrist-relative where the wrist is labelled, else after moving the prediction's centroid
+/// onto the labels' centroid over the labelled joints (EgoDexter's fingertips). None with
+/// fewer than two usable joints.
+pub fn errors_3d(a: &Annotated, pred_mm: &[[f32; 3]; NUM_JOINTS]) -> Option<([f32; NUM_JOINTS], [bool; NUM_JOINTS])> {
+    let g3 = a.joints_3d_mm.as_ref()?;
+    let mut valid = a.labelled_3d;
+    let offset: [f32; 3] = if valid[WRIST] {
+        valid[WRIST] = false;
+        g3[WRIST]
+    } else {
+        let n = valid.iter().filter(|&&v| v).count();
+        if n < 2 {
+            return None;
+        }
+        let mut o = [0.0f32; 3];
+        for j in (0..NUM_JOINTS).filter(|&j| valid[j]) {
+            for c in 0..3 {
+                o[c] += (g3[j][c] - pred_mm[j][c]) / n as f32;
+            }
+        }
+        o
+    };
+    if !valid.iter().any(|&v| v) {
+        return None;
+    }
+    let mut e = [0.0f32; NUM_JOINTS];
+    for j in 0..NUM_JOINTS {
+        let d = |c: usize| {
+            if a.labelled_3d[WRIST] {
+                pred_mm[j][c] - (g3[j][c] - offset[c])
+            } else {
+                pred_mm[j][c] + offset[c] - g3[j][c]
+            }
+        };
+        e[j] = (0..3).map(|c| d(c).powi(2)).sum::<f32>().sqrt();
+    }
+    Some((e, valid))
 }
 
 /// What `egograsp-host eval --json` prints.
@@ -83,46 +180,38 @@ pub struct EvalReport {
     pub per_joint_3d_mm: Vec<Option<f32>>,
 }
 
-/// Evaluates `model` on `source`. With `subset` None on a paired source, the with-object
-/// images are used.
+/// Evaluates `model` on `source`. With `subset` None a paired synthetic or Ego-Siam source
+/// gives its with-object images, and GANerated both of its folders.
 pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result<EvalReport, EvalError> {
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
     let mut e2 = ErrorSet::new();
     let mut e3 = ErrorSet::new();
     let mut skipped = 0usize;
     let mut frames = 0usize;
-    let mut out = HandEstimate::default();
-    let with_object = subset != Some(Subset::NoObject);
+    let (mut out, mut scratch) = (HandEstimate::default(), HandEstimate::default());
     let mut score = |a: &Annotated, est: &mut KeypointEstimator| -> Result<(), EvalError> {
-        let crop = gt_crop(a, est.input_size());
-        let (w, h) = a.rgb.dimensions();
-        let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
-        est.estimate(view, &crop, &mut out)?;
+        if !a.in_view.iter().any(|&v| v) {
+            return Ok(());
+        }
+        estimate_frame(est, a, &mut scratch, &mut out)?;
         let errs: [f32; NUM_JOINTS] = std::array::from_fn(|j| {
             let (p, g) = (out.keypoints[j].xy_px, a.joints_2d_px[j]);
             ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt()
         });
         e2.add_frame(&errs, &a.in_view);
-        if let Some(g3) = &a.joints_3d_mm {
-            let wr = g3[WRIST];
-            let mut e = [0.0f32; NUM_JOINTS];
-            for j in 0..NUM_JOINTS {
-                e[j] = (0..3).map(|c| (out.joints_mm[j][c] - (g3[j][c] - wr[c])).powi(2)).sum::<f32>().sqrt();
-            }
-            let mut valid = [true; NUM_JOINTS];
-            valid[WRIST] = false;
+        if let Some((e, valid)) = errors_3d(a, &out.joints_mm) {
             e3.add_frame(&e, &valid);
         }
         frames += 1;
         Ok(())
     };
-    let name = for_each_frame(source, with_object, &mut skipped, |a| score(a, &mut est))?;
+    let name = for_each_frame(source, subset, &mut skipped, |a| score(a, &mut est))?;
     let c2 = e2.curve(ThresholdRange::PX_0_30).ok_or_else(|| EvalError::Empty(name.clone()))?;
     let c3 = e3.curve(ThresholdRange::MM_0_50);
     Ok(EvalReport {
         model: model.display().to_string(),
         dataset: name,
-        subset: subset.map(|s| if s == Subset::WithObject { "withObject" } else { "noObject" }),
+        subset: subset.map(Subset::name),
         frames,
         skipped_frames: skipped,
         pck_2d_thresholds_px: c2.thresholds.clone(),
@@ -145,21 +234,40 @@ pub fn plot_pck(report: &EvalReport, path: &Path) -> Result<(), image::ImageErro
     line_plot(path, &[Series { name: "2-D PCK".into(), points: pts, colour: PALETTE[0] }], Some((0.0, 1.0)))
 }
 
-/// Calls `f` on every frame of `source` (with-object images, or the no-object ones),
-/// counting frames whose image cannot be decoded in `skipped`. Returns the source's name.
+/// Calls `f` on every frame of `source` (see `evaluate` for `subset`), counting frames
+/// whose image cannot be read or decoded in `skipped`. Returns the source's name.
 pub fn for_each_frame(
     source: &Source,
-    with_object: bool,
+    subset: Option<Subset>,
     skipped: &mut usize,
     mut f: impl FnMut(&Annotated) -> Result<(), EvalError>,
 ) -> Result<String, EvalError> {
-    Ok(match source {
+    if subset.is_some() && !source.has_subsets() {
+        return Err(EvalError::Usage(format!(
+            "--subset: {} has no noObject/withObject subsets (only synth, egosiam and ganerated do)",
+            source_name(source)
+        )));
+    }
+    let with_object = subset != Some(Subset::NoObject);
+    let mut public = |images: Vec<crate::dataset::public::LabelledImage>, skipped: &mut usize| {
+        for l in &images {
+            match l.load() {
+                Ok(a) => f(&a)?,
+                Err(e @ (DatasetError::Image { .. } | DatasetError::Io { .. })) => {
+                    log::warn!("skipped: {e}");
+                    *skipped += 1;
+                }
+                Err(e) => return Err(EvalError::Dataset(e)),
+            }
+        }
+        Ok(())
+    };
+    match source {
         Source::Synthetic { seed, count, size } => {
             for i in 0..*count as u64 {
                 let (w, wo) = synthetic_pair(*seed, i, *size);
                 f(if with_object { &w } else { &wo })?;
             }
-            format!("synth:{seed}:{count}:{size}")
         }
         Source::EgoSiam(dir) => {
             let ds = crate::dataset::egosiam::read(dir)?;
@@ -171,10 +279,10 @@ pub fn for_each_frame(
                 };
                 let truth = &fr.views[&fr.ground_truth];
                 let path = dir.join(&view.rgb);
-                let rgb = match image::open(&path) {
-                    Ok(img) => img.to_rgb8(),
+                let rgb = match crate::dataset::public::decode_rgb(&path) {
+                    Ok(img) => img,
                     Err(e) => {
-                        log::warn!("{}: skipped, cannot decode: {e}", path.display());
+                        log::warn!("skipped: {e}");
                         *skipped += 1;
                         continue;
                     }
@@ -187,21 +295,45 @@ pub fn for_each_frame(
                         [truth.joints_2d_px[j][0] as f32, truth.joints_2d_px[j][1] as f32]
                     }),
                     joints_3d_mm: Some(std::array::from_fn(|j| truth.joints_3d_mm[j].map(|v| v as f32))),
+                    labelled_3d: [true; NUM_JOINTS],
                     in_view: std::array::from_fn(|j| truth.visibility[j] != crate::synth::scene::Visibility::OutOfView),
+                    left_hand: false,
                     feix: egograsp::taxonomy::Feix::new(fr.feix).ok(),
                 };
                 f(&a)?;
             }
-            format!("egosiam:{}", dir.display())
         }
-    })
+        Source::Ganerated(dir) => {
+            let subsets: &[&str] = match subset {
+                None => &[],
+                Some(s) => &[s.name()],
+            };
+            public(crate::dataset::ganerated::read(dir, subsets)?, skipped)?;
+        }
+        Source::EgoDexter(dir) => public(crate::dataset::egodexter::read(dir)?, skipped)?,
+        Source::FreiHand(dir) => public(crate::dataset::freihand::read(dir)?, skipped)?,
+        Source::Gun71(dir) => public(crate::dataset::gun71::read(dir)?.into_iter().map(|(l, _)| l).collect(), skipped)?,
+    }
+    Ok(source_name(source))
+}
+
+/// `KIND:ARG` as the user would write it.
+pub fn source_name(source: &Source) -> String {
+    match source {
+        Source::Synthetic { seed, count, size } => format!("synth:{seed}:{count}:{size}"),
+        Source::EgoSiam(d) => format!("egosiam:{}", d.display()),
+        Source::Ganerated(d) => format!("ganerated:{}", d.display()),
+        Source::EgoDexter(d) => format!("egodexter:{}", d.display()),
+        Source::FreiHand(d) => format!("freihand:{}", d.display()),
+        Source::Gun71(d) => format!("gun71:{}", d.display()),
+    }
 }
 
 /// The crop the evaluation feeds the model: the ground-truth joints' square with the
-/// training margin.
+/// training margin, mirrored for a left hand.
 pub fn gt_crop(a: &Annotated, input_size: usize) -> CropTransform {
     let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
-    egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side }.crop(input_size, false)
+    egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side }.crop(input_size, a.left_hand)
 }
 
 /// What `egograsp-host grasp eval --json` prints.
@@ -212,6 +344,8 @@ pub struct GraspEvalReport {
     pub dataset: String,
     pub frames: usize,
     pub skipped_frames: usize,
+    /// Frames whose label is outside Feix's 33 (GUN-71's classes 34..=73), not scored.
+    pub outside_feix_frames: usize,
     pub accuracy_33: Option<f32>,
     pub accuracy_17: f32,
     pub report: crate::train::grasp::GraspReport,
@@ -227,13 +361,14 @@ pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Resul
     let taxonomy = cls.taxonomy;
     let mut probs = vec![0.0f32; taxonomy.num_classes()];
     let (mut pred, mut truth, mut pred17, mut truth17) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut skipped = 0usize;
-    let mut out = HandEstimate::default();
-    let name = for_each_frame(source, true, &mut skipped, |a| {
-        let Some(feix) = a.feix else { return Ok(()) };
-        let crop = gt_crop(a, est.input_size());
-        let (w, h) = a.rgb.dimensions();
-        est.estimate(RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize }, &crop, &mut out)?;
+    let (mut skipped, mut outside) = (0usize, 0usize);
+    let (mut out, mut scratch) = (HandEstimate::default(), HandEstimate::default());
+    let name = for_each_frame(source, None, &mut skipped, |a| {
+        let Some(feix) = a.feix else {
+            outside += 1;
+            return Ok(());
+        };
+        estimate_frame(&mut est, a, &mut scratch, &mut out)?;
         if !cls.classify(&out.joints_mm, &mut probs)? {
             return Ok(());
         }
@@ -260,6 +395,7 @@ pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Resul
         dataset: name,
         frames: truth.len(),
         skipped_frames: skipped,
+        outside_feix_frames: outside,
         accuracy_33: (taxonomy == Taxonomy::Feix33).then_some(report.accuracy),
         accuracy_17: r17.accuracy,
         report,

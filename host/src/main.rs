@@ -135,9 +135,11 @@ enum Command {
     Eval {
         #[arg(long)]
         model: PathBuf,
-        /// egosiam:DIR or synth:SEED:COUNT[:SIZE].
+        /// KIND:DIR with KIND one of egosiam, ganerated, egodexter, freihand, gun71; or
+        /// synth:SEED:COUNT[:SIZE].
         #[arg(long)]
         dataset: String,
+        /// noObject or withObject (synth, egosiam, ganerated).
         #[arg(long, value_enum)]
         subset: Option<egograsp_host::eval::Subset>,
         /// Print the whole report as JSON.
@@ -199,7 +201,7 @@ enum GraspCommand {
         model: PathBuf,
         #[arg(long)]
         classifier: PathBuf,
-        /// egosiam:DIR or synth:SEED:COUNT[:SIZE].
+        /// gun71:DIR, egosiam:DIR or synth:SEED:COUNT[:SIZE] (any KIND:DIR with grasp labels).
         #[arg(long)]
         dataset: String,
         #[arg(long)]
@@ -218,8 +220,17 @@ enum TaxonomyArg {
 
 #[derive(Subcommand)]
 enum DatasetCommand {
-    /// Validate a dataset folder and print its statistics.
-    Check { dir: PathBuf },
+    /// Validate a dataset folder (Ego-Siam, GANerated, EgoDexter, FreiHAND or GUN-71; the
+    /// format is recognised from the layout) and print its statistics.
+    Check {
+        dir: PathBuf,
+        /// The format, where recognising it from the layout is not wanted.
+        #[arg(long)]
+        kind: Option<String>,
+        /// Print the statistics as JSON (public formats).
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
@@ -287,7 +298,44 @@ fn run(cli: Cli) -> Result<()> {
             let info = egograsp_host::synth::clip::write_clip(&out, seed, &script, fps, 640, 480)?;
             println!("wrote {} frames ({} scripted events) to {}", info.frames.len(), info.events.len(), out.display());
         }
-        Command::Dataset { command: DatasetCommand::Check { dir } } => {
+        Command::Dataset { command: DatasetCommand::Check { dir, kind, json } } => {
+            use egograsp_host::dataset::Kind;
+            let kind = match kind {
+                Some(k) => Kind::parse(&k).ok_or_else(|| {
+                    anyhow::anyhow!("--kind `{k}`: not one of egosiam, ganerated, egodexter, freihand, gun71")
+                })?,
+                None => egograsp_host::dataset::detect(&dir)?,
+            };
+            if kind != Kind::EgoSiam {
+                let s = egograsp_host::dataset::check_public(kind, &dir)?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&s)?);
+                    return Ok(());
+                }
+                println!("{}: {} ({} images)", dir.display(), kind.name(), s.images);
+                let sizes: Vec<String> = s.sizes.iter().map(|(k, n)| format!("{k} x{n}")).collect();
+                println!("image sizes: {}", sizes.join(", "));
+                println!("with object: {}  without: {}  left hands: {}", s.with_object, s.without_object, s.left_hands);
+                println!(
+                    "labelled joints per image: {:.1} (2-D), {:.1} (3-D); {:.1} % of the 2-D labels outside the image",
+                    s.joints_2d_per_image,
+                    s.joints_3d_per_image,
+                    100.0 * s.outside_image
+                );
+                if !s.per_class.is_empty() {
+                    let feix = s.per_class.iter().filter(|&(&c, _)| c <= 33).map(|(_, n)| n).sum::<usize>();
+                    println!("grasp classes present: {} ({} images in Feix's 33)", s.per_class.len(), feix);
+                }
+                if s.undecodable.is_empty() {
+                    println!("every image decodes");
+                } else {
+                    println!("{} images do not decode (evaluation skips and counts them):", s.undecodable.len());
+                    for e in s.undecodable.iter().take(5) {
+                        println!("  {e}");
+                    }
+                }
+                return Ok(());
+            }
             let ds = egograsp_host::dataset::egosiam::read(&dir)?;
             let mut per_class = [0usize; egograsp::taxonomy::NUM_FEIX];
             let (mut seen, mut by_object, mut by_hand, mut total) = (0usize, 0usize, 0usize, 0usize);

@@ -35,8 +35,13 @@ pub struct Annotated {
     pub joints_2d_px: [[f32; 2]; NUM_JOINTS],
     /// Camera frame (mm); None where the dataset has no 3-D labels.
     pub joints_3d_mm: Option<[[f32; 3]; NUM_JOINTS]>,
-    /// Joints inside the image (occluded ones included).
+    /// Which entries of `joints_3d_mm` are labelled (all for synthetic data; EgoDexter labels
+    /// fingertips only).
+    pub labelled_3d: [bool; NUM_JOINTS],
+    /// Joints labelled and inside the image (occluded ones included).
     pub in_view: [bool; NUM_JOINTS],
+    /// A left hand: the model sees it through a mirrored crop.
+    pub left_hand: bool,
     pub feix: Option<Feix>,
 }
 
@@ -49,7 +54,9 @@ impl Annotated {
             object_mask: Some(view.render.object_mask.clone()),
             joints_2d_px: truth.joints_2d_px.map(|p| [p.x as f32, p.y as f32]),
             joints_3d_mm: Some(truth.joints_3d_mm.map(|p| [p.x as f32, p.y as f32, p.z as f32])),
+            labelled_3d: [true; NUM_JOINTS],
             in_view: truth.visibility.map(|v| v != Visibility::OutOfView),
+            left_hand: false,
             feix: Some(feix),
         }
     }
