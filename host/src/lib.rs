@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod eval;
 pub mod fixtures;
 pub mod hand;
+pub mod markers;
 pub mod onnx;
 pub mod render;
 pub mod rng;

@@ -39,6 +39,10 @@ enum Command {
         /// Also write DIR/preview.png, a contact sheet of the first frames.
         #[arg(long)]
         preview: bool,
+        /// A folder of PNG/JPEG images used as backdrops (one picked per frame), instead of
+        /// the green screen and procedural clutter.
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -266,11 +270,18 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
-        Command::Synth { scene, count, out, seed, size, preview } => {
+        Command::Synth { scene, count, out, seed, size, preview, backgrounds } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let opts = SynthOptions { scene, count, out: out.clone(), seed, width: size.0, height: size.1 };
+            let backgrounds = match &backgrounds {
+                Some(d) => {
+                    egograsp_host::train::sample::load_backgrounds(d)?.into_iter().map(std::sync::Arc::new).collect()
+                }
+                None => Vec::new(),
+            };
+            let opts =
+                SynthOptions { scene, count, out: out.clone(), seed, width: size.0, height: size.1, backgrounds };
             let bar = indicatif::ProgressBar::new(count as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
@@ -563,8 +574,10 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
                 println!(
-                    "{} frames: 33-class accuracy {}, 17-class accuracy {:.3}",
+                    "{} frames ({} skipped, {} outside Feix's 33): 33-class accuracy {}, 17-class accuracy {:.3}",
                     r.frames,
+                    r.skipped_frames,
+                    r.outside_feix_frames,
                     r.accuracy_33.map(|a| format!("{a:.3}")).unwrap_or("-".into()),
                     r.accuracy_17
                 );
@@ -579,6 +592,8 @@ fn run(cli: Cli) -> Result<()> {
             let full = egograsp_host::synth::bench::median_render_secs(1280, 720, false, runs.min(11));
             println!("128x128 hand crop (pair view): {:.3} ms median, {:.0} frames/s", crop * 1e3, 1.0 / crop);
             println!("1280x720 egocentric view:     {:.1} ms median", full * 1e3);
+            let rig = egograsp_host::synth::bench::median_rig_view_secs(1280, 720, runs.min(11));
+            println!("1280x720 rig view (cube, hand, object, supersampled edges): {:.1} ms median", rig * 1e3);
         }
     }
     Ok(())

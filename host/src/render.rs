@@ -128,6 +128,8 @@ pub struct Render {
 pub struct Renderer {
     pub camera: Camera,
     rays: Vec<DVec3>,
+    /// `n`: pixels on a colour edge are averaged over `n x n` rays (1: one ray per pixel).
+    supersample: u32,
 }
 
 /// Camera-frame form of a primitive used while tracing.
@@ -310,7 +312,17 @@ impl Renderer {
                 rays.push(camera.ray_camera(DVec2::new(x as f64, y as f64)));
             }
         }
-        Renderer { camera, rays }
+        Renderer { camera, rays, supersample: 1 }
+    }
+
+    /// A renderer that integrates over the pixel area where the colour changes within a
+    /// pixel's neighbourhood (`n x n` rays there), as a sensor does: edges then have the
+    /// sub-pixel grey levels that corner refinement relies on. Masks, depth and primitive
+    /// ids stay those of the pixel-centre ray.
+    pub fn with_supersampling(camera: Camera, n: u32) -> Self {
+        let mut r = Renderer::new(camera);
+        r.supersample = n.max(1);
+        r
     }
 
     pub fn width(&self) -> u32 {
@@ -399,6 +411,15 @@ impl Renderer {
         let rot_t = rot.transpose();
         let centre = self.camera.centre_mm();
         let light_c = (rot * scene.light.direction).normalize();
+        let shade = |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] {
+            let prim = &scene.primitives[prim];
+            let p_world = rot_t * (ray * t) + centre;
+            let albedo = albedo(&prim.surface, p_world);
+            let nrm = if normal.dot(ray) > 0.0 { -normal } else { normal };
+            let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
+            let s = scene.light.ambient + scene.light.diffuse * lambert;
+            [albedo[0] * s, albedo[1] * s, albedo[2] * s]
+        };
         let mut out = Render {
             rgb: image::RgbImage::new(w, h),
             hand_mask: image::GrayImage::new(w, h),
@@ -406,30 +427,75 @@ impl Renderer {
             depth_mm: vec![0.0; n],
             primitive: Vec::new(),
         };
+        let mut colours = vec![[0.0f32; 3]; n];
         for k in 0..n {
             let (x, y) = ((k as u32) % w, (k as u32) / w);
-            let colour = if id_buf[k] == u32::MAX {
+            colours[k] = if id_buf[k] == u32::MAX {
                 background(&scene.background, x, y, w, h)
             } else {
                 let prim = &scene.primitives[id_buf[k] as usize];
-                let p_cam = self.rays[k] * t_buf[k];
-                out.depth_mm[k] = p_cam.z as f32;
+                out.depth_mm[k] = (self.rays[k] * t_buf[k]).z as f32;
                 match prim.label {
                     Label::Hand { .. } => out.hand_mask.put_pixel(x, y, image::Luma([255])),
                     Label::Object => out.object_mask.put_pixel(x, y, image::Luma([255])),
                     _ => {}
                 }
-                let p_world = rot_t * p_cam + centre;
-                let albedo = albedo(&prim.surface, p_world);
-                let mut nrm = normals[k];
-                if nrm.dot(self.rays[k]) > 0.0 {
-                    nrm = -nrm;
-                }
-                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
-                let s = scene.light.ambient + scene.light.diffuse * lambert;
-                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
+                shade(id_buf[k] as usize, self.rays[k], t_buf[k], normals[k])
             };
-            out.rgb.put_pixel(x, y, image::Rgb(colour.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
+        }
+        if self.supersample > 1 {
+            let ss = self.supersample;
+            let edge = |k: usize| {
+                let (x, y) = (k % w as usize, k / w as usize);
+                let mut jump = false;
+                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w as usize + nx as usize;
+                    let d = (0..3).map(|c| (colours[k][c] - colours[j][c]).abs()).fold(0.0, f32::max);
+                    jump |= id_buf[j] != id_buf[k] || d > 0.08;
+                }
+                jump
+            };
+            let edges: Vec<usize> = (0..n).filter(|&k| edge(k)).collect();
+            for k in edges {
+                let (x, y) = ((k as u32) % w, (k as u32) / w);
+                let mut acc = [0.0f32; 3];
+                for sy in 0..ss {
+                    for sx in 0..ss {
+                        let px = DVec2::new(
+                            x as f64 + (sx as f64 + 0.5) / ss as f64 - 0.5,
+                            y as f64 + (sy as f64 + 0.5) / ss as f64 - 0.5,
+                        );
+                        let ray = self.camera.ray_camera(px);
+                        let mut best: Option<(f64, usize, DVec3)> = None;
+                        for (i, (local, bx)) in locals.iter().enumerate() {
+                            if x < bx[0] || x >= bx[2] || y < bx[1] || y >= bx[3] {
+                                continue;
+                            }
+                            if let Some((t, nrm)) = intersect(local, ray)
+                                && best.is_none_or(|(bt, _, _)| t < bt)
+                            {
+                                best = Some((t, i, nrm));
+                            }
+                        }
+                        let c = match best {
+                            Some((t, i, nrm)) => shade(i, ray, t, nrm),
+                            None => background(&scene.background, x, y, w, h),
+                        };
+                        for ch in 0..3 {
+                            acc[ch] += c[ch] / (ss * ss) as f32;
+                        }
+                    }
+                }
+                colours[k] = acc;
+            }
+        }
+        for (k, c) in colours.iter().enumerate() {
+            let (x, y) = ((k as u32) % w, (k as u32) / w);
+            out.rgb.put_pixel(x, y, image::Rgb(c.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
         }
         out.primitive = id_buf;
         out

@@ -12,7 +12,7 @@ use egograsp_host::synth::scene::{self, Visibility};
 use glam::{DVec2, DVec3};
 
 fn opts(dir: &Path, scene: SceneKind, seed: u64) -> SynthOptions {
-    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96 }
+    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96, backgrounds: Vec::new() }
 }
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -180,4 +180,61 @@ fn rig_cube_markers_decode_to_their_ids_where_they_project() {
         }
     }
     assert!(decoded >= 6, "only {decoded} markers were readable");
+}
+
+#[test]
+fn backgrounds_folder_replaces_the_backdrop_and_keeps_the_poses() {
+    let (plain, with, bgs) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let colours = [[250u8, 0, 250], [0, 240, 255]];
+    for (i, c) in colours.iter().enumerate() {
+        image::RgbImage::from_pixel(40, 30, image::Rgb(*c)).save(bgs.path().join(format!("bg{i}.png"))).unwrap();
+    }
+    std::fs::write(bgs.path().join("notes.txt"), "ignored").unwrap();
+    let loaded = egograsp_host::train::sample::load_backgrounds(bgs.path()).unwrap();
+    assert_eq!(loaded.len(), 2);
+    synth(&opts(plain.path(), SceneKind::Pairs, 8), &|| {}).unwrap();
+    let mut o = opts(with.path(), SceneKind::Pairs, 8);
+    o.backgrounds = loaded.into_iter().map(std::sync::Arc::new).collect();
+    synth(&o, &|| {}).unwrap();
+    let (a, b) = (egosiam::read(plain.path()).unwrap(), egosiam::read(with.path()).unwrap());
+    let mut used = [false; 2];
+    for (fa, fb) in a.frames.iter().zip(&b.frames) {
+        // Same poses and labels; only the backdrop differs.
+        assert_eq!(fa.views["with_object"].joints_2d_px, fb.views["with_object"].joints_2d_px);
+        let v = &fb.views["with_object"];
+        let rgb = image::open(with.path().join(&v.rgb)).unwrap().to_rgb8();
+        let hand = image::open(with.path().join(&v.hand_mask)).unwrap().to_luma8();
+        let obj = image::open(with.path().join(&v.object_mask)).unwrap().to_luma8();
+        let (mut sum, mut n) = ([0.0f64; 3], 0.0);
+        for (x, y, p) in rgb.enumerate_pixels() {
+            // Away from the silhouettes (blur spreads them by a pixel).
+            let near = (x.saturating_sub(2)..(x + 3).min(96)).any(|xx| {
+                (y.saturating_sub(2)..(y + 3).min(96))
+                    .any(|yy| hand.get_pixel(xx, yy)[0] > 0 || obj.get_pixel(xx, yy)[0] > 0)
+            });
+            if !near {
+                for c in 0..3 {
+                    sum[c] += f64::from(p[c]);
+                }
+                n += 1.0;
+            }
+        }
+        assert!(n > 100.0, "too little backdrop in view");
+        let mean = sum.map(|s| s / n);
+        let which = colours
+            .iter()
+            .position(|c| (0..3).all(|k| (mean[k] - f64::from(c[k])).abs() < 6.0))
+            .unwrap_or_else(|| panic!("backdrop mean {mean:?} is neither background"));
+        used[which] = true;
+    }
+    assert!(used.iter().any(|&u| u));
+    let empty = bgs.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let e = egograsp_host::train::sample::load_backgrounds(&empty).map(|v| v.len()).unwrap_err().to_string();
+    assert!(e.contains("empty") && e.contains("PNG or JPEG"), "{e}");
+    let e = egograsp_host::train::sample::load_backgrounds(&bgs.path().join("missing"))
+        .map(|v| v.len())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing"), "{e}");
 }

@@ -34,3 +34,25 @@ pub fn median_render_secs(width: u32, height: u32, crop: bool, runs: usize) -> f
     times.sort_by(f64::total_cmp);
     times[times.len() / 2]
 }
+
+/// Median seconds per view of a full rig frame at `width x height`: the hand, its object
+/// and the ArUco cube, seen by each of the rig's three cameras with the rig's supersampled
+/// edges, as `synth --scene rig` renders them (ray tables built beforehand, one thread).
+pub fn median_rig_view_secs(width: u32, height: u32, runs: usize) -> f64 {
+    use crate::synth::{run::RIG_SUPERSAMPLING, sequences};
+    let cube = std::sync::Arc::new(sequences::rig_cube());
+    let mut times = Vec::with_capacity(runs * 3);
+    for i in 0..runs {
+        let frame = sequences::rig_frame(99, i, width, height);
+        let s = frame.scene(&cube);
+        for (_, cam) in &frame.cameras {
+            let renderer = Renderer::with_supersampling(*cam, RIG_SUPERSAMPLING);
+            let start = Instant::now();
+            let view = scene::render_view(&renderer, &s, &frame.moment.joints_mm);
+            std::hint::black_box(&view);
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}

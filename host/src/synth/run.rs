@@ -45,7 +45,22 @@ pub struct SynthOptions {
     pub seed: u64,
     pub width: u32,
     pub height: u32,
+    /// Backdrop images (`synth --backgrounds DIR`); empty: green screen or procedural.
+    pub backgrounds: Vec<Arc<image::RgbImage>>,
 }
+
+/// Frame `index`'s backdrop image, drawn from its own random stream so that a run with
+/// `--backgrounds` has the same poses, objects and lights as one without.
+fn backdrop(opts: &SynthOptions, index: usize) -> Option<crate::render::Background> {
+    if opts.backgrounds.is_empty() {
+        return None;
+    }
+    let mut rng = Rng::derive(opts.seed ^ 0xB4C6_D20B, index as u64);
+    Some(crate::render::Background::Image(opts.backgrounds[rng.below(opts.backgrounds.len())].clone()))
+}
+
+/// Rays per pixel side on colour edges in rig views (see `Renderer::with_supersampling`).
+pub const RIG_SUPERSAMPLING: u32 = 4;
 
 /// A rendered frame of any scene.
 pub struct FrameOut {
@@ -57,7 +72,10 @@ pub struct FrameOut {
 /// Renders frame `index` of a run: the same (seed, index) always gives the same frame.
 pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
     if opts.scene == SceneKind::Rig {
-        let frame = sequences::rig_frame(opts.seed, index, opts.width, opts.height);
+        let mut frame = sequences::rig_frame(opts.seed, index, opts.width, opts.height);
+        if let Some(b) = backdrop(opts, index) {
+            frame.moment.background = b;
+        }
         let cube = Arc::new(sequences::rig_cube());
         let s = frame.scene(&cube);
         let mut rng = Rng::derive(opts.seed ^ 0x51, index as u64);
@@ -65,7 +83,10 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
             .cameras
             .iter()
             .map(|(name, cam)| {
-                let mut v = scene::render_view(&Renderer::new(*cam), &s, &frame.moment.joints_mm);
+                // Area-integrated edges, so that the cube's marker corners are sub-pixel accurate
+                // in the image as they are in a real camera's.
+                let r = Renderer::with_supersampling(*cam, RIG_SUPERSAMPLING);
+                let mut v = scene::render_view(&r, &s, &frame.moment.joints_mm);
                 scene::degrade(&mut v.render.rgb, 2.0, false, &mut rng);
                 (*name, v)
             })
@@ -85,7 +106,10 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
         SceneKind::Grasps => Feix::all().nth(index % egograsp::taxonomy::NUM_FEIX),
         _ => None,
     };
-    let moment = scene::sample_moment(&geometry, feix, &mut rng);
+    let mut moment = scene::sample_moment(&geometry, feix, &mut rng);
+    if let Some(b) = backdrop(opts, index) {
+        moment.background = b;
+    }
     let renderer = Renderer::new(moment.crop_camera(opts.width, opts.height));
     let noise = rng.range(0.5, 4.0);
     let blur = rng.f64() < 0.3;
