@@ -319,6 +319,18 @@ impl Dictionary {
         Some((0..n).map(|i| (code >> (n - 1 - i)) & 1 == 1).collect())
     }
 
+    /// Whether the cell at (`row`, `col`) of marker `id`'s bordered grid (`size + 2` cells a
+    /// side) is white, without building the bit vector (the renderer asks per pixel).
+    pub fn cell_white(&self, id: usize, row: usize, col: usize) -> bool {
+        let n = self.size;
+        if row == 0 || col == 0 || row > n || col > n {
+            return false;
+        }
+        let Some(&code) = self.codes.get(id) else { return true };
+        let i = (row - 1) * n + col - 1;
+        (code >> (n * n - 1 - i)) & 1 == 1
+    }
+
     /// The marker's bits packed as OpenCV packs them for `rotation` (0..4): bytes of 8 bits,
     /// most significant first, the last byte holding the remaining bits in its low end.
     pub fn byte_list(&self, id: usize, rotation: usize) -> Option<Vec<u8>> {

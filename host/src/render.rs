@@ -346,6 +346,105 @@ impl Renderer {
             .collect()
     }
 
+    /// Re-renders the pixels on a colour edge (a jump to a neighbour, or another primitive) as
+    /// the mean of `supersample`² rays over the pixel's area. Kept out of `render` so that the
+    /// main tracing loop stays small enough for the compiler to inline the intersections.
+    #[inline(never)]
+    fn supersample_edges(
+        &self,
+        scene: &Scene,
+        locals: &[(Local, [u32; 4])],
+        id_buf: &[u32],
+        rgb: &image::RgbImage,
+        shade: &dyn Fn(usize, DVec3, f64, DVec3) -> [f32; 3],
+    ) -> Vec<(usize, [f32; 3])> {
+        let (w, h) = (self.width(), self.height());
+        let n = (w * h) as usize;
+        let px = rgb.as_raw();
+        let ss = self.supersample;
+        // Mark both pixels of every differing right or down neighbour pair.
+        let (wi, hi) = (w as usize, h as usize);
+        let mut mark = vec![false; n];
+        let differ = |a: usize, b: usize| {
+            id_buf[a] != id_buf[b]
+                || px[3 * a].abs_diff(px[3 * b]) > 20
+                || px[3 * a + 1].abs_diff(px[3 * b + 1]) > 20
+                || px[3 * a + 2].abs_diff(px[3 * b + 2]) > 20
+        };
+        for y in 0..hi {
+            let row = y * wi;
+            for x in 0..wi {
+                let k = row + x;
+                if x + 1 < wi && differ(k, k + 1) {
+                    mark[k] = true;
+                    mark[k + 1] = true;
+                }
+                if y + 1 < hi && differ(k, k + wi) {
+                    mark[k] = true;
+                    mark[k + wi] = true;
+                }
+            }
+        }
+        let edges: Vec<usize> = (0..n).filter(|&k| mark[k]).collect();
+        let mut out = Vec::with_capacity(edges.len());
+        for k in edges {
+            let (x, y) = (k % wi, k / wi);
+            // A ray inside the pixel's area can only meet what the rays at the pixel and its
+            // neighbours' centres met (or nothing): test just those primitives.
+            let (mut candidates, mut count) = ([u32::MAX; 9], 0usize);
+            for ny in y.saturating_sub(1)..(y + 2).min(hi) {
+                for nx in x.saturating_sub(1)..(x + 2).min(wi) {
+                    let id = id_buf[ny * wi + nx];
+                    if id != u32::MAX && !candidates[..count].contains(&id) {
+                        candidates[count] = id;
+                        count += 1;
+                    }
+                }
+            }
+            // Sub-pixel rays interpolated from the pixel-centre ray table (the lens is
+            // smooth at this scale), towards the neighbour on each side.
+            let ray_at = |dx: f64, dy: f64| -> DVec3 {
+                let xs = if dx < 0.0 { x.saturating_sub(1) } else { (x + 1).min(wi - 1) };
+                let ys = if dy < 0.0 { y.saturating_sub(1) } else { (y + 1).min(hi - 1) };
+                let (ax, ay) = (dx.abs(), dy.abs());
+                let r00 = self.rays[k];
+                let r10 = self.rays[y * wi + xs];
+                let r01 = self.rays[ys * wi + x];
+                let r11 = self.rays[ys * wi + xs];
+                let r = r00 * (1.0 - ax) * (1.0 - ay) + r10 * ax * (1.0 - ay) + r01 * (1.0 - ax) * ay + r11 * ax * ay;
+                r * (r00.length() / r.length())
+            };
+            let mut acc = [0.0f32; 3];
+            let mut backdrop = None;
+            for sy in 0..ss {
+                for sx in 0..ss {
+                    let dx = (sx as f64 + 0.5) / ss as f64 - 0.5;
+                    let dy = (sy as f64 + 0.5) / ss as f64 - 0.5;
+                    let ray = ray_at(dx, dy);
+                    let mut best: Option<(f64, usize, DVec3)> = None;
+                    for &i in &candidates[..count] {
+                        if let Some((t, nrm)) = intersect(&locals[i as usize].0, ray)
+                            && best.is_none_or(|(bt, _, _)| t < bt)
+                        {
+                            best = Some((t, i as usize, nrm));
+                        }
+                    }
+                    let c = match best {
+                        Some((t, i, nrm)) => shade(i, ray, t, nrm),
+                        None => {
+                            *backdrop.get_or_insert_with(|| background(&scene.background, x as u32, y as u32, w, h))
+                        }
+                    };
+                    for ch in 0..3 {
+                        acc[ch] += c[ch] / (ss * ss) as f32;
+                    }
+                }
+            }
+            out.push((k, acc));
+        }
+        out
+    }
+
     /// Pixel box `[x0, y0, x1, y1)` that a camera-frame bounding sphere can cover.
     fn screen_box(&self, c: DVec3, r: f64, w: u32, h: u32) -> [u32; 4] {
         if c.z - r <= 1.0 {
@@ -411,15 +510,6 @@ impl Renderer {
         let rot_t = rot.transpose();
         let centre = self.camera.centre_mm();
         let light_c = (rot * scene.light.direction).normalize();
-        let shade = |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] {
-            let prim = &scene.primitives[prim];
-            let p_world = rot_t * (ray * t) + centre;
-            let albedo = albedo(&prim.surface, p_world);
-            let nrm = if normal.dot(ray) > 0.0 { -normal } else { normal };
-            let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
-            let s = scene.light.ambient + scene.light.diffuse * lambert;
-            [albedo[0] * s, albedo[1] * s, albedo[2] * s]
-        };
         let mut out = Render {
             rgb: image::RgbImage::new(w, h),
             hand_mask: image::GrayImage::new(w, h),
@@ -427,75 +517,48 @@ impl Renderer {
             depth_mm: vec![0.0; n],
             primitive: Vec::new(),
         };
-        let mut colours = vec![[0.0f32; 3]; n];
         for k in 0..n {
             let (x, y) = ((k as u32) % w, (k as u32) / w);
-            colours[k] = if id_buf[k] == u32::MAX {
+            let colour = if id_buf[k] == u32::MAX {
                 background(&scene.background, x, y, w, h)
             } else {
                 let prim = &scene.primitives[id_buf[k] as usize];
-                out.depth_mm[k] = (self.rays[k] * t_buf[k]).z as f32;
+                let p_cam = self.rays[k] * t_buf[k];
+                out.depth_mm[k] = p_cam.z as f32;
                 match prim.label {
                     Label::Hand { .. } => out.hand_mask.put_pixel(x, y, image::Luma([255])),
                     Label::Object => out.object_mask.put_pixel(x, y, image::Luma([255])),
                     _ => {}
                 }
-                shade(id_buf[k] as usize, self.rays[k], t_buf[k], normals[k])
+                let p_world = rot_t * p_cam + centre;
+                let albedo = albedo(&prim.surface, p_world);
+                let mut nrm = normals[k];
+                if nrm.dot(self.rays[k]) > 0.0 {
+                    nrm = -nrm;
+                }
+                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
+                let s = scene.light.ambient + scene.light.diffuse * lambert;
+                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
             };
+            out.rgb.put_pixel(x, y, image::Rgb(colour.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
         }
         if self.supersample > 1 {
-            let ss = self.supersample;
-            let edge = |k: usize| {
-                let (x, y) = (k % w as usize, k / w as usize);
-                let mut jump = false;
-                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                        continue;
-                    }
-                    let j = ny as usize * w as usize + nx as usize;
-                    let d = (0..3).map(|c| (colours[k][c] - colours[j][c]).abs()).fold(0.0, f32::max);
-                    jump |= id_buf[j] != id_buf[k] || d > 0.08;
-                }
-                jump
+            let shade = |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] {
+                let prim = &scene.primitives[prim];
+                let p_world = rot_t * (ray * t) + centre;
+                let albedo = albedo(&prim.surface, p_world);
+                let nrm = if normal.dot(ray) > 0.0 { -normal } else { normal };
+                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
+                let s = scene.light.ambient + scene.light.diffuse * lambert;
+                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
             };
-            let edges: Vec<usize> = (0..n).filter(|&k| edge(k)).collect();
-            for k in edges {
-                let (x, y) = ((k as u32) % w, (k as u32) / w);
-                let mut acc = [0.0f32; 3];
-                for sy in 0..ss {
-                    for sx in 0..ss {
-                        let px = DVec2::new(
-                            x as f64 + (sx as f64 + 0.5) / ss as f64 - 0.5,
-                            y as f64 + (sy as f64 + 0.5) / ss as f64 - 0.5,
-                        );
-                        let ray = self.camera.ray_camera(px);
-                        let mut best: Option<(f64, usize, DVec3)> = None;
-                        for (i, (local, bx)) in locals.iter().enumerate() {
-                            if x < bx[0] || x >= bx[2] || y < bx[1] || y >= bx[3] {
-                                continue;
-                            }
-                            if let Some((t, nrm)) = intersect(local, ray)
-                                && best.is_none_or(|(bt, _, _)| t < bt)
-                            {
-                                best = Some((t, i, nrm));
-                            }
-                        }
-                        let c = match best {
-                            Some((t, i, nrm)) => shade(i, ray, t, nrm),
-                            None => background(&scene.background, x, y, w, h),
-                        };
-                        for ch in 0..3 {
-                            acc[ch] += c[ch] / (ss * ss) as f32;
-                        }
-                    }
-                }
-                colours[k] = acc;
+            for (k, c) in self.supersample_edges(scene, &locals, &id_buf, &out.rgb, &shade) {
+                out.rgb.put_pixel(
+                    (k as u32) % w,
+                    (k as u32) / w,
+                    image::Rgb(c.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)),
+                );
             }
-        }
-        for (k, c) in colours.iter().enumerate() {
-            let (x, y) = ((k as u32) % w, (k as u32) / w);
-            out.rgb.put_pixel(x, y, image::Rgb(c.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
         }
         out.primitive = id_buf;
         out
@@ -539,8 +602,7 @@ pub fn aruco_white(cube: &ArucoCube, p: DVec3) -> bool {
         let a = (p - tl).dot(u) / cube.marker_mm;
         let b = (p - tl).dot(v) / cube.marker_mm;
         if (0.0..1.0).contains(&a) && (0.0..1.0).contains(&b) {
-            let Some(bits) = dict.bits(m.id) else { return true };
-            return dict.cell_is_white(&bits, (b * cells) as usize, (a * cells) as usize);
+            return dict.cell_white(m.id, (b * cells) as usize, (a * cells) as usize);
         }
     }
     true
