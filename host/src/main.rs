@@ -101,6 +101,9 @@ enum Command {
         /// Start from this checkpoint's weights (fine-tuning: fresh optimiser and schedule).
         #[arg(long)]
         init: Option<PathBuf>,
+        /// cpu (Flex backend) or gpu (CUDA GPU 0; needs a build with `--features gpu`).
+        #[arg(long, value_enum, default_value = "cpu")]
+        device: egograsp_host::train::Compute,
     },
     /// The paper's ablation: modes pairs, random-pairs and single at one equal budget; writes
     /// OUT/ablation.png (validation PCK against steps) and OUT/ablation.json.
@@ -120,6 +123,9 @@ enum Command {
         seed: u64,
         #[arg(long)]
         out: PathBuf,
+        /// cpu or gpu, as for `train`.
+        #[arg(long, value_enum, default_value = "cpu")]
+        device: egograsp_host::train::Compute,
     },
     /// Export a checkpoint to ONNX (f32 and int8) with model cards.
     Export {
@@ -391,8 +397,10 @@ fn run(cli: Cli) -> Result<()> {
             workers,
             out,
             init,
+            device,
         } => {
             use egograsp_host::train::{self, LogLine, TrainConfig, model::NetConfig};
+            train::set_compute(device)?;
             let net = NetConfig::named(&config)
                 .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
             let mut cfg = TrainConfig::new(net, mode, steps, seed);
@@ -438,8 +446,9 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::Ablation { config, steps, val_every, val_pairs, target_pck, seed, out } => {
+        Command::Ablation { config, steps, val_every, val_pairs, target_pck, seed, out, device } => {
             use egograsp_host::train::{self, TrainConfig, model::NetConfig};
+            train::set_compute(device)?;
             let net = NetConfig::named(&config)
                 .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
             let mut cfg = TrainConfig::new(net, train::Mode::Pairs, steps, seed);

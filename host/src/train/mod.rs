@@ -121,6 +121,43 @@ pub enum TrainError {
     ConfigMismatch { path: PathBuf, expected: String, found: String, detail: String },
     #[error("data worker stopped: {0}")]
     Data(String),
+    #[error("{0}")]
+    Backend(String),
+}
+
+/// Where training runs: the Flex CPU backend (default) or, in a build with the `gpu`
+/// feature, burn's wgpu backend on the best GPU wgpu finds (`CUBECL_WGPU_DEFAULT_DEVICE`
+/// overrides). A process-wide choice, made once by the CLI.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Compute {
+    #[default]
+    Cpu,
+    Gpu,
+}
+
+static COMPUTE: std::sync::OnceLock<Compute> = std::sync::OnceLock::new();
+
+/// Chooses the backend for every later training run of this process. Errors when `Gpu` is
+/// asked of a build without the `gpu` feature.
+pub fn set_compute(compute: Compute) -> Result<(), TrainError> {
+    if compute == Compute::Gpu && !cfg!(feature = "gpu") {
+        return Err(TrainError::Backend(
+            "this build has no GPU backend; rebuild with `cargo build --release -p egograsp-host --features gpu` (wgpu)"
+                .into(),
+        ));
+    }
+    let _ = COMPUTE.set(compute);
+    Ok(())
+}
+
+/// The device training uses (see [`Compute`]); evaluation and export stay on the CPU, where
+/// tract and the checks against it run.
+pub fn compute_device() -> Device {
+    match COMPUTE.get().copied().unwrap_or_default() {
+        #[cfg(feature = "gpu")]
+        Compute::Gpu => Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
+        _ => Device::flex(),
+    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -451,7 +488,7 @@ pub fn train(
     stop_after: Option<usize>,
     mut progress: impl FnMut(usize, &LogLine),
 ) -> Result<RunSummary, TrainError> {
-    let device = Device::flex().autodiff();
+    let device = compute_device().autodiff();
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let state_path = dir.join("state.json");
     let mut optim = AdamWConfig::new().with_weight_decay(cfg.weight_decay as f32).init();
@@ -588,4 +625,18 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
     if cfg.augment { Augment::standard(backgrounds) } else { Augment::none() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[cfg(not(feature = "gpu"))]
+    fn gpu_without_the_feature_is_a_clear_error_and_training_stays_on_the_cpu() {
+        let e = set_compute(Compute::Gpu).unwrap_err().to_string();
+        assert!(e.contains("no GPU backend") && e.contains("--features gpu"), "{e}");
+        assert!(set_compute(Compute::Cpu).is_ok());
+        assert_eq!(COMPUTE.get().copied(), Some(Compute::Cpu));
+    }
 }
