@@ -374,19 +374,12 @@ impl Dictionary {
     /// Renders marker `id` with a one-cell black border, `cell_px` pixels per cell, into a
     /// grey image (0 black, 255 white), side `(size + 2) * cell_px`.
     pub fn render(&self, id: usize, cell_px: usize) -> Option<image::GrayImage> {
-        let bits = self.bits(id)?;
-        let cells = self.size + 2;
-        let side = (cells * cell_px) as u32;
+        self.codes.get(id)?;
+        let side = ((self.size + 2) * cell_px) as u32;
         Some(image::GrayImage::from_fn(side, side, |x, y| {
-            let (cx, cy) = (x as usize / cell_px, y as usize / cell_px);
-            let white = cx >= 1 && cy >= 1 && cx <= self.size && cy <= self.size && bits[(cy - 1) * self.size + cx - 1];
+            let white = self.cell_white(id, y as usize / cell_px, x as usize / cell_px);
             image::Luma([if white { 255 } else { 0 }])
         }))
-    }
-
-    /// Whether the cell at (`row`, `col`) of the bordered marker grid (`size + 2` cells a side) is white.
-    pub fn cell_is_white(&self, bits: &[bool], row: usize, col: usize) -> bool {
-        row >= 1 && col >= 1 && row <= self.size && col <= self.size && bits[(row - 1) * self.size + col - 1]
     }
 }
 

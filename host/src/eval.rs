@@ -146,17 +146,8 @@ pub fn errors_3d(a: &Annotated, pred_mm: &[[f32; 3]; NUM_JOINTS]) -> Option<([f3
     if !valid.iter().any(|&v| v) {
         return None;
     }
-    let mut e = [0.0f32; NUM_JOINTS];
-    for j in 0..NUM_JOINTS {
-        let d = |c: usize| {
-            if a.labelled_3d[WRIST] {
-                pred_mm[j][c] - (g3[j][c] - offset[c])
-            } else {
-                pred_mm[j][c] + offset[c] - g3[j][c]
-            }
-        };
-        e[j] = (0..3).map(|c| d(c).powi(2)).sum::<f32>().sqrt();
-    }
+    // Both alignments move the wrist-relative prediction by `offset` onto the labels.
+    let e = std::array::from_fn(|j| (0..3).map(|c| (pred_mm[j][c] + offset[c] - g3[j][c]).powi(2)).sum::<f32>().sqrt());
     Some((e, valid))
 }
 

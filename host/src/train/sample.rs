@@ -107,15 +107,13 @@ impl Augment {
 
 /// Reads every PNG and JPEG in `dir` (sorted by name) as keying backgrounds.
 pub fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>, DatasetError> {
-    let entries = std::fs::read_dir(dir).map_err(|source| DatasetError::Io { path: dir.into(), source })?;
-    let mut paths: Vec<_> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
+    let paths: Vec<_> = crate::dataset::public::sorted_entries(dir)?
+        .into_iter()
         .filter(|p| {
             let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
             matches!(ext.as_str(), "png" | "jpg" | "jpeg")
         })
         .collect();
-    paths.sort();
     let mut out = Vec::new();
     for p in paths {
         let img = image::open(&p).map_err(|e| DatasetError::Image { path: p.clone(), message: e.to_string() })?;
