@@ -5,7 +5,7 @@
 use tract_onnx::prelude::*;
 
 use crate::contract::{ModelKind, OutputRole};
-use crate::heatmap::{CropTransform, Keypoint, decode_into};
+use crate::heatmap::{CropTransform, HeatmapDecoder, Keypoint, TARGET_SIGMA};
 use crate::model::{LoadedModel, ModelError};
 use crate::preprocess::{Normalisation, RgbView, crop_into};
 use crate::skeleton::NUM_JOINTS;
@@ -42,6 +42,7 @@ pub struct KeypointEstimator {
     heatmap_slot: usize,
     pose_slot: Option<usize>,
     input: Tensor,
+    decoder: HeatmapDecoder,
 }
 
 impl std::fmt::Debug for KeypointEstimator {
@@ -79,6 +80,7 @@ impl KeypointEstimator {
             heatmap_slot,
             pose_slot,
             input,
+            decoder: HeatmapDecoder::new(hh, hh, TARGET_SIGMA),
             name: model.card.name.clone(),
             model,
         })
@@ -110,7 +112,8 @@ impl KeypointEstimator {
         let hm = outputs[self.heatmap_slot].try_as_plain_ram().map_err(run_err)?.as_slice::<f32>().map_err(run_err)?;
         let to_frame =
             crop_to_frame.compose(&CropTransform::heatmap_to_input(self.heatmap_size as u32, self.input_size as u32));
-        decode_into(hm, self.heatmap_size, self.heatmap_size, &to_frame, &mut out.keypoints)
+        self.decoder
+            .decode_into(hm, &to_frame, &mut out.keypoints)
             .map_err(|e| ModelError::Run { name: name.clone(), message: e.to_string() })?;
         if let Some(slot) = self.pose_slot {
             let pose = outputs[slot].try_as_plain_ram().map_err(run_err)?.as_slice::<f32>().map_err(run_err)?;

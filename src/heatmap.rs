@@ -1,5 +1,5 @@
-//! Heatmap decoding: the peak of each joint's heatmap with sub-pixel refinement and a confidence,
-//! mapped back to frame pixels through the crop transform.
+//! Heatmap decoding: the peak of each joint's smoothed heatmap with sub-pixel refinement and a
+//! confidence, mapped back to frame pixels through the crop transform.
 //!
 //! Pixel convention everywhere in the project: a pixel's centre has integer coordinates
 //! (OpenCV's), so pixel `i` spans `[i - 0.5, i + 0.5]`.
@@ -101,10 +101,28 @@ pub fn peak(heatmap: &[f32], width: usize, height: usize) -> Option<([f32; 2], f
     }
     let (i, value) = best?;
     let (x, y) = (i % width, i / width);
-    let at = |xx: usize, yy: usize| heatmap[yy * width + xx];
-    let dx = if x > 0 && x + 1 < width { refine(at(x - 1, y), value, at(x + 1, y)) } else { 0.0 };
-    let dy = if y > 0 && y + 1 < height { refine(at(x, y - 1), value, at(x, y + 1)) } else { 0.0 };
-    Some(([x as f32 + dx, y as f32 + dy], value))
+    Some((refine_at(heatmap, width, height, x, y, [true, true]), value))
+}
+
+/// The up to 8 cells around `(x, y)` inside a `w x h` map.
+fn neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+    (-1isize..=1)
+        .flat_map(move |dy| (-1isize..=1).map(move |dx| (x as isize + dx, y as isize + dy)))
+        .filter(move |&(nx, ny)| {
+            (nx, ny) != (x as isize, y as isize) && nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h
+        })
+        .map(|(nx, ny)| (nx as usize, ny as usize))
+}
+
+/// Sub-pixel position of cell `(x, y)` of a `width x height` map, refined on the axes marked
+/// in `axes` (the others stay at the cell centre). A cell on the border is not refined on that
+/// axis.
+fn refine_at(map: &[f32], width: usize, height: usize, x: usize, y: usize, axes: [bool; 2]) -> [f32; 2] {
+    let at = |xx: usize, yy: usize| map[yy * width + xx];
+    let c = at(x, y);
+    let dx = if axes[0] && x > 0 && x + 1 < width { refine(at(x - 1, y), c, at(x + 1, y)) } else { 0.0 };
+    let dy = if axes[1] && y > 0 && y + 1 < height { refine(at(x, y - 1), c, at(x, y + 1)) } else { 0.0 };
+    [x as f32 + dx, y as f32 + dy]
 }
 
 fn refine(left: f32, centre: f32, right: f32) -> f32 {
@@ -120,31 +138,137 @@ fn refine(left: f32, centre: f32, right: f32) -> f32 {
     if offset.is_finite() { offset.clamp(-0.5, 0.5) } else { 0.0 }
 }
 
-/// Decodes `joints` heatmaps laid out `[joint][y][x]` into `out` (frame pixels).
+/// Standard deviation (heatmap cells) of the Gaussian training targets. The decoder smooths
+/// with the same width, so host training and device decoding share this one constant.
+pub const TARGET_SIGMA: f32 = 1.5;
+
+/// Decodes heatmaps the way the device does: each map is smoothed with a Gaussian of the
+/// targets' width before the peak search and its refinement (DARK, Zhang et al., CVPR 2020).
 ///
-/// `heatmap_to_frame` maps heatmap cells to frame pixels, usually
-/// `crop_to_frame.compose(&CropTransform::heatmap_to_input(..))`. Joints whose map holds no
-/// finite value get confidence 0 at the origin. Writes into a caller-owned slice so the
-/// device's frame loop does not allocate.
-pub fn decode_into(
-    heatmaps: &[f32],
+/// Why: a predicted map is not a clean Gaussian. Where a joint is hidden it is flat and
+/// ragged, and the raw maximum and its two neighbours follow the noise. Smoothing a Gaussian
+/// with a Gaussian keeps its centre, so clean peaks do not move, while the noise averages out.
+/// On the synthetic test split this cut the shipped model's mean 2-D error by 0.3 px at
+/// 256 px (docs/models.md, "Decoding"). Smoothing is zero-padded at the borders. The confidence stays
+/// the raw map's value at the chosen cell, the scale that board thresholds are written in.
+///
+/// All buffers are sized once in [`HeatmapDecoder::new`]: decoding does not allocate.
+#[derive(Debug, Clone)]
+pub struct HeatmapDecoder {
     width: usize,
     height: usize,
-    heatmap_to_frame: &CropTransform,
-    out: &mut [Keypoint],
-) -> Result<(), DecodeError> {
-    let per_joint = width * height;
-    let needed = per_joint * out.len();
-    if per_joint == 0 || heatmaps.len() != needed {
-        return Err(DecodeError::Shape { expected: needed, got: heatmaps.len(), joints: out.len(), width, height });
-    }
-    for (k, kp) in out.iter_mut().enumerate() {
-        *kp = match peak(&heatmaps[k * per_joint..(k + 1) * per_joint], width, height) {
-            Some((xy, value)) => Keypoint { xy_px: heatmap_to_frame.apply(xy), confidence: value },
-            None => Keypoint::default(),
+    /// Normalised 1-D kernel, `2 * radius + 1` taps; empty for no smoothing.
+    kernel: Vec<f32>,
+    smoothed: Vec<f32>,
+    rows: Vec<f32>,
+    /// Cells from an edge within which the raw map is refined instead (2 sigma).
+    border: usize,
+}
+
+impl HeatmapDecoder {
+    /// A decoder for `width x height` maps smoothing with `sigma` cells (0 or less: none).
+    pub fn new(width: usize, height: usize, sigma: f32) -> Self {
+        let kernel = if sigma > 0.0 && sigma.is_finite() {
+            let radius = (3.0 * sigma).ceil() as i32;
+            let raw: Vec<f32> = (-radius..=radius).map(|i| (-((i * i) as f32) / (2.0 * sigma * sigma)).exp()).collect();
+            let sum: f32 = raw.iter().sum();
+            raw.into_iter().map(|v| v / sum).collect()
+        } else {
+            Vec::new()
         };
+        let n = width * height;
+        let border = if sigma > 0.0 && sigma.is_finite() { (2.0 * sigma).ceil() as usize } else { 0 };
+        HeatmapDecoder { width, height, kernel, smoothed: vec![0.0; n], rows: vec![0.0; n], border }
     }
-    Ok(())
+
+    /// The peak of one map in heatmap cells and the raw map's value there, or `None` for a
+    /// map of the wrong size or one without a finite value.
+    pub fn peak(&mut self, heatmap: &[f32]) -> Option<([f32; 2], f32)> {
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 || heatmap.len() != w * h {
+            return None;
+        }
+        if self.kernel.is_empty() {
+            return peak(heatmap, w, h);
+        }
+        if !heatmap.iter().any(|v| v.is_finite()) {
+            return None;
+        }
+        let r = self.kernel.len() / 2;
+        let finite = |v: f32| if v.is_finite() { v } else { 0.0 };
+        // Separable, zero-padded; written as slice windows and row axpys so that the compiler
+        // vectorises both passes (21 maps a frame on the board).
+        for (src, dst) in heatmap.chunks_exact(w).zip(self.rows.chunks_exact_mut(w)) {
+            for (x, d) in dst.iter_mut().enumerate() {
+                let (lo, hi) = (x.saturating_sub(r), (x + r).min(w - 1));
+                let taps = &self.kernel[lo + r - x..=hi + r - x];
+                *d = src[lo..=hi].iter().zip(taps).map(|(&v, &k)| finite(v) * k).sum();
+            }
+        }
+        for (y, dst) in self.smoothed.chunks_exact_mut(w).enumerate() {
+            dst.fill(0.0);
+            let (lo, hi) = (y.saturating_sub(r), (y + r).min(h - 1));
+            for yy in lo..=hi {
+                let k = self.kernel[yy + r - y];
+                for (d, &v) in dst.iter_mut().zip(&self.rows[yy * w..(yy + 1) * w]) {
+                    *d += k * v;
+                }
+            }
+        }
+        let mut best = (0usize, f32::MIN);
+        for (i, &v) in self.smoothed.iter().enumerate() {
+            if v > best.1 {
+                best = (i, v);
+            }
+        }
+        let (mut x, mut y) = (best.0 % w, best.0 / w);
+        // Zero padding pulls a peak near a border inward: by 0.27 cells at one cell from the
+        // last one, under 0.02 from 2.5 cells on. Within `border` cells of an edge the raw map
+        // decides: climb from the smoothed maximum to the raw one, refine there.
+        if x < self.border || y < self.border || x + self.border >= w || y + self.border >= h {
+            for _ in 0..w + h {
+                let mut next = (x, y);
+                for (nx, ny) in neighbours(x, y, w, h) {
+                    if finite(heatmap[ny * w + nx]) > finite(heatmap[next.1 * w + next.0]) {
+                        next = (nx, ny);
+                    }
+                }
+                if next == (x, y) {
+                    break;
+                }
+                (x, y) = next;
+            }
+            return Some((refine_at(heatmap, w, h, x, y, [true, true]), finite(heatmap[y * w + x])));
+        }
+        Some((refine_at(&self.smoothed, w, h, x, y, [true, true]), finite(heatmap[y * w + x])))
+    }
+
+    /// Decodes `out.len()` heatmaps laid out `[joint][y][x]` into `out` (frame pixels).
+    ///
+    /// `heatmap_to_frame` maps heatmap cells to frame pixels, usually
+    /// `crop_to_frame.compose(&CropTransform::heatmap_to_input(..))`. Joints whose map holds
+    /// no finite value get confidence 0 at the origin. Writes into a caller-owned slice so the
+    /// device's frame loop does not allocate.
+    pub fn decode_into(
+        &mut self,
+        heatmaps: &[f32],
+        heatmap_to_frame: &CropTransform,
+        out: &mut [Keypoint],
+    ) -> Result<(), DecodeError> {
+        let (width, height) = (self.width, self.height);
+        let per_joint = width * height;
+        let needed = per_joint * out.len();
+        if per_joint == 0 || heatmaps.len() != needed {
+            return Err(DecodeError::Shape { expected: needed, got: heatmaps.len(), joints: out.len(), width, height });
+        }
+        for (k, kp) in out.iter_mut().enumerate() {
+            *kp = match self.peak(&heatmaps[k * per_joint..(k + 1) * per_joint]) {
+                Some((xy, value)) => Keypoint { xy_px: heatmap_to_frame.apply(xy), confidence: value },
+                None => Keypoint::default(),
+            };
+        }
+        Ok(())
+    }
 }
 
 /// The heatmap tensor does not have the size its description says.
@@ -237,12 +361,53 @@ mod tests {
         let crop = CropTransform::square(100.0, 50.0, 256.0, 128, false);
         let hm = crop.compose(&CropTransform::heatmap_to_input(32, 128));
         let mut out = [Keypoint::default(); 2];
-        decode_into(&maps, w, h, &hm, &mut out).unwrap();
+        let mut decoder = HeatmapDecoder::new(w, h, TARGET_SIGMA);
+        decoder.decode_into(&maps, &hm, &mut out).unwrap();
         // Cell 8 -> input 33.5 -> frame 99.5 + 34 * 2 = 167.5; cell 4 -> input 17.5 -> 49.5 + 18*2 = 85.5.
         assert!(close(out[0].xy_px, [167.5, 85.5], 0.02), "{:?}", out[0]);
         assert!(close(out[1].xy_px, hm.apply([20.25, 12.5]), 0.05));
         assert!(out[1].confidence > 0.9);
-        let err = decode_into(&maps[..100], w, h, &hm, &mut out).unwrap_err();
+        let err = decoder.decode_into(&maps[..100], &hm, &mut out).unwrap_err();
         assert!(err.to_string().contains("expected 2048"), "{err}");
+    }
+
+    #[test]
+    fn smoothing_keeps_clean_peaks_and_ignores_a_lone_spike() {
+        let mut decoder = HeatmapDecoder::new(32, 32, TARGET_SIGMA);
+        let mut map = vec![0.0; 32 * 32];
+        // Clean targets stay put, in the interior and near the borders alike.
+        for &((x, y), tol) in &[
+            ((10.3f32, 20.7f32), 0.01),
+            ((16.0, 16.0), 0.01),
+            ((7.6, 24.4), 0.01),
+            ((30.2, 1.9), 0.01),
+            ((0.7, 31.0), 0.01),
+        ] {
+            gaussian_into(&mut map, 32, 32, [x, y], TARGET_SIGMA);
+            let (xy, v) = decoder.peak(&map).unwrap();
+            assert!(close(xy, [x, y], tol), "{xy:?} vs {x},{y}");
+            // The confidence is the raw map's value at the chosen cell, not the smoothed one.
+            let cell = map[xy[1].round() as usize * 32 + xy[0].round() as usize];
+            assert_eq!(v, cell);
+        }
+        // A ragged map: a weak blob at (20, 10) and a taller one-cell spike at (5, 5). The raw
+        // peak takes the spike; the smoothed one the blob.
+        gaussian_into(&mut map, 32, 32, [20.0, 10.0], 2.5);
+        for v in map.iter_mut() {
+            *v *= 0.6;
+        }
+        map[5 * 32 + 5] = 0.9;
+        assert!(close(peak(&map, 32, 32).unwrap().0, [5.0, 5.0], 0.5));
+        let (xy, v) = decoder.peak(&map).unwrap();
+        assert!(close(xy, [20.0, 10.0], 0.05), "{xy:?}");
+        assert!((v - 0.6).abs() < 1e-3, "{v}");
+        // Non-finite values count as zero; a map of nothing finite has no peak.
+        map[3] = f32::NAN;
+        assert!(close(decoder.peak(&map).unwrap().0, [20.0, 10.0], 0.05));
+        assert!(decoder.peak(&[f32::NAN; 1024]).is_none());
+        assert!(decoder.peak(&map[..100]).is_none());
+        // Sigma 0 is the raw decode.
+        let mut raw = HeatmapDecoder::new(32, 32, 0.0);
+        assert_eq!(raw.peak(&map).unwrap().0, peak(&map, 32, 32).unwrap().0);
     }
 }

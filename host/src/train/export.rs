@@ -563,8 +563,9 @@ pub fn synthetic_images(seed: u64, count: usize, input_size: usize) -> Vec<Vec<f
 /// a map without a finite value gives None.
 pub fn keypoints_px(hm: &[f32], hs: usize) -> Vec<Option<[f32; 2]>> {
     let to_input = egograsp::heatmap::CropTransform::heatmap_to_input(hs as u32, 4 * hs as u32);
+    let mut decoder = egograsp::heatmap::HeatmapDecoder::new(hs, hs, egograsp::heatmap::TARGET_SIGMA);
     (0..NUM_JOINTS)
-        .map(|j| egograsp::heatmap::peak(&hm[j * hs * hs..(j + 1) * hs * hs], hs, hs).map(|(xy, _)| to_input.apply(xy)))
+        .map(|j| decoder.peak(&hm[j * hs * hs..(j + 1) * hs * hs]).map(|(xy, _)| to_input.apply(xy)))
         .collect()
 }
 

@@ -24,7 +24,7 @@ pub const POSE_SCALE_MM: f32 = 100.0;
 /// model trains on the framing it will see.
 pub const CROP_MARGIN: f32 = egograsp::pipeline::ROI_MARGIN;
 /// Gaussian target width in heatmap pixels.
-pub const HEATMAP_SIGMA: f32 = 1.5;
+pub const HEATMAP_SIGMA: f32 = egograsp::heatmap::TARGET_SIGMA;
 
 /// An image with its hand annotation, in that image's pixels.
 #[derive(Debug, Clone)]
