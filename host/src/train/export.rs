@@ -547,6 +547,46 @@ pub struct ExportReport {
     pub macs: u64,
 }
 
+/// The chain of runs a fine-tuned checkpoint started from, back to random weights, read from
+/// each run's `config.json` and `state.json`: `"; fine-tuned (fresh AdamW, peak lr 0.001) from
+/// A, itself seed 2, 1200 steps x 16 images, mode pairs, peak lr 0.0005, fine-tuned from B, …"`.
+/// Empty for a run from random weights; a run that cannot be read is named as such.
+fn lineage(cfg: &super::TrainConfig) -> String {
+    let Some(mut init) = cfg.init_from.clone() else { return String::new() };
+    let mut out = format!("; fine-tuned (fresh AdamW, peak lr {}) from {}", cfg.learning_rate, init.display());
+    // A chain longer than this is a loop of configs naming each other.
+    for _ in 0..16 {
+        let Ok(base) = super::read_config(&init) else {
+            out.push_str(", whose config could not be read");
+            return out;
+        };
+        let steps = std::fs::read_to_string(init.join("state.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<super::TrainState>(&t).ok())
+            .map(|s| s.step)
+            .unwrap_or(0);
+        out.push_str(&format!(
+            ", itself seed {}, {} steps x {} images, mode {}, peak lr {}",
+            base.seed,
+            steps,
+            2 * base.pairs_per_step,
+            base.mode.name(),
+            base.learning_rate
+        ));
+        match base.init_from {
+            Some(next) => {
+                out.push_str(&format!(", fine-tuned from {}", next.display()));
+                init = next;
+            }
+            None => {
+                out.push_str(", from random weights");
+                return out;
+            }
+        }
+    }
+    out
+}
+
 /// Synthetic images (no augmentation) for calibration and checks: a seed of their own.
 pub fn synthetic_images(seed: u64, count: usize, input_size: usize) -> Vec<Vec<f32>> {
     use super::sample::{Augment, make_sample, synthetic_pair};
@@ -699,25 +739,9 @@ pub fn export_checkpoint(
     let calib = synthetic_images(CALIBRATION_SEED, calibration_images.max(1), cfg.net.input_size);
     let check = synthetic_images(CALIBRATION_SEED ^ 1, 16, cfg.net.input_size);
     let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check)?;
-    // A fine-tuned run names the run it started from, so the card tells the whole recipe.
-    let lineage = match &cfg.init_from {
-        Some(init) => {
-            let base = super::read_config(init).ok();
-            let base_state: Option<super::TrainState> =
-                std::fs::read_to_string(init.join("state.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
-            format!(
-                "; fine-tuned (fresh AdamW, peak lr {}) from {}, itself trained from random weights with seed {}, {} steps x {} images, mode {}, peak lr {}",
-                cfg.learning_rate,
-                init.display(),
-                base.as_ref().map(|b| b.seed).unwrap_or(0),
-                base_state.map(|s| s.step).unwrap_or(0),
-                base.as_ref().map(|b| 2 * b.pairs_per_step).unwrap_or(0),
-                base.as_ref().map(|b| b.mode.name()).unwrap_or("?"),
-                base.as_ref().map(|b| b.learning_rate).unwrap_or(0.0)
-            )
-        }
-        None => String::new(),
-    };
+    // A fine-tuned run names the runs it started from, back to random weights, so the card
+    // tells the whole recipe.
+    let lineage = lineage(&cfg);
     let stem = prefix.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "model".into());
     let parent = prefix.parent().map(|p| p.to_path_buf()).unwrap_or_default();
     if !parent.as_os_str().is_empty() {
@@ -788,4 +812,45 @@ pub fn export_checkpoint(
         }
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::{Mode, TrainConfig, TrainState, model::NetConfig};
+
+    fn write_run(dir: &std::path::Path, cfg: &TrainConfig, step: usize) {
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join("config.json"), serde_json::to_string(cfg).unwrap()).unwrap();
+        let state = TrainState { step, images_seen: 0 };
+        std::fs::write(dir.join("state.json"), serde_json::to_string(&state).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn lineage_names_every_run_back_to_random_weights() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+        let base = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 9000, 1);
+        write_run(&a, &base, 9000);
+        let mut ft = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 1200, 2);
+        ft.learning_rate = 5e-4;
+        ft.init_from = Some(a.clone());
+        write_run(&b, &ft, 1200);
+        let mut top = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 8000, 3);
+        top.learning_rate = 1e-3;
+        top.init_from = Some(b.clone());
+        let text = lineage(&top);
+        let want = format!(
+            "; fine-tuned (fresh AdamW, peak lr 0.001) from {}, itself seed 2, 1200 steps x 16 images, mode pairs, \
+             peak lr 0.0005, fine-tuned from {}, itself seed 1, 9000 steps x 16 images, mode pairs, peak lr 0.002, \
+             from random weights",
+            b.display(),
+            a.display()
+        );
+        assert_eq!(text, want);
+        assert_eq!(lineage(&base), "");
+        // A run that is gone is said to be unreadable, not skipped.
+        std::fs::remove_dir_all(&a).unwrap();
+        assert!(lineage(&top).ends_with(&format!("fine-tuned from {}, whose config could not be read", a.display())));
+    }
 }
