@@ -58,7 +58,12 @@ fn malformed_model_card_names_the_card() {
 fn bad_profile_names_file_and_field_with_exit_code_3() {
     let dir = tempfile::tempdir().unwrap();
     let good = egograsp::build_info::board_text("generic-aarch64").unwrap();
-    let bad = good.replace("exit_confidence = 0.15", "exit_confidence = 0.90");
+    // Exit above enter breaks the hysteresis, whatever the shipped values are.
+    let bad: String = good
+        .lines()
+        .map(|l| if l.starts_with("exit_confidence") { "exit_confidence = 0.90" } else { l })
+        .collect::<Vec<_>>()
+        .join("\n");
     assert_ne!(bad, good);
     let path = dir.path().join("mine.toml");
     std::fs::write(&path, bad).unwrap();
