@@ -101,7 +101,7 @@ pub fn peak(heatmap: &[f32], width: usize, height: usize) -> Option<([f32; 2], f
     }
     let (i, value) = best?;
     let (x, y) = (i % width, i / width);
-    Some((refine_at(heatmap, width, height, x, y, [true, true]), value))
+    Some((refine_at(heatmap, width, height, x, y), value))
 }
 
 /// The up to 8 cells around `(x, y)` inside a `w x h` map.
@@ -114,14 +114,13 @@ fn neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (u
         .map(|(nx, ny)| (nx as usize, ny as usize))
 }
 
-/// Sub-pixel position of cell `(x, y)` of a `width x height` map, refined on the axes marked
-/// in `axes` (the others stay at the cell centre). A cell on the border is not refined on that
-/// axis.
-fn refine_at(map: &[f32], width: usize, height: usize, x: usize, y: usize, axes: [bool; 2]) -> [f32; 2] {
+/// Sub-pixel position of cell `(x, y)` of a `width x height` map. A cell on the border is not
+/// refined on that axis.
+fn refine_at(map: &[f32], width: usize, height: usize, x: usize, y: usize) -> [f32; 2] {
     let at = |xx: usize, yy: usize| map[yy * width + xx];
     let c = at(x, y);
-    let dx = if axes[0] && x > 0 && x + 1 < width { refine(at(x - 1, y), c, at(x + 1, y)) } else { 0.0 };
-    let dy = if axes[1] && y > 0 && y + 1 < height { refine(at(x, y - 1), c, at(x, y + 1)) } else { 0.0 };
+    let dx = if x > 0 && x + 1 < width { refine(at(x - 1, y), c, at(x + 1, y)) } else { 0.0 };
+    let dy = if y > 0 && y + 1 < height { refine(at(x, y - 1), c, at(x, y + 1)) } else { 0.0 };
     [x as f32 + dx, y as f32 + dy]
 }
 
@@ -149,8 +148,9 @@ pub const TARGET_SIGMA: f32 = 1.5;
 /// ragged, and the raw maximum and its two neighbours follow the noise. Smoothing a Gaussian
 /// with a Gaussian keeps its centre, so clean peaks do not move, while the noise averages out.
 /// On the synthetic test split this cut the shipped model's mean 2-D error by 0.3 px at
-/// 256 px (docs/models.md, "Decoding"). Smoothing is zero-padded at the borders. The confidence stays
-/// the raw map's value at the chosen cell, the scale that board thresholds are written in.
+/// 256 px (docs/models.md, "Decoding"). Smoothing is zero-padded at the borders. The
+/// confidence stays the raw map's value at the chosen cell, the scale that board thresholds
+/// are written in.
 ///
 /// All buffers are sized once in [`HeatmapDecoder::new`]: decoding does not allocate.
 #[derive(Debug, Clone)]
@@ -238,9 +238,9 @@ impl HeatmapDecoder {
                 }
                 (x, y) = next;
             }
-            return Some((refine_at(heatmap, w, h, x, y, [true, true]), finite(heatmap[y * w + x])));
+            return Some((refine_at(heatmap, w, h, x, y), finite(heatmap[y * w + x])));
         }
-        Some((refine_at(&self.smoothed, w, h, x, y, [true, true]), finite(heatmap[y * w + x])))
+        Some((refine_at(&self.smoothed, w, h, x, y), finite(heatmap[y * w + x])))
     }
 
     /// Decodes `out.len()` heatmaps laid out `[joint][y][x]` into `out` (frame pixels).
