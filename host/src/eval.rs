@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::dataset::DatasetError;
-use crate::train::sample::{Annotated, CROP_MARGIN, hand_square, synthetic_pair};
+use crate::train::sample::{Annotated, CROP_MARGIN, hand_square, synthetic_view};
 use egograsp::estimate::{HandEstimate, KeypointEstimator};
 use egograsp::heatmap::CropTransform;
 use egograsp::metrics::{ErrorSet, ThresholdRange};
@@ -256,8 +256,7 @@ pub fn for_each_frame(
     match source {
         Source::Synthetic { seed, count, size } => {
             for i in 0..*count as u64 {
-                let (w, wo) = synthetic_pair(*seed, i, *size);
-                f(if with_object { &w } else { &wo })?;
+                f(&synthetic_view(*seed, i, *size, with_object))?;
             }
         }
         Source::EgoSiam(dir) => {
@@ -414,8 +413,7 @@ pub fn predicted_poses(
             let mut out = HandEstimate::default();
             let mut poses = Vec::new();
             for i in (first + t * chunk)..(first + ((t + 1) * chunk).min(count)) {
-                let (w, wo) = synthetic_pair(seed, i, size);
-                let a = if i % 2 == 0 { &w } else { &wo };
+                let a = &synthetic_view(seed, i, size, i % 2 == 0);
                 let Some(feix) = a.feix else { continue };
                 let crop = gt_crop(a, est.input_size());
                 let (iw, ih) = a.rgb.dimensions();

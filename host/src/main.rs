@@ -197,10 +197,13 @@ enum GraspCommand {
         noise_mm: f32,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Also learn from this keypoint model's own poses on rendered grasp frames (half of
-        /// every batch), so the classifier knows the model's errors.
+        /// Also learn from this keypoint model's own poses on rendered grasp frames
+        /// (--model-share of every batch), so the classifier knows the model's errors.
         #[arg(long)]
         from_model: Option<PathBuf>,
+        /// Share of every batch taken from --from-model's poses (0 to 1).
+        #[arg(long, default_value_t = 0.5)]
+        model_share: f32,
         /// Rendered frames for --from-model (synthetic seed 77; 80 % train, 20 % held out).
         #[arg(long, default_value_t = 4000)]
         frames: u64,
@@ -508,7 +511,8 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Grasp {
-            command: GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed, from_model, frames },
+            command:
+                GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed, from_model, model_share, frames },
         } => {
             use egograsp::taxonomy::Taxonomy;
             use egograsp_host::train::grasp;
@@ -524,8 +528,12 @@ fn run(cli: Cli) -> Result<()> {
                 hidden: 256,
                 learning_rate: 2e-3,
                 noise_mm,
+                model_share,
                 seed,
             };
+            if !(0.0..=1.0).contains(&model_share) {
+                anyhow::bail!("--model-share must be between 0 and 1, not {model_share}");
+            }
             const POSE_SEED: u64 = 77;
             let (train_poses, held_out) = match &from_model {
                 Some(kp) => {
@@ -542,7 +550,8 @@ fn run(cli: Cli) -> Result<()> {
             let name = out.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or("grasp".into());
             let model_data = match &from_model {
                 Some(kp) => format!(
-                    "; half of every batch: the poses {} estimates on {} rendered frames (synth seed {POSE_SEED}, frames 0..{})",
+                    "; {:.0} % of every batch: the poses {} estimates on {} rendered frames (synth seed {POSE_SEED}, frames 0..{})",
+                    model_share * 100.0,
                     kp.display(),
                     train_poses.len(),
                     frames * 4 / 5

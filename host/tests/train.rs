@@ -126,6 +126,7 @@ fn grasp_classifier_separates_the_33_synthetic_grasps() {
         hidden: 128,
         learning_rate: 3e-3,
         noise_mm: 8.0,
+        model_share: 0.5,
         seed: 3,
     };
     let (_, report) = train_classifier(&cfg, &[]);

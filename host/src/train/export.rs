@@ -589,11 +589,10 @@ fn lineage(cfg: &super::TrainConfig) -> String {
 
 /// Synthetic images (no augmentation) for calibration and checks: a seed of their own.
 pub fn synthetic_images(seed: u64, count: usize, input_size: usize) -> Vec<Vec<f32>> {
-    use super::sample::{Augment, make_sample, synthetic_pair};
+    use super::sample::{Augment, make_sample, synthetic_view};
     (0..count as u64)
         .map(|i| {
-            let (w, wo) = synthetic_pair(seed, i, 256);
-            let a = if i % 2 == 0 { w } else { wo };
+            let a = synthetic_view(seed, i, 256, i % 2 == 0);
             make_sample(&a, &Augment::none(), input_size as u32, &mut crate::rng::Rng::new(i)).image
         })
         .collect()

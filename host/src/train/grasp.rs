@@ -147,12 +147,15 @@ pub struct GraspTrainConfig {
     pub hidden: usize,
     pub learning_rate: f64,
     pub noise_mm: f32,
+    /// Share of every batch drawn from the keypoint model's poses, when there are any.
+    pub model_share: f32,
     pub seed: u64,
 }
 
 /// Trains the classifier; returns it with its accuracy on a held-out set (another seed).
-/// `predicted` (the keypoint model's own poses, see `eval::predicted_poses`) fills half of
-/// every batch when given, so the classifier learns the model's errors, not only jitter.
+/// `predicted` (the keypoint model's own poses, see `eval::predicted_poses`) fills
+/// `model_share` of every batch when given, so the classifier learns the model's errors,
+/// which are structured (fingers pulled toward the mean pose), not only jitter.
 pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)]) -> (GraspMlp, GraspReport) {
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
@@ -165,12 +168,14 @@ pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)])
     for step in 0..cfg.steps {
         let mut xs = Vec::with_capacity(cfg.batch * 63);
         let mut ys = Vec::with_capacity(cfg.batch);
+        let from_model = if predicted.is_empty() {
+            0
+        } else {
+            ((cfg.batch as f32 * cfg.model_share.clamp(0.0, 1.0)).round() as usize).min(cfg.batch)
+        };
         for b in 0..cfg.batch {
-            let (p, f) = if b % 2 == 1 && !predicted.is_empty() {
-                &predicted[rng.below(predicted.len())]
-            } else {
-                &data[rng.below(data.len())]
-            };
+            let (p, f) =
+                if b < from_model { &predicted[rng.below(predicted.len())] } else { &data[rng.below(data.len())] };
             xs.extend_from_slice(p);
             ys.push(class_of(*f, cfg.taxonomy) as i64);
         }

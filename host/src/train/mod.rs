@@ -23,7 +23,7 @@ use crate::rng::Rng;
 use egograsp::metrics::{ErrorSet, ThresholdRange};
 use egograsp::skeleton::NUM_JOINTS;
 use model::{HandNet, NetConfig};
-use sample::{Annotated, Augment, Sample};
+use sample::{Augment, Sample};
 
 /// How the images of a step are chosen (the paper's ablation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -219,18 +219,18 @@ pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample
                 out.push(sample::make_sample(&wo, aug, size, &mut r2));
             }
             Mode::RandomPairs => {
-                let (w, _) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k), cfg.render_size);
-                let (_, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k + 1), cfg.render_size);
+                let w = sample::synthetic_view(cfg.seed, pick(&mut rng, 2 * k), cfg.render_size, true);
+                let wo = sample::synthetic_view(cfg.seed, pick(&mut rng, 2 * k + 1), cfg.render_size, false);
                 let mut r = Rng::derive(rng.next_u64(), k);
                 out.push(sample::make_sample(&w, aug, size, &mut r));
                 out.push(sample::make_sample(&wo, aug, size, &mut r));
             }
             Mode::Single => {
                 for h in 0..2 {
-                    let (w, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, 2 * k + h), cfg.render_size);
-                    let a: &Annotated = if rng.f64() < 0.5 { &w } else { &wo };
+                    let index = pick(&mut rng, 2 * k + h);
+                    let a = sample::synthetic_view(cfg.seed, index, cfg.render_size, rng.f64() < 0.5);
                     let mut r = Rng::derive(rng.next_u64(), k);
-                    out.push(sample::make_sample(a, aug, size, &mut r));
+                    out.push(sample::make_sample(&a, aug, size, &mut r));
                 }
             }
         }

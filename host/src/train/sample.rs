@@ -79,6 +79,27 @@ pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated
     (Annotated::from_view(&with, &without, moment.feix), Annotated::from_view(&without, &without, moment.feix))
 }
 
+/// One image of `synthetic_pair(seed, index, size)`, the same pixels and labels, for the
+/// callers that use one image of a pair: it renders half as much. The with-object image
+/// keeps the no-object view's labels; only their visibility is traced, not an image.
+pub fn synthetic_view(seed: u64, index: u64, size: u32, with_object: bool) -> Annotated {
+    let geometry = HandGeometry::default();
+    let mut rng = Rng::derive(seed, index);
+    let moment = scene::sample_moment(&geometry, None, &mut rng);
+    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let mut view = scene::render_view(&renderer, &moment.scene(with_object), &moment.joints_mm);
+    let noise = rng.range(0.5, 4.0);
+    let blur = rng.f64() < 0.3;
+    // The pair degrades both images from the same generator state.
+    scene::degrade(&mut view.render.rgb, noise, blur, &mut rng);
+    let mut a = Annotated::from_view(&view, &view, moment.feix);
+    if with_object {
+        let truth = scene::joint_visibility(&renderer, &moment.scene(false), &moment.joints_mm);
+        a.in_view = truth.map(|v| v != Visibility::OutOfView);
+    }
+    a
+}
+
 /// Which augmentations run, and the backgrounds for keying.
 #[derive(Debug, Clone)]
 pub struct Augment {
@@ -437,7 +458,7 @@ pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) 
     let size = 128u32;
     let mut sheet = RgbImage::new(size * 4, size * 4);
     for i in 0..16u64 {
-        let (w, _) = synthetic_pair(seed, i, 256);
+        let w = synthetic_view(seed, i, 256, true);
         let s = make_sample(&w, &aug, size, &mut Rng::derive(seed ^ 0xA6, i));
         let n = (size * size) as usize;
         let mut img = RgbImage::from_fn(size, size, |x, y| {
@@ -465,6 +486,23 @@ pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_single_view_is_the_pairs_image_and_labels() {
+        for index in [0u64, 5] {
+            let (w, wo) = synthetic_pair(11, index, 96);
+            for (with_object, pair) in [(true, &w), (false, &wo)] {
+                let v = synthetic_view(11, index, 96, with_object);
+                assert!(v.rgb == pair.rgb, "pixels differ (index {index}, object {with_object})");
+                assert!(v.hand_mask == pair.hand_mask && v.object_mask == pair.object_mask);
+                assert_eq!(v.joints_2d_px, pair.joints_2d_px);
+                assert_eq!(v.joints_3d_mm, pair.joints_3d_mm);
+                assert_eq!(v.in_view, pair.in_view);
+                assert_eq!(v.feix, pair.feix);
+            }
+            assert!(w.rgb != wo.rgb, "the object must change the image");
+        }
+    }
 
     #[test]
     fn crop_affine_maps_the_square_onto_the_crop() {
