@@ -202,8 +202,11 @@ enum GraspCommand {
         #[arg(long)]
         from_model: Option<PathBuf>,
         /// Share of every batch taken from --from-model's poses (0 to 1).
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.8)]
         model_share: f32,
+        /// Width of the MLP's two hidden layers.
+        #[arg(long, default_value_t = 512)]
+        hidden: usize,
         /// Rendered frames for --from-model (synthetic seed 77; 80 % train, 20 % held out).
         #[arg(long, default_value_t = 4000)]
         frames: u64,
@@ -512,7 +515,18 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Grasp {
             command:
-                GraspCommand::Train { taxonomy, out, samples, steps, noise_mm, seed, from_model, model_share, frames },
+                GraspCommand::Train {
+                    taxonomy,
+                    out,
+                    samples,
+                    steps,
+                    noise_mm,
+                    seed,
+                    from_model,
+                    model_share,
+                    hidden,
+                    frames,
+                },
         } => {
             use egograsp::taxonomy::Taxonomy;
             use egograsp_host::train::grasp;
@@ -525,7 +539,7 @@ fn run(cli: Cli) -> Result<()> {
                 samples,
                 steps,
                 batch: 256,
-                hidden: 256,
+                hidden,
                 learning_rate: 2e-3,
                 noise_mm,
                 model_share,
@@ -533,6 +547,9 @@ fn run(cli: Cli) -> Result<()> {
             };
             if !(0.0..=1.0).contains(&model_share) {
                 anyhow::bail!("--model-share must be between 0 and 1, not {model_share}");
+            }
+            if hidden == 0 {
+                anyhow::bail!("--hidden must be at least 1");
             }
             const POSE_SEED: u64 = 77;
             let (train_poses, held_out) = match &from_model {
