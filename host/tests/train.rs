@@ -135,3 +135,24 @@ fn grasp_classifier_separates_the_33_synthetic_grasps() {
     assert_eq!(report.confusion.len(), 33);
     assert_eq!(report.confusion.iter().flatten().sum::<u32>() as usize, report.samples);
 }
+
+#[test]
+fn grasp_train_refuses_bad_settings_before_writing_anything() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_egograsp-host");
+    let out = tmp.path().join("cls");
+    for (flag, value, want) in [
+        ("--model-share", "1.5", "--model-share must be between 0 and 1, not 1.5"),
+        ("--hidden", "0", "--hidden must be at least 1"),
+    ] {
+        let r = std::process::Command::new(bin)
+            .args(["grasp", "train", "--steps", "1", "--samples", "33", "--out"])
+            .arg(&out)
+            .args([flag, value])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && stderr.contains(want), "{flag} {value}: {stderr}");
+        assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0, "{flag} {value} wrote files");
+    }
+}

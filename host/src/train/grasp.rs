@@ -165,14 +165,15 @@ pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)])
     let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
     let loss_fn = CrossEntropyLossConfig::new().init(&device);
     let mut rng = Rng::new(cfg.seed ^ 0x6A);
+    // Samples of every batch taken from the model's poses: the first ones.
+    let from_model = if predicted.is_empty() {
+        0
+    } else {
+        ((cfg.batch as f32 * cfg.model_share.clamp(0.0, 1.0)).round() as usize).min(cfg.batch)
+    };
     for step in 0..cfg.steps {
         let mut xs = Vec::with_capacity(cfg.batch * 63);
         let mut ys = Vec::with_capacity(cfg.batch);
-        let from_model = if predicted.is_empty() {
-            0
-        } else {
-            ((cfg.batch as f32 * cfg.model_share.clamp(0.0, 1.0)).round() as usize).min(cfg.batch)
-        };
         for b in 0..cfg.batch {
             let (p, f) =
                 if b < from_model { &predicted[rng.below(predicted.len())] } else { &data[rng.below(data.len())] };

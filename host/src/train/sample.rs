@@ -62,17 +62,31 @@ impl Annotated {
     }
 }
 
+/// What both images of synthetic pair `index` share: the moment, its crop camera, and the
+/// sensor degradation (noise σ, blur) with the generator state both images degrade from.
+struct PairSetup {
+    moment: scene::Moment,
+    renderer: Renderer,
+    noise: f64,
+    blur: bool,
+    rng: Rng,
+}
+
+fn pair_setup(seed: u64, index: u64, size: u32) -> PairSetup {
+    let mut rng = Rng::derive(seed, index);
+    let moment = scene::sample_moment(&HandGeometry::default(), None, &mut rng);
+    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let noise = rng.range(0.5, 4.0);
+    let blur = rng.f64() < 0.3;
+    PairSetup { moment, renderer, noise, blur, rng }
+}
+
 /// The synthetic pair `index` of a run with `seed`, rendered at `size` px: (with object,
 /// without object), both labelled with the no-object view's ground truth as in the paper.
 pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated) {
-    let geometry = HandGeometry::default();
-    let mut rng = Rng::derive(seed, index);
-    let moment = scene::sample_moment(&geometry, None, &mut rng);
-    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let PairSetup { moment, renderer, noise, blur, mut rng } = pair_setup(seed, index, size);
     let mut with = scene::render_view(&renderer, &moment.scene(true), &moment.joints_mm);
     let mut without = scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm);
-    let noise = rng.range(0.5, 4.0);
-    let blur = rng.f64() < 0.3;
     let mut r2 = rng.clone();
     scene::degrade(&mut with.render.rgb, noise, blur, &mut rng);
     scene::degrade(&mut without.render.rgb, noise, blur, &mut r2);
@@ -83,14 +97,8 @@ pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated
 /// callers that use one image of a pair: it renders half as much. The with-object image
 /// keeps the no-object view's labels; only their visibility is traced, not an image.
 pub fn synthetic_view(seed: u64, index: u64, size: u32, with_object: bool) -> Annotated {
-    let geometry = HandGeometry::default();
-    let mut rng = Rng::derive(seed, index);
-    let moment = scene::sample_moment(&geometry, None, &mut rng);
-    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let PairSetup { moment, renderer, noise, blur, mut rng } = pair_setup(seed, index, size);
     let mut view = scene::render_view(&renderer, &moment.scene(with_object), &moment.joints_mm);
-    let noise = rng.range(0.5, 4.0);
-    let blur = rng.f64() < 0.3;
-    // The pair degrades both images from the same generator state.
     scene::degrade(&mut view.render.rgb, noise, blur, &mut rng);
     let mut a = Annotated::from_view(&view, &view, moment.feix);
     if with_object {
