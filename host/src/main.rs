@@ -86,7 +86,11 @@ enum Command {
         /// Folder of background images for green-screen keying (PNG/JPEG).
         #[arg(long)]
         backgrounds: Option<PathBuf>,
-        #[arg(long)]
+        /// Augmentation: standard (the paper's), light (a final annealing stage) or none.
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
+        augment: egograsp_host::train::sample::AugmentLevel,
+        /// The same as `--augment none`.
+        #[arg(long, conflicts_with = "augment")]
         no_augment: bool,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
@@ -397,6 +401,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             train_pairs,
             backgrounds,
+            augment,
             no_augment,
             val_every,
             val_pairs,
@@ -413,7 +418,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.pairs_per_step = pairs_per_step;
             cfg.learning_rate = lr;
             cfg.train_pairs = train_pairs;
-            cfg.augment = !no_augment;
+            cfg.augment = if no_augment { egograsp_host::train::sample::AugmentLevel::None } else { augment };
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;

@@ -5,7 +5,10 @@ use std::sync::Arc;
 
 use egograsp_host::train::export::{export_net, synthetic_images};
 use egograsp_host::train::model::NetConfig;
-use egograsp_host::train::{self, LogLine, Mode, TrainConfig, TrainError, sample::Augment};
+use egograsp_host::train::{
+    self, LogLine, Mode, TrainConfig, TrainError,
+    sample::{Augment, AugmentLevel},
+};
 
 fn tiny(steps: usize) -> TrainConfig {
     let mut cfg = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, steps, 5);
@@ -69,7 +72,7 @@ fn an_interrupted_training_resumes_from_its_last_checkpoint() {
     cfg.checkpoint_every = 20;
     cfg.val_every = 20;
     let aug = Augment::none();
-    cfg.augment = false;
+    cfg.augment = AugmentLevel::None;
     // Stops at step 30: the checkpoint holds step 20, the log has lines up to 30.
     let mut cfg_stop = cfg.clone();
     cfg_stop.checkpoint_every = 20;
@@ -100,7 +103,7 @@ fn an_interrupted_training_resumes_from_its_last_checkpoint() {
 fn a_checkpoint_of_another_configuration_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = tiny(2);
-    cfg.augment = false;
+    cfg.augment = AugmentLevel::None;
     cfg.val_pairs = 2;
     train::train(dir.path(), &cfg, &Augment::none(), None, |_, _| {}).unwrap();
     let device = burn::tensor::Device::flex();

@@ -63,7 +63,7 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Distinct training pairs (0: a fresh pair for every sample).
     pub train_pairs: u64,
-    pub augment: bool,
+    pub augment: sample::AugmentLevel,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -89,7 +89,7 @@ impl TrainConfig {
             pose_weight: 10.0,
             seed,
             train_pairs: 0,
-            augment: true,
+            augment: sample::AugmentLevel::Standard,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -624,7 +624,7 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
-    if cfg.augment { Augment::standard(backgrounds) } else { Augment::none() }
+    Augment::at(cfg.augment, backgrounds)
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use image::{GrayImage, RgbImage};
+use serde::{Deserialize, Serialize};
 
 use crate::dataset::DatasetError;
 use crate::hand::HandGeometry;
@@ -108,7 +109,46 @@ pub fn synthetic_view(seed: u64, index: u64, size: u32, with_object: bool) -> An
     a
 }
 
-/// Which augmentations run, and the backgrounds for keying.
+/// How strongly training augments: the paper's full set, a light set for a final
+/// fine-tuning stage, or none.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum AugmentLevel {
+    /// The paper's augmentations at full strength.
+    #[default]
+    Standard,
+    /// Every augmentation kept, at lower rates and smaller ranges: the crop jitter a
+    /// tracked region of interest shows, for a last stage that anneals towards clean images.
+    Light,
+    /// None: the rendered image, cropped on its joints.
+    None,
+}
+
+impl<'de> Deserialize<'de> for AugmentLevel {
+    // Checkpoints written before the levels existed hold `"augment": true|false`.
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Flag(bool),
+            Name(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Flag(true) => Ok(AugmentLevel::Standard),
+            Raw::Flag(false) => Ok(AugmentLevel::None),
+            Raw::Name(n) => match n.as_str() {
+                "standard" => Ok(AugmentLevel::Standard),
+                "light" => Ok(AugmentLevel::Light),
+                "none" => Ok(AugmentLevel::None),
+                other => Err(serde::de::Error::custom(format!(
+                    "augment level `{other}` is not one of standard, light, none"
+                ))),
+            },
+        }
+    }
+}
+
+/// Which augmentations run, how often and how far, and the backgrounds for keying.
 #[derive(Debug, Clone)]
 pub struct Augment {
     pub enabled: bool,
@@ -116,6 +156,14 @@ pub struct Augment {
     pub max_rotation_rad: f32,
     pub scale_range: (f32, f32),
     pub max_shift: f32,
+    /// Probability that the green screen is keyed out for a new background.
+    pub keying_probability: f64,
+    /// Probability that the object is re-textured.
+    pub retexture_probability: f64,
+    /// Probability of occluding lines, and separately of occluding circles.
+    pub occluder_probability: f64,
+    pub contrast_range: (f64, f64),
+    pub brightness_range: (f64, f64),
 }
 
 impl Augment {
@@ -126,11 +174,52 @@ impl Augment {
             max_rotation_rad: 0.0,
             scale_range: (1.0, 1.0),
             max_shift: 0.0,
+            keying_probability: 0.0,
+            retexture_probability: 0.0,
+            occluder_probability: 0.0,
+            contrast_range: (1.0, 1.0),
+            brightness_range: (0.0, 0.0),
         }
     }
 
     pub fn standard(backgrounds: Arc<Vec<RgbImage>>) -> Self {
-        Augment { enabled: true, backgrounds, max_rotation_rad: 0.6, scale_range: (0.8, 1.2), max_shift: 0.1 }
+        Augment {
+            enabled: true,
+            backgrounds,
+            max_rotation_rad: 0.6,
+            scale_range: (0.8, 1.2),
+            max_shift: 0.1,
+            keying_probability: 0.8,
+            retexture_probability: 0.5,
+            occluder_probability: 0.3,
+            contrast_range: (0.7, 1.3),
+            brightness_range: (-30.0, 30.0),
+        }
+    }
+
+    /// Keying stays frequent (a real background is what the device sees); the crop jitter
+    /// is what the tracker's region of interest shows from frame to frame.
+    pub fn light(backgrounds: Arc<Vec<RgbImage>>) -> Self {
+        Augment {
+            enabled: true,
+            backgrounds,
+            max_rotation_rad: 0.15,
+            scale_range: (0.92, 1.08),
+            max_shift: 0.04,
+            keying_probability: 0.5,
+            retexture_probability: 0.25,
+            occluder_probability: 0.08,
+            contrast_range: (0.85, 1.15),
+            brightness_range: (-15.0, 15.0),
+        }
+    }
+
+    pub fn at(level: AugmentLevel, backgrounds: Arc<Vec<RgbImage>>) -> Self {
+        match level {
+            AugmentLevel::Standard => Augment::standard(backgrounds),
+            AugmentLevel::Light => Augment::light(backgrounds),
+            AugmentLevel::None => Augment::none(),
+        }
     }
 }
 
@@ -206,7 +295,7 @@ fn background_patch(aug: &Augment, w: u32, h: u32, rng: &mut Rng) -> RgbImage {
 pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
     let (w, h) = a.rgb.dimensions();
     // Keying: every green pixel that is not hand or object shows the new background.
-    if rng.f64() < 0.8 {
+    if rng.f64() < aug.keying_probability {
         let bg = background_patch(aug, w, h, rng);
         for (x, y, p) in a.rgb.enumerate_pixels_mut() {
             let on_hand = a.hand_mask.as_ref().is_some_and(|m| m.get_pixel(x, y)[0] > 0);
@@ -217,7 +306,7 @@ pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
     }
     // Object re-texturing: a new colour and stripes, shaded by the old luminance.
     if let Some(mask) = &a.object_mask
-        && rng.f64() < 0.5
+        && rng.f64() < aug.retexture_probability
     {
         let colour = [rng.range(0.1, 1.0) as f32, rng.range(0.1, 1.0) as f32, rng.range(0.1, 1.0) as f32];
         let period = rng.range(3.0, 16.0) as f32;
@@ -232,14 +321,14 @@ pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
         }
     }
     // Occluders: thick lines between random joints and filled circles.
-    let n_lines = if rng.f64() < 0.3 { 1 + rng.below(2) } else { 0 };
+    let n_lines = if rng.f64() < aug.occluder_probability { 1 + rng.below(2) } else { 0 };
     for _ in 0..n_lines {
         let (j1, j2) = (rng.below(NUM_JOINTS), rng.below(NUM_JOINTS));
         let colour = image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]);
         let thick = rng.range(0.02, 0.06) as f32 * w as f32;
         draw_thick_line(&mut a.rgb, a.joints_2d_px[j1], a.joints_2d_px[j2], thick, colour);
     }
-    let n_circles = if rng.f64() < 0.3 { 1 + rng.below(2) } else { 0 };
+    let n_circles = if rng.f64() < aug.occluder_probability { 1 + rng.below(2) } else { 0 };
     for _ in 0..n_circles {
         let j = rng.below(NUM_JOINTS);
         let centre = a.joints_2d_px[j];
@@ -250,8 +339,8 @@ pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
         draw_thick_line(&mut a.rgb, c, c, 2.0 * r, colour);
     }
     // Contrast and brightness.
-    let contrast = rng.range(0.7, 1.3) as f32;
-    let brightness = rng.range(-30.0, 30.0) as f32;
+    let contrast = rng.range(aug.contrast_range.0, aug.contrast_range.1) as f32;
+    let brightness = rng.range(aug.brightness_range.0, aug.brightness_range.1) as f32;
     for p in a.rgb.pixels_mut() {
         for c in 0..3 {
             p[c] = ((f32::from(p[c]) - 128.0) * contrast + 128.0 + brightness).clamp(0.0, 255.0) as u8;
@@ -510,6 +599,44 @@ mod tests {
             }
             assert!(w.rgb != wo.rgb, "the object must change the image");
         }
+    }
+
+    #[test]
+    fn light_augmentation_moves_joints_and_pixels_less_than_standard() {
+        // Mean joint displacement (input px) and mean pixel change against the clean crop.
+        let stats = |aug: &Augment| {
+            let (mut moved_px, mut changed) = (0.0f64, 0.0f64);
+            for index in 0..12u64 {
+                let (with, _) = synthetic_pair(3, index, 128);
+                let clean = make_sample(&with, &Augment::none(), 64, &mut Rng::new(index));
+                let s = make_sample(&with, aug, 64, &mut Rng::new(index));
+                for j in 0..NUM_JOINTS {
+                    let d = [s.joints_px[j][0] - clean.joints_px[j][0], s.joints_px[j][1] - clean.joints_px[j][1]];
+                    moved_px += f64::from(d[0].hypot(d[1])) / (12 * NUM_JOINTS) as f64;
+                }
+                let n = s.image.len() as f64;
+                changed +=
+                    s.image.iter().zip(&clean.image).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>() / n / 12.0;
+            }
+            (moved_px, changed)
+        };
+        let none = stats(&Augment::none());
+        let light = stats(&Augment::light(Arc::new(Vec::new())));
+        let standard = stats(&Augment::standard(Arc::new(Vec::new())));
+        assert_eq!(none, (0.0, 0.0));
+        assert!(light.0 > 0.3 && light.0 < 0.5 * standard.0, "joints moved: light {light:?}, standard {standard:?}");
+        assert!(light.1 > 0.0 && light.1 < standard.1, "pixels changed: light {light:?}, standard {standard:?}");
+    }
+
+    #[test]
+    fn augment_levels_read_old_flags_and_names_and_refuse_others() {
+        let read = |s: &str| serde_json::from_str::<AugmentLevel>(s).map_err(|e| e.to_string());
+        assert_eq!(read("true"), Ok(AugmentLevel::Standard));
+        assert_eq!(read("false"), Ok(AugmentLevel::None));
+        assert_eq!(read("\"light\""), Ok(AugmentLevel::Light));
+        assert_eq!(serde_json::to_string(&AugmentLevel::Light).ok().as_deref(), Some("\"light\""));
+        let err = read("\"heavy\"").unwrap_err();
+        assert!(err.contains("`heavy`") && err.contains("standard, light, none"), "{err}");
     }
 
     #[test]
