@@ -131,6 +131,22 @@ enum Command {
         #[arg(long, value_enum, default_value = "cpu")]
         device: egograsp_host::train::Compute,
     },
+    /// Validation figures of checkpoints (burn forward pass) on synthetic pairs of one seed,
+    /// clean or augmented: one JSON line per checkpoint. With `--augment standard` it
+    /// measures robustness to clutter, occluders and crop jitter.
+    Validate {
+        #[arg(required = true)]
+        checkpoints: Vec<PathBuf>,
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::None)]
+        augment: egograsp_host::train::sample::AugmentLevel,
+        /// Folder of background images for green-screen keying (PNG/JPEG).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long, default_value_t = 128)]
+        pairs: usize,
+        #[arg(long, default_value_t = 132478439)]
+        seed: u64,
+    },
     /// Export a checkpoint to ONNX (f32 and int8) with model cards.
     Export {
         /// Checkpoint folder written by `train`.
@@ -487,6 +503,16 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             println!("target: with-object PCK@5px {target_pck}; plot {}", r.plot.display());
+        }
+        Command::Validate { checkpoints, augment, backgrounds, pairs, seed } => {
+            if pairs == 0 {
+                anyhow::bail!("--pairs must be at least 1");
+            }
+            let aug = egograsp_host::train::sample::Augment::at(augment, backgrounds_arg(backgrounds.as_deref())?);
+            for dir in &checkpoints {
+                let v = egograsp_host::train::validate_checkpoint(dir, seed, pairs, &aug)?;
+                println!("{}", serde_json::json!({ "checkpoint": dir, "augment": augment, "validation": v }));
+            }
         }
         Command::Export { checkpoint, out, calibration_images, test_frames } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");

@@ -118,6 +118,28 @@ fn a_checkpoint_of_another_configuration_is_a_clear_error() {
 }
 
 #[test]
+fn validating_a_checkpoint_reproduces_its_logged_figures_and_augmented_images_change_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(4);
+    cfg.augment = AugmentLevel::None;
+    cfg.val_pairs = 8;
+    let summary = train::train(dir.path(), &cfg, &Augment::none(), None, |_, _| {}).unwrap();
+    let logged = *summary.validations.last().unwrap();
+    let seed = train::validation_seed(cfg.seed);
+    let clean = train::validate_checkpoint(dir.path(), seed, 8, &Augment::none()).unwrap();
+    assert_eq!(clean.step, 4);
+    assert!((clean.pck5_with_object - logged.pck5_with_object).abs() < 1e-6, "{clean:?} vs {logged:?}");
+    assert!((clean.auc_without_object - logged.auc_without_object).abs() < 1e-6, "{clean:?} vs {logged:?}");
+    assert!((clean.mean_mm_with_object - logged.mean_mm_with_object).abs() < 1e-3, "{clean:?} vs {logged:?}");
+    // Rotated crops rotate the 3-D targets too: the pose error cannot stay the same.
+    let augmented = train::validate_checkpoint(dir.path(), seed, 8, &Augment::standard(Arc::new(Vec::new()))).unwrap();
+    assert!((augmented.mean_mm_with_object - clean.mean_mm_with_object).abs() > 1e-3, "{augmented:?}");
+    let missing = dir.path().join("missing");
+    let err = train::validate_checkpoint(&missing, seed, 8, &Augment::none()).unwrap_err();
+    assert!(err.to_string().contains("config.json"), "{err}");
+}
+
+#[test]
 fn grasp_classifier_separates_the_33_synthetic_grasps() {
     use egograsp::taxonomy::Taxonomy;
     use egograsp_host::train::grasp::{GraspTrainConfig, train_classifier};

@@ -338,15 +338,41 @@ pub struct Validation {
 
 /// The validation set: pairs rendered with a seed of their own, no augmentation.
 pub fn validation_set(cfg: &TrainConfig) -> Vec<(Sample, Sample)> {
-    let aug = Augment::none();
-    (0..cfg.val_pairs as u64)
+    validation_set_with(cfg, validation_seed(cfg.seed), cfg.val_pairs, &Augment::none())
+}
+
+/// The render seed of a training run's validation pairs: not the training seed, so that
+/// no validation pair is a training pair.
+pub fn validation_seed(train_seed: u64) -> u64 {
+    train_seed ^ 0xFA11_DA7A
+}
+
+/// `pairs` validation pairs rendered with `seed`, each image augmented by `aug` (both
+/// images of a pair get the same warp, as in training).
+pub fn validation_set_with(cfg: &TrainConfig, seed: u64, pairs: usize, aug: &Augment) -> Vec<(Sample, Sample)> {
+    (0..pairs as u64)
         .map(|i| {
-            let (w, wo) = sample::synthetic_pair(cfg.seed ^ 0xFA11_DA7A, i, cfg.render_size);
+            let (w, wo) = sample::synthetic_pair(seed, i, cfg.render_size);
             let mut r = Rng::new(i);
             let size = cfg.net.input_size as u32;
-            (sample::make_sample(&w, &aug, size, &mut r.clone()), sample::make_sample(&wo, &aug, size, &mut r))
+            (sample::make_sample(&w, aug, size, &mut r.clone()), sample::make_sample(&wo, aug, size, &mut r))
         })
         .collect()
+}
+
+/// Validation figures of the checkpoint in `dir` on `pairs` pairs rendered with `seed` and
+/// augmented by `aug`: the same figures as the training log's, on images of one's choosing
+/// (clean, or augmented to measure robustness). `step` is the checkpoint's.
+pub fn validate_checkpoint(dir: &Path, seed: u64, pairs: usize, aug: &Augment) -> Result<Validation, TrainError> {
+    let cfg = read_config(dir)?;
+    let state_path = dir.join("state.json");
+    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+    let state: TrainState = serde_json::from_str(&text)
+        .map_err(|e| TrainError::Checkpoint { path: state_path.clone(), message: e.to_string() })?;
+    let device = compute_device();
+    let net = load_net(dir, &cfg.net, &device)?;
+    let set = validation_set_with(&cfg, seed, pairs, aug);
+    Ok(validate(&net, &set, state.step, &device))
 }
 
 /// 2-D errors (input px) and 3-D errors (mm) of predictions against samples.
