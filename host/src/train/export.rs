@@ -566,11 +566,12 @@ fn lineage(cfg: &super::TrainConfig) -> String {
             .map(|s| s.step)
             .unwrap_or(0);
         out.push_str(&format!(
-            ", itself seed {}, {} steps x {} images, mode {}, peak lr {}",
+            ", itself seed {}, {} steps x {} images, mode {}, augment {}, peak lr {}",
             base.seed,
             steps,
             2 * base.pairs_per_step,
             base.mode.name(),
+            base.augment.name(),
             base.learning_rate
         ));
         match base.init_from {
@@ -760,11 +761,12 @@ pub fn export_checkpoint(
         let provenance = Provenance {
             command: command.into(),
             data: format!(
-                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}, augment {}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
                 cfg.seed,
                 state.as_ref().map(|s| s.step).unwrap_or(0),
                 2 * cfg.pairs_per_step,
                 cfg.mode.name(),
+                cfg.augment.name(),
                 calib.len()
             ),
             seed: cfg.seed,
@@ -833,6 +835,7 @@ mod tests {
         write_run(&a, &base, 9000);
         let mut ft = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 1200, 2);
         ft.learning_rate = 5e-4;
+        ft.augment = crate::train::sample::AugmentLevel::Light;
         ft.init_from = Some(a.clone());
         write_run(&b, &ft, 1200);
         let mut top = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 8000, 3);
@@ -841,8 +844,8 @@ mod tests {
         let text = lineage(&top);
         let want = format!(
             "; fine-tuned (fresh AdamW, peak lr 0.001) from {}, itself seed 2, 1200 steps x 16 images, mode pairs, \
-             peak lr 0.0005, fine-tuned from {}, itself seed 1, 9000 steps x 16 images, mode pairs, peak lr 0.002, \
-             from random weights",
+             augment light, peak lr 0.0005, fine-tuned from {}, itself seed 1, 9000 steps x 16 images, mode pairs, \
+             augment standard, peak lr 0.002, from random weights",
             b.display(),
             a.display()
         );

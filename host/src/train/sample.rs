@@ -124,6 +124,16 @@ pub enum AugmentLevel {
     None,
 }
 
+impl AugmentLevel {
+    pub fn name(self) -> &'static str {
+        match self {
+            AugmentLevel::Standard => "standard",
+            AugmentLevel::Light => "light",
+            AugmentLevel::None => "none",
+        }
+    }
+}
+
 impl<'de> Deserialize<'de> for AugmentLevel {
     // Checkpoints written before the levels existed hold `"augment": true|false`.
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
@@ -136,13 +146,14 @@ impl<'de> Deserialize<'de> for AugmentLevel {
         match Raw::deserialize(d)? {
             Raw::Flag(true) => Ok(AugmentLevel::Standard),
             Raw::Flag(false) => Ok(AugmentLevel::None),
-            Raw::Name(n) => match n.as_str() {
-                "standard" => Ok(AugmentLevel::Standard),
-                "light" => Ok(AugmentLevel::Light),
-                "none" => Ok(AugmentLevel::None),
-                other => Err(serde::de::Error::custom(format!(
-                    "augment level `{other}` is not one of standard, light, none"
-                ))),
+            Raw::Name(n) => match [AugmentLevel::Standard, AugmentLevel::Light, AugmentLevel::None]
+                .into_iter()
+                .find(|l| l.name() == n)
+            {
+                Some(level) => Ok(level),
+                None => {
+                    Err(serde::de::Error::custom(format!("augment level `{n}` is not one of standard, light, none")))
+                }
             },
         }
     }
