@@ -57,10 +57,10 @@ fn events_on_the_bundled_clip_match_its_script() {
     eprintln!("recall {recall}, precision {precision}, class correct {correct}/{}", clip.events.len());
     assert!(recall >= 0.9, "recall {recall}: {logged:?}");
     assert!(precision >= 0.9, "precision {precision}: {logged:?}");
-    // Class: the shipped models get the Large Diameter hold right and call the Palmar Pinch a
-    // Tripod Variation (measured); a regression in pose or classifier loses the first too.
+    // Class: the shipped models name both scripted holds, Large Diameter and Palmar Pinch
+    // (measured: confidence 0.63 and 0.46); a regression in pose or classifier loses one.
     let accuracy = correct as f64 / clip.events.len() as f64;
-    assert!(accuracy >= 0.5, "class accuracy {accuracy}: {logged:?}");
+    assert!(accuracy >= 0.99, "class accuracy {accuracy}: {logged:?}");
     assert!(
         summary.hand_frames > 0 && summary.hand_frames < summary.frames,
         "{} of {}",
