@@ -117,8 +117,8 @@ pub enum AugmentLevel {
     /// The paper's augmentations at full strength.
     #[default]
     Standard,
-    /// Every augmentation kept, at lower rates and smaller ranges: the crop jitter a
-    /// tracked region of interest shows, for a last stage that anneals towards clean images.
+    /// Every augmentation kept, at lower rates and smaller ranges (crop jitter sized for a
+    /// tracked region of interest), for a last stage that anneals towards clean images.
     Light,
     /// None: the rendered image, cropped on its joints.
     None,
@@ -208,8 +208,9 @@ impl Augment {
         }
     }
 
-    /// Keying stays frequent (a real background is what the device sees); the crop jitter
-    /// is what the tracker's region of interest shows from frame to frame.
+    /// Keying stays frequent (a real background is what the device sees); the crop jitter is
+    /// sized for a tracked region of interest, which follows the hand from frame to frame
+    /// (a choice, not a measurement of the tracker).
     pub fn light(backgrounds: Arc<Vec<RgbImage>>) -> Self {
         Augment {
             enabled: true,
