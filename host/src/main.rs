@@ -144,7 +144,8 @@ enum Command {
         backgrounds: Option<PathBuf>,
         #[arg(long, default_value_t = 128)]
         pairs: usize,
-        #[arg(long, default_value_t = 132478439)]
+        /// Render seed of the pairs (default: the test split's, which no training run uses).
+        #[arg(long, default_value_t = egograsp_host::train::export::TEST_SEED)]
         seed: u64,
     },
     /// Export a checkpoint to ONNX (f32 and int8) with model cards.

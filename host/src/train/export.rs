@@ -560,11 +560,7 @@ fn lineage(cfg: &super::TrainConfig) -> String {
             out.push_str(", whose config could not be read");
             return out;
         };
-        let steps = std::fs::read_to_string(init.join("state.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<super::TrainState>(&t).ok())
-            .map(|s| s.step)
-            .unwrap_or(0);
+        let steps = super::read_state(&init).map(|s| s.step).unwrap_or(0);
         out.push_str(&format!(
             ", itself seed {}, {} steps x {} images, mode {}, augment {}, peak lr {}",
             base.seed,
@@ -734,8 +730,7 @@ pub fn export_checkpoint(
     let cfg = super::read_config(dir)?;
     let device = burn::tensor::Device::flex();
     let net = super::load_net(dir, &cfg.net, &device)?;
-    let state: Option<super::TrainState> =
-        std::fs::read_to_string(dir.join("state.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let state = super::read_state(dir).ok();
     let calib = synthetic_images(CALIBRATION_SEED, calibration_images.max(1), cfg.net.input_size);
     let check = synthetic_images(CALIBRATION_SEED ^ 1, 16, cfg.net.input_size);
     let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check)?;

@@ -365,10 +365,7 @@ pub fn validation_set_with(cfg: &TrainConfig, seed: u64, pairs: usize, aug: &Aug
 /// (clean, or augmented to measure robustness). `step` is the checkpoint's.
 pub fn validate_checkpoint(dir: &Path, seed: u64, pairs: usize, aug: &Augment) -> Result<Validation, TrainError> {
     let cfg = read_config(dir)?;
-    let state_path = dir.join("state.json");
-    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-    let state: TrainState = serde_json::from_str(&text)
-        .map_err(|e| TrainError::Checkpoint { path: state_path.clone(), message: e.to_string() })?;
+    let state = read_state(dir)?;
     let device = compute_device();
     let net = load_net(dir, &cfg.net, &device)?;
     let set = validation_set_with(&cfg, seed, pairs, aug);
@@ -464,6 +461,13 @@ pub fn save_checkpoint(
     write("state.json", serde_json::to_string_pretty(state).unwrap_or_default().as_bytes())
 }
 
+/// Reads the step a checkpoint holds (`state.json`, written last).
+pub fn read_state(dir: &Path) -> Result<TrainState, TrainError> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint { path, message: e.to_string() })
+}
+
 /// Reads a checkpoint's configuration.
 pub fn read_config(dir: &Path) -> Result<TrainConfig, TrainError> {
     let path = dir.join("config.json");
@@ -535,9 +539,7 @@ pub fn train(
         optim = optim
             .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
             .map_err(|e| TrainError::Checkpoint { path: opt_path, message: e.to_string() })?;
-        let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-        let state: TrainState = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Checkpoint { path: state_path.clone(), message: e.to_string() })?;
+        let state = read_state(dir)?;
         log::info!("resuming {} at step {}", dir.display(), state.step);
         (net, state)
     } else {

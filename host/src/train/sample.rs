@@ -146,11 +146,8 @@ impl<'de> Deserialize<'de> for AugmentLevel {
         match Raw::deserialize(d)? {
             Raw::Flag(true) => Ok(AugmentLevel::Standard),
             Raw::Flag(false) => Ok(AugmentLevel::None),
-            Raw::Name(n) => match [AugmentLevel::Standard, AugmentLevel::Light, AugmentLevel::None]
-                .into_iter()
-                .find(|l| l.name() == n)
-            {
-                Some(level) => Ok(level),
+            Raw::Name(n) => match <AugmentLevel as clap::ValueEnum>::value_variants().iter().find(|l| l.name() == n) {
+                Some(level) => Ok(*level),
                 None => {
                     Err(serde::de::Error::custom(format!("augment level `{n}` is not one of standard, light, none")))
                 }
