@@ -92,6 +92,10 @@ enum Command {
         /// The same as `--augment none`.
         #[arg(long, conflicts_with = "augment")]
         no_augment: bool,
+        /// The synthetic images' look: classic (the test split's), realistic (organic skin,
+        /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
+        style: egograsp_host::train::sample::Style,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -102,7 +106,8 @@ enum Command {
         /// Checkpoint folder (config.json, model.bpk, optimizer.bpk, state.json, metrics.jsonl, plots).
         #[arg(long)]
         out: PathBuf,
-        /// Start from this checkpoint's weights (fine-tuning: fresh optimiser and schedule).
+        /// Start from these weights (fine-tuning: fresh optimiser and schedule): a checkpoint
+        /// folder, or an f32 ONNX file that `export` wrote, e.g. models/edge-f32.onnx.
         #[arg(long)]
         init: Option<PathBuf>,
         /// cpu (Flex backend) or gpu (CUDA GPU 0; needs a build with `--features gpu`).
@@ -191,6 +196,12 @@ enum Command {
         seed: u64,
         #[arg(long)]
         backgrounds: Option<PathBuf>,
+        /// The synthetic images' look, as for `train`.
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
+        style: egograsp_host::train::sample::Style,
+        /// The augmentation level, as for `train`.
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
+        augment: egograsp_host::train::sample::AugmentLevel,
         #[arg(long)]
         out: PathBuf,
     },
@@ -286,6 +297,19 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
         Some(d) => egograsp_host::train::sample::load_backgrounds(d)?,
         None => Vec::new(),
     }))
+}
+
+/// `--backgrounds DIR` for a run that may render the realistic style: the keying backgrounds
+/// and the same images as the style's photographs and textures (split by file name).
+fn backgrounds_and_assets(
+    dir: Option<&std::path::Path>,
+) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
+    let named = match dir {
+        Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
+        None => Vec::new(),
+    };
+    let all = named.iter().map(|(_, img)| img.clone()).collect();
+    Ok((std::sync::Arc::new(all), std::sync::Arc::new(egograsp_host::synth::look::Assets::from_named(named))))
 }
 
 fn main() -> std::process::ExitCode {
@@ -420,6 +444,7 @@ fn run(cli: Cli) -> Result<()> {
             backgrounds,
             augment,
             no_augment,
+            style,
             val_every,
             val_pairs,
             workers,
@@ -441,7 +466,16 @@ fn run(cli: Cli) -> Result<()> {
             cfg.val_pairs = val_pairs;
             cfg.workers = workers;
             cfg.init_from = init;
-            let aug = train::augment_for(&cfg, backgrounds_arg(backgrounds.as_deref())?);
+            cfg.style = style;
+            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
+                log::warn!(
+                    "--style {} without --backgrounds: procedural backdrops only \
+                     (python3 dev-tools/fetch-backgrounds.py writes data/backgrounds)",
+                    style.name()
+                );
+            }
+            let aug = train::augment_for(&cfg, bgs).with_assets(assets);
             println!(
                 "training {} ({:.0} M MACs) in mode {} for {steps} steps into {}",
                 cfg.net.name,
@@ -650,8 +684,10 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::AugmentPreview { seed, backgrounds, out } => {
-            egograsp_host::train::sample::augment_preview(&out, seed, backgrounds_arg(backgrounds.as_deref())?)?;
+        Command::AugmentPreview { seed, backgrounds, style, augment, out } => {
+            use egograsp_host::train::sample::{Augment, augment_preview};
+            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            augment_preview(&out, seed, &Augment::at(augment, bgs).with_assets(assets), style)?;
             println!("wrote {}", out.display());
         }
         Command::SynthBench { runs } => {

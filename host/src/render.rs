@@ -62,6 +62,18 @@ pub enum Surface {
         rotation: DMat3,
         translation_mm: DVec3,
     },
+    /// Skin with blotches, pores, creases and nails (`crate::synth::look`).
+    Skin(Arc<crate::synth::look::SkinLook>),
+    /// An image projected onto the surface along `u_axis` and `v_axis` (world, unit), tiled
+    /// every `tile_mm`, multiplied by `tint`.
+    Texture {
+        image: Arc<image::RgbImage>,
+        origin_mm: DVec3,
+        u_axis: DVec3,
+        v_axis: DVec3,
+        tile_mm: f64,
+        tint: [f32; 3],
+    },
 }
 
 /// What a pixel shows, for the masks.
@@ -100,6 +112,32 @@ pub struct Light {
     pub direction: DVec3,
     pub ambient: f32,
     pub diffuse: f32,
+    /// Beyond Lambert: coloured key, fill and ambient light, soft shadows, specular sheen and
+    /// wrapped (subsurface-like) diffuse on skin, blended normals where the hand's primitives
+    /// meet. `None` is the plain Lambert-plus-ambient shading.
+    pub rich: Option<RichLighting>,
+}
+
+/// The lighting of the realistic style (`Light::rich`).
+#[derive(Debug, Clone)]
+pub struct RichLighting {
+    pub key_colour: [f32; 3],
+    /// Direction the fill light travels (world frame); no shadows.
+    pub fill_direction: DVec3,
+    pub fill_colour: [f32; 3],
+    /// The environment's colour, for the ambient term.
+    pub ambient_colour: [f32; 3],
+    /// Blinn-Phong strength and exponent.
+    pub specular: f32,
+    pub shininess: f32,
+    /// Wrapped diffuse on skin: light reaches `skin_wrap` past the terminator.
+    pub skin_wrap: f32,
+    /// Angular radius (rad) of the key light seen from the surface: the penumbra's width.
+    pub shadow_softness_rad: f64,
+    /// How dark a full shadow is (0: no shadows, 1: only fill and ambient remain).
+    pub shadow_strength: f32,
+    /// Width (mm) over which the hand's normals blend where primitives meet.
+    pub blend_mm: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -506,10 +544,7 @@ impl Renderer {
                 }
             }
         }
-        let rot = self.camera.rotation();
-        let rot_t = rot.transpose();
-        let centre = self.camera.centre_mm();
-        let light_c = (rot * scene.light.direction).normalize();
+        let shader = Shader::new(self, scene, &locals);
         let mut out = Render {
             rgb: image::RgbImage::new(w, h),
             hand_mask: image::GrayImage::new(w, h),
@@ -523,35 +558,19 @@ impl Renderer {
                 background(&scene.background, x, y, w, h)
             } else {
                 let prim = &scene.primitives[id_buf[k] as usize];
-                let p_cam = self.rays[k] * t_buf[k];
-                out.depth_mm[k] = p_cam.z as f32;
+                out.depth_mm[k] = (self.rays[k] * t_buf[k]).z as f32;
                 match prim.label {
                     Label::Hand { .. } => out.hand_mask.put_pixel(x, y, image::Luma([255])),
                     Label::Object => out.object_mask.put_pixel(x, y, image::Luma([255])),
                     _ => {}
                 }
-                let p_world = rot_t * p_cam + centre;
-                let albedo = albedo(&prim.surface, p_world);
-                let mut nrm = normals[k];
-                if nrm.dot(self.rays[k]) > 0.0 {
-                    nrm = -nrm;
-                }
-                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
-                let s = scene.light.ambient + scene.light.diffuse * lambert;
-                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
+                shader.shade(id_buf[k] as usize, self.rays[k], t_buf[k], normals[k], k as u64)
             };
             out.rgb.put_pixel(x, y, image::Rgb(colour.map(|c| (c.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)));
         }
         if self.supersample > 1 {
-            let shade = |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] {
-                let prim = &scene.primitives[prim];
-                let p_world = rot_t * (ray * t) + centre;
-                let albedo = albedo(&prim.surface, p_world);
-                let nrm = if normal.dot(ray) > 0.0 { -normal } else { normal };
-                let lambert = (-light_c.dot(nrm)).max(0.0) as f32;
-                let s = scene.light.ambient + scene.light.diffuse * lambert;
-                [albedo[0] * s, albedo[1] * s, albedo[2] * s]
-            };
+            let shade =
+                |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] { shader.shade(prim, ray, t, normal, 0) };
             for (k, c) in self.supersample_edges(scene, &locals, &id_buf, &out.rgb, &shade) {
                 out.rgb.put_pixel(
                     (k as u32) % w,
@@ -576,6 +595,193 @@ fn albedo(surface: &Surface, p_world: DVec3) -> [f32; 3] {
             let p = *rotation * p_world + *translation_mm;
             if aruco_white(cube, p) { [0.92, 0.92, 0.9] } else { [0.04, 0.04, 0.05] }
         }
+        Surface::Skin(look) => look.albedo(p_world),
+        Surface::Texture { image, origin_mm, u_axis, v_axis, tile_mm, tint } => {
+            let q = p_world - *origin_mm;
+            let (iw, ih) = image.dimensions();
+            let u = (q.dot(*u_axis) / tile_mm).rem_euclid(1.0);
+            let v = (q.dot(*v_axis) / tile_mm).rem_euclid(1.0);
+            let px = image.get_pixel(((u * iw as f64) as u32).min(iw - 1), ((v * ih as f64) as u32).min(ih - 1));
+            std::array::from_fn(|c| tint[c] * f32::from(px[c]) / 255.0)
+        }
+    }
+}
+
+/// Shading of one scene from one camera: plain Lambert plus ambient, or the rich lighting
+/// of `Light::rich` (everything in the camera frame).
+struct Shader<'a> {
+    scene: &'a Scene,
+    locals: &'a [(Local, [u32; 4])],
+    /// Camera-frame bounding spheres of the primitives, to skip most shadow-ray tests.
+    bounds: Vec<(DVec3, f64)>,
+    rot_t: DMat3,
+    centre: DVec3,
+    light_c: DVec3,
+    fill_c: DVec3,
+    up_c: DVec3,
+}
+
+impl<'a> Shader<'a> {
+    fn new(renderer: &Renderer, scene: &'a Scene, locals: &'a [(Local, [u32; 4])]) -> Self {
+        let rot = renderer.camera.rotation();
+        let t = renderer.camera.translation_mm();
+        let bounds = match &scene.light.rich {
+            Some(_) => scene
+                .primitives
+                .iter()
+                .map(|p| {
+                    let (_, c, r) = to_local(&p.shape, rot, t);
+                    (c, r)
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        let fill = scene.light.rich.as_ref().map_or(DVec3::Z, |r| r.fill_direction);
+        Shader {
+            scene,
+            locals,
+            bounds,
+            rot_t: rot.transpose(),
+            centre: renderer.camera.centre_mm(),
+            light_c: (rot * scene.light.direction).normalize(),
+            fill_c: (rot * fill).normalize_or_zero(),
+            // The egocentric world frame has y down.
+            up_c: rot * DVec3::NEG_Y,
+        }
+    }
+
+    /// Colour (linear 0..1) of primitive `prim` hit at `ray * t` with normal `normal`; `pixel`
+    /// seeds the shadow rays' jitter.
+    fn shade(&self, prim: usize, ray: DVec3, t: f64, normal: DVec3, pixel: u64) -> [f32; 3] {
+        let primitive = &self.scene.primitives[prim];
+        let p_cam = ray * t;
+        let p_world = self.rot_t * p_cam + self.centre;
+        let albedo = albedo(&primitive.surface, p_world);
+        let mut n = if normal.dot(ray) > 0.0 { -normal } else { normal };
+        let light = &self.scene.light;
+        let Some(rich) = &light.rich else {
+            let lambert = (-self.light_c.dot(n)).max(0.0) as f32;
+            let s = light.ambient + light.diffuse * lambert;
+            return [albedo[0] * s, albedo[1] * s, albedo[2] * s];
+        };
+        let skin = matches!(primitive.surface, Surface::Skin(_));
+        if skin && rich.blend_mm > 0.0 {
+            n = self.blended_normal(p_cam, n, rich.blend_mm);
+        }
+        let l = -self.light_c;
+        let v = -ray.normalize();
+        let ndl = n.dot(l) as f32;
+        let wrap = if skin { rich.skin_wrap } else { 0.0 };
+        let diffuse = ((ndl + wrap) / (1.0 + wrap)).max(0.0);
+        let visible = if diffuse > 0.0 && rich.shadow_strength > 0.0 {
+            self.light_visibility(p_cam + n * 0.3, l, rich.shadow_softness_rad, pixel)
+        } else {
+            1.0
+        };
+        let lit = 1.0 - rich.shadow_strength * (1.0 - visible);
+        let spec = if ndl > 0.0 {
+            rich.specular * (n.dot((l + v).normalize()).max(0.0) as f32).powf(rich.shininess) * lit
+        } else {
+            0.0
+        };
+        let fill = (-self.fill_c.dot(n)).max(0.0) as f32;
+        let hemi = 0.75 + 0.25 * n.dot(self.up_c) as f32;
+        std::array::from_fn(|c| {
+            albedo[c]
+                * (light.ambient * rich.ambient_colour[c] * hemi
+                    + light.diffuse * rich.key_colour[c] * diffuse * lit
+                    + rich.fill_colour[c] * fill)
+                + spec * rich.key_colour[c]
+        })
+    }
+
+    /// The normal of the smooth union of the skin's primitives near `p` (exponential
+    /// smooth-min of their distances): creases where capsules meet are rounded off in shading.
+    fn blended_normal(&self, p: DVec3, n0: DVec3, k: f64) -> DVec3 {
+        let mut acc = DVec3::ZERO;
+        for (i, prim) in self.scene.primitives.iter().enumerate() {
+            if !matches!(prim.surface, Surface::Skin(_)) {
+                continue;
+            }
+            let (c, r) = self.bounds[i];
+            if p.distance(c) > r + 6.0 * k {
+                continue;
+            }
+            if let Some((d, g)) = distance_gradient(&self.locals[i].0, p)
+                && d < 6.0 * k
+            {
+                acc += g * (-d.max(-k) / k).exp();
+            }
+        }
+        let n = acc.normalize_or_zero();
+        if n == DVec3::ZERO || n.dot(n0) < 0.0 { n0 } else { n }
+    }
+
+    /// Fraction of three jittered rays towards the key light (a disc of angular radius
+    /// `softness`) that leave the scene unblocked.
+    fn light_visibility(&self, o: DVec3, l: DVec3, softness: f64, pixel: u64) -> f32 {
+        let e1 = l.any_orthonormal_vector();
+        let e2 = l.cross(e1);
+        let mut h = pixel.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        h ^= h >> 29;
+        let phase = (h % 1024) as f64 / 1024.0 * std::f64::consts::TAU;
+        let mut free = 0;
+        for s in 0..3 {
+            let a = phase + s as f64 * 2.399_963;
+            let r = softness * ((s as f64 + 0.5) / 3.0).sqrt();
+            let d = (l + e1 * (r * a.cos()) + e2 * (r * a.sin())).normalize();
+            let blocked = self.locals.iter().zip(&self.bounds).any(|((local, _), &(c, rad))| {
+                // Skip spheres the ray cannot meet.
+                let oc = c - o;
+                let along = oc.dot(d);
+                if along < -rad || oc.length_squared() - along * along > rad * rad {
+                    return false;
+                }
+                intersect(&shifted(local, o), d).is_some()
+            });
+            if !blocked {
+                free += 1;
+            }
+        }
+        free as f32 / 3.0
+    }
+}
+
+/// `l` moved so that `o` is the origin (rays from `o`).
+fn shifted(l: &Local, o: DVec3) -> Local {
+    match *l {
+        Local::Sphere { c, r } => Local::Sphere { c: c - o, r },
+        Local::Capsule { a, b, r } => Local::Capsule { a: a - o, b: b - o, r },
+        Local::Ellipsoid { c, inv } => Local::Ellipsoid { c: c - o, inv },
+        Local::Cylinder { a, b, r } => Local::Cylinder { a: a - o, b: b - o, r },
+        Local::Cuboid { c, rot_t, half } => Local::Cuboid { c: c - o, rot_t, half },
+    }
+}
+
+/// Signed distance (mm, approximate for ellipsoids) from `p` to the shape, and its gradient.
+fn distance_gradient(l: &Local, p: DVec3) -> Option<(f64, DVec3)> {
+    match *l {
+        Local::Sphere { c, r } => {
+            let q = p - c;
+            let len = q.length();
+            (len > 1e-9).then(|| (len - r, q / len))
+        }
+        Local::Capsule { a, b, r } => {
+            let ba = b - a;
+            let s = ((p - a).dot(ba) / ba.length_squared().max(1e-12)).clamp(0.0, 1.0);
+            let q = p - (a + ba * s);
+            let len = q.length();
+            (len > 1e-9).then(|| (len - r, q / len))
+        }
+        Local::Ellipsoid { c, inv } => {
+            let q = inv * (p - c);
+            let len = q.length();
+            let g = (inv.transpose() * q).normalize_or_zero();
+            // First-order distance: (|q| - 1) over the gradient of |q| along the normal.
+            let grad_len = (inv.transpose() * (q / len.max(1e-9))).length().max(1e-9);
+            (len > 1e-9).then(|| ((len - 1.0) / grad_len, g))
+        }
+        Local::Cylinder { .. } | Local::Cuboid { .. } => None,
     }
 }
 
@@ -639,7 +845,7 @@ mod tests {
     fn scene(prims: Vec<Primitive>) -> Scene {
         Scene {
             primitives: prims,
-            light: Light { direction: DVec3::new(0.0, 0.0, 1.0), ambient: 0.3, diffuse: 0.7 },
+            light: Light { direction: DVec3::new(0.0, 0.0, 1.0), ambient: 0.3, diffuse: 0.7, rich: None },
             background: Background::Colour([0.0, 1.0, 0.0]),
         }
     }

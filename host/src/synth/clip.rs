@@ -145,6 +145,7 @@ pub fn write_clip(
                         direction: DVec3::new(0.0, 1.0, 0.5).normalize(),
                         ambient: 0.35,
                         diffuse: 0.6,
+                        rich: None,
                     },
                     background: background.clone(),
                 };

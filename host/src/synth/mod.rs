@@ -4,6 +4,7 @@ pub mod bench;
 pub mod clip;
 pub mod grasps;
 pub mod hand_geometry;
+pub mod look;
 pub mod run;
 pub mod scene;
 pub mod sequences;

@@ -24,6 +24,8 @@ pub struct Moment {
     pub skin: [f32; 3],
     pub light: Light,
     pub background: Background,
+    /// The realistic style's additions (`synth::look::realize`); None renders the classic look.
+    pub realism: Option<std::sync::Arc<crate::synth::look::Realism>>,
 }
 
 /// The hand frame's axes in the egocentric camera (x right, y down, z forward): fingers
@@ -71,6 +73,7 @@ pub fn sample_moment(geometry: &HandGeometry, feix: Option<Feix>, rng: &mut Rng)
         direction: DVec3::new(rng.range(-0.6, 0.6), rng.range(0.3, 1.0), rng.range(0.2, 0.9)).normalize(),
         ambient: rng.range(0.25, 0.45) as f32,
         diffuse: rng.range(0.5, 0.8) as f32,
+        rich: None,
     };
     let background = if rng.f64() < 0.3 {
         Background::Colour([0.1, rng.range(0.55, 0.75) as f32, 0.15])
@@ -80,7 +83,7 @@ pub fn sample_moment(geometry: &HandGeometry, feix: Option<Feix>, rng: &mut Rng)
             base: [rng.range(0.3, 0.7) as f32, rng.range(0.3, 0.7) as f32, rng.range(0.3, 0.7) as f32],
         }
     };
-    Moment { feix, params, joints_mm, object, object_colour, skin, light, background }
+    Moment { feix, params, joints_mm, object, object_colour, skin, light, background, realism: None }
 }
 
 impl Moment {
@@ -96,6 +99,9 @@ impl Moment {
                 surface: Surface::Solid(self.object_colour),
                 label: Label::Object,
             });
+        }
+        if let Some(r) = &self.realism {
+            primitives = r.dress(primitives, &self.joints_mm, rot);
         }
         Scene { primitives, light: self.light.clone(), background: self.background.clone() }
     }
@@ -121,7 +127,8 @@ impl Moment {
             fy: f,
             cx: 0.5 * (width as f64 - 1.0),
             cy: 0.5 * (height as f64 - 1.0),
-            k1: 0.0,
+            // A wide-angle lens bends the crop a little (the realistic style).
+            k1: self.realism.as_ref().map_or(0.0, |r| r.k1),
             k2: 0.0,
         };
         Camera::look_at(k, DVec3::ZERO, centre, DVec3::NEG_Y)

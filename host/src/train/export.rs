@@ -556,6 +556,19 @@ fn lineage(cfg: &super::TrainConfig) -> String {
     let mut out = format!("; fine-tuned (fresh AdamW, peak lr {}) from {}", cfg.learning_rate, init.display());
     // A chain longer than this is a loop of configs naming each other.
     for _ in 0..16 {
+        if super::is_onnx_init(&init) {
+            // A shipped model: its card says how it was made.
+            match egograsp::contract::ModelCard::from_json(
+                &std::fs::read_to_string(egograsp::model::card_path(&init)).unwrap_or_default(),
+            ) {
+                Ok(card) => out.push_str(&format!(
+                    " (batch norm re-inflated on 64 synthetic crops), whose card says: {} (commit {})",
+                    card.provenance.data, card.provenance.commit
+                )),
+                Err(_) => out.push_str(", whose card could not be read"),
+            }
+            return out;
+        }
         let Ok(base) = super::read_config(&init) else {
             out.push_str(", whose config could not be read");
             return out;

@@ -4,6 +4,7 @@
 pub mod ablation;
 pub mod export;
 pub mod grasp;
+pub mod import;
 pub mod model;
 pub mod plot;
 pub mod sample;
@@ -74,6 +75,13 @@ pub struct TrainConfig {
     /// schedule); `None` starts from random weights.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<PathBuf>,
+    /// The synthetic images' look; checkpoints from before the styles are classic.
+    #[serde(default, skip_serializing_if = "is_classic")]
+    pub style: sample::Style,
+}
+
+fn is_classic(s: &sample::Style) -> bool {
+    *s == sample::Style::Classic
 }
 
 impl TrainConfig {
@@ -96,6 +104,7 @@ impl TrainConfig {
             checkpoint_every: 250,
             workers: 1,
             init_from: None,
+            style: sample::Style::Classic,
         }
     }
 
@@ -123,6 +132,8 @@ pub enum TrainError {
     Data(String),
     #[error("{0}")]
     Backend(String),
+    #[error(transparent)]
+    Import(#[from] import::ImportError),
 }
 
 /// Where training runs: the Flex CPU backend (default) or, in a build with the `gpu`
@@ -211,7 +222,8 @@ pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample
     for k in 0..cfg.pairs_per_step as u64 {
         match cfg.mode {
             Mode::Pairs => {
-                let (w, wo) = sample::synthetic_pair(cfg.seed, pick(&mut rng, k), cfg.render_size);
+                let (w, wo) =
+                    sample::synthetic_pair_styled(cfg.seed, pick(&mut rng, k), cfg.render_size, cfg.style, &aug.assets);
                 // One warp for both images of a pair: they differ only by the object.
                 let mut r1 = Rng::derive(rng.next_u64(), k);
                 let mut r2 = r1.clone();
@@ -219,8 +231,11 @@ pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample
                 out.push(sample::make_sample(&wo, aug, size, &mut r2));
             }
             Mode::RandomPairs => {
-                let w = sample::synthetic_view(cfg.seed, pick(&mut rng, 2 * k), cfg.render_size, true);
-                let wo = sample::synthetic_view(cfg.seed, pick(&mut rng, 2 * k + 1), cfg.render_size, false);
+                let view = |index: u64, object: bool| {
+                    sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets)
+                };
+                let w = view(pick(&mut rng, 2 * k), true);
+                let wo = view(pick(&mut rng, 2 * k + 1), false);
                 let mut r = Rng::derive(rng.next_u64(), k);
                 out.push(sample::make_sample(&w, aug, size, &mut r));
                 out.push(sample::make_sample(&wo, aug, size, &mut r));
@@ -228,7 +243,9 @@ pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample
             Mode::Single => {
                 for h in 0..2 {
                     let index = pick(&mut rng, 2 * k + h);
-                    let a = sample::synthetic_view(cfg.seed, index, cfg.render_size, rng.f64() < 0.5);
+                    let object = rng.f64() < 0.5;
+                    let a =
+                        sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets);
                     let mut r = Rng::derive(rng.next_u64(), k);
                     out.push(sample::make_sample(&a, aug, size, &mut r));
                 }
@@ -492,6 +509,30 @@ pub fn load_net(dir: &Path, net_cfg: &NetConfig, device: &Device) -> Result<Hand
     })
 }
 
+/// Images on which the batch norms of a network read back from ONNX are re-inflated: clean
+/// synthetic crops with a seed of their own.
+pub const IMPORT_CALIBRATION_SEED: u64 = 0x1A7_0A7C;
+
+/// Whether `init` names an exported ONNX file rather than a checkpoint folder.
+pub fn is_onnx_init(init: &Path) -> bool {
+    init.extension().is_some_and(|e| e.eq_ignore_ascii_case("onnx"))
+}
+
+/// The starting weights of a fine-tuning run: a checkpoint folder, or an f32 ONNX file that
+/// `export` wrote (batch norm re-inflated on 64 synthetic crops, `import`).
+pub fn init_net(init: &Path, net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
+    if is_onnx_init(init) {
+        let flex = Device::flex();
+        let calib = export::synthetic_images(IMPORT_CALIBRATION_SEED, 64, net_cfg.input_size);
+        let net = import::net_from_onnx(init, net_cfg, &calib, &flex)?;
+        // Through a record into a network made on the training device, so that its parameters
+        // are the tracked leaves a backward pass needs.
+        Ok(HandNet::new(net_cfg, device).load_record(net.into_record()))
+    } else {
+        load_net(init, net_cfg, device)
+    }
+}
+
 /// One JSON line of the metrics log.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -548,7 +589,7 @@ pub fn train(
         let net = match &cfg.init_from {
             Some(init) => {
                 log::info!("initialising from {}", init.display());
-                load_net(init, &cfg.net, &device)?
+                init_net(init, &cfg.net, &device)?
             }
             None => HandNet::new(&cfg.net, &device),
         };

@@ -11,6 +11,7 @@ use crate::dataset::DatasetError;
 use crate::hand::HandGeometry;
 use crate::render::Renderer;
 use crate::rng::Rng;
+use crate::synth::look::{self, Assets};
 use crate::synth::scene::{self, View, Visibility};
 use egograsp::heatmap::gaussian_into;
 use egograsp::skeleton::{NUM_JOINTS, WRIST};
@@ -63,8 +64,37 @@ impl Annotated {
     }
 }
 
+/// How the synthetic rig draws a training image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Style {
+    /// Capsule hand, flat Lambert shading, procedural backdrops: the synthetic test split's look.
+    #[default]
+    Classic,
+    /// `synth::look`: organic skin, sleeves, textured objects, photographs behind the hand,
+    /// rich lighting, a wider range of views and the camera's faults.
+    Realistic,
+    /// Either, at random per pair (half each).
+    Mixed,
+}
+
+impl Style {
+    pub fn name(self) -> &'static str {
+        match self {
+            Style::Classic => "classic",
+            Style::Realistic => "realistic",
+            Style::Mixed => "mixed",
+        }
+    }
+}
+
+/// The realistic style's own random stream for pair `index`: separate from the classic
+/// moment's, so that a classic render of a seed does not depend on the style code.
+const REALISM_STREAM: u64 = 0x5EA1_1571;
+
 /// What both images of synthetic pair `index` share: the moment, its crop camera, and the
-/// sensor degradation (noise σ, blur) with the generator state both images degrade from.
+/// sensor degradation (noise σ, blur, or the realistic camera's faults) with the generator
+/// state both images degrade from.
 struct PairSetup {
     moment: scene::Moment,
     renderer: Renderer,
@@ -73,24 +103,56 @@ struct PairSetup {
     rng: Rng,
 }
 
-fn pair_setup(seed: u64, index: u64, size: u32) -> PairSetup {
+fn pair_setup(seed: u64, index: u64, size: u32, style: Style, assets: &Assets) -> PairSetup {
     let mut rng = Rng::derive(seed, index);
-    let moment = scene::sample_moment(&HandGeometry::default(), None, &mut rng);
-    let renderer = Renderer::new(moment.crop_camera(size, size));
+    let geometry = HandGeometry::default();
+    let mut moment = scene::sample_moment(&geometry, None, &mut rng);
     let noise = rng.range(0.5, 4.0);
     let blur = rng.f64() < 0.3;
+    let mut look_rng = Rng::derive(seed ^ REALISM_STREAM, index);
+    let realistic = match style {
+        Style::Classic => false,
+        Style::Realistic => true,
+        Style::Mixed => look_rng.f64() < 0.5,
+    };
+    if realistic {
+        look::realize(&mut moment, &geometry, assets, size, &mut look_rng);
+        rng = look_rng;
+    }
+    let renderer = Renderer::new(moment.crop_camera(size, size));
     PairSetup { moment, renderer, noise, blur, rng }
+}
+
+fn degrade(img: &mut RgbImage, setup: &PairSetup, rng: &mut Rng) {
+    match &setup.moment.realism {
+        Some(r) => look::develop(img, &r.camera, rng),
+        None => scene::degrade(img, setup.noise, setup.blur, rng),
+    }
 }
 
 /// The synthetic pair `index` of a run with `seed`, rendered at `size` px: (with object,
 /// without object), both labelled with the no-object view's ground truth as in the paper.
 pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated) {
-    let PairSetup { moment, renderer, noise, blur, mut rng } = pair_setup(seed, index, size);
-    let mut with = scene::render_view(&renderer, &moment.scene(true), &moment.joints_mm);
-    let mut without = scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm);
+    synthetic_pair_styled(seed, index, size, Style::Classic, &Assets::default())
+}
+
+/// `synthetic_pair` in a given style; `assets` holds the photographs and textures of the
+/// realistic style (procedural stand-ins where it is empty).
+pub fn synthetic_pair_styled(
+    seed: u64,
+    index: u64,
+    size: u32,
+    style: Style,
+    assets: &Assets,
+) -> (Annotated, Annotated) {
+    let setup = pair_setup(seed, index, size, style, assets);
+    let moment = &setup.moment;
+    let mut with = scene::render_view(&setup.renderer, &moment.scene(true), &moment.joints_mm);
+    let mut without = scene::render_view(&setup.renderer, &moment.scene(false), &moment.joints_mm);
+    let mut rng = setup.rng.clone();
     let mut r2 = rng.clone();
-    scene::degrade(&mut with.render.rgb, noise, blur, &mut rng);
-    scene::degrade(&mut without.render.rgb, noise, blur, &mut r2);
+    degrade(&mut with.render.rgb, &setup, &mut rng);
+    degrade(&mut without.render.rgb, &setup, &mut r2);
     (Annotated::from_view(&with, &without, moment.feix), Annotated::from_view(&without, &without, moment.feix))
 }
 
@@ -98,12 +160,26 @@ pub fn synthetic_pair(seed: u64, index: u64, size: u32) -> (Annotated, Annotated
 /// callers that use one image of a pair: it renders half as much. The with-object image
 /// keeps the no-object view's labels; only their visibility is traced, not an image.
 pub fn synthetic_view(seed: u64, index: u64, size: u32, with_object: bool) -> Annotated {
-    let PairSetup { moment, renderer, noise, blur, mut rng } = pair_setup(seed, index, size);
-    let mut view = scene::render_view(&renderer, &moment.scene(with_object), &moment.joints_mm);
-    scene::degrade(&mut view.render.rgb, noise, blur, &mut rng);
+    synthetic_view_styled(seed, index, size, with_object, Style::Classic, &Assets::default())
+}
+
+/// `synthetic_view` in a given style.
+pub fn synthetic_view_styled(
+    seed: u64,
+    index: u64,
+    size: u32,
+    with_object: bool,
+    style: Style,
+    assets: &Assets,
+) -> Annotated {
+    let setup = pair_setup(seed, index, size, style, assets);
+    let moment = &setup.moment;
+    let mut view = scene::render_view(&setup.renderer, &moment.scene(with_object), &moment.joints_mm);
+    let mut rng = setup.rng.clone();
+    degrade(&mut view.render.rgb, &setup, &mut rng);
     let mut a = Annotated::from_view(&view, &view, moment.feix);
     if with_object {
-        let truth = scene::joint_visibility(&renderer, &moment.scene(false), &moment.joints_mm);
+        let truth = scene::joint_visibility(&setup.renderer, &moment.scene(false), &moment.joints_mm);
         a.in_view = truth.map(|v| v != Visibility::OutOfView);
     }
     a
@@ -161,6 +237,8 @@ impl<'de> Deserialize<'de> for AugmentLevel {
 pub struct Augment {
     pub enabled: bool,
     pub backgrounds: Arc<Vec<RgbImage>>,
+    /// Photographs and textures for the realistic style (`Style::Realistic`).
+    pub assets: Arc<Assets>,
     pub max_rotation_rad: f32,
     pub scale_range: (f32, f32),
     pub max_shift: f32,
@@ -179,6 +257,7 @@ impl Augment {
         Augment {
             enabled: false,
             backgrounds: Arc::new(Vec::new()),
+            assets: Arc::new(Assets::default()),
             max_rotation_rad: 0.0,
             scale_range: (1.0, 1.0),
             max_shift: 0.0,
@@ -194,6 +273,7 @@ impl Augment {
         Augment {
             enabled: true,
             backgrounds,
+            assets: Arc::new(Assets::default()),
             max_rotation_rad: 0.6,
             scale_range: (0.8, 1.2),
             max_shift: 0.1,
@@ -212,6 +292,7 @@ impl Augment {
         Augment {
             enabled: true,
             backgrounds,
+            assets: Arc::new(Assets::default()),
             max_rotation_rad: 0.15,
             scale_range: (0.92, 1.08),
             max_shift: 0.04,
@@ -221,6 +302,12 @@ impl Augment {
             contrast_range: (0.85, 1.15),
             brightness_range: (-15.0, 15.0),
         }
+    }
+
+    /// The same augmentation with the realistic style's photographs and textures.
+    pub fn with_assets(mut self, assets: Arc<Assets>) -> Self {
+        self.assets = assets;
+        self
     }
 
     pub fn at(level: AugmentLevel, backgrounds: Arc<Vec<RgbImage>>) -> Self {
@@ -234,6 +321,11 @@ impl Augment {
 
 /// Reads every PNG and JPEG in `dir` (sorted by name) as keying backgrounds.
 pub fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>, DatasetError> {
+    Ok(load_named_backgrounds(dir)?.into_iter().map(|(_, img)| img).collect())
+}
+
+/// `load_backgrounds` with each image's file name.
+pub fn load_named_backgrounds(dir: &Path) -> Result<Vec<(String, RgbImage)>, DatasetError> {
     let paths: Vec<_> = crate::dataset::public::sorted_entries(dir)?
         .into_iter()
         .filter(|p| {
@@ -244,7 +336,8 @@ pub fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>, DatasetError> {
     let mut out = Vec::new();
     for p in paths {
         let img = image::open(&p).map_err(|e| DatasetError::Image { path: p.clone(), message: e.to_string() })?;
-        out.push(img.to_rgb8());
+        let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        out.push((name, img.to_rgb8()));
     }
     if out.is_empty() {
         return Err(DatasetError::Field {
@@ -559,13 +652,12 @@ pub fn encode(
 }
 
 /// A 4x4 contact sheet of augmented samples (with-object images of pairs, joints marked).
-pub fn augment_preview(path: &Path, seed: u64, backgrounds: Arc<Vec<RgbImage>>) -> Result<(), DatasetError> {
-    let aug = Augment::standard(backgrounds);
+pub fn augment_preview(path: &Path, seed: u64, aug: &Augment, style: Style) -> Result<(), DatasetError> {
     let size = 128u32;
     let mut sheet = RgbImage::new(size * 4, size * 4);
     for i in 0..16u64 {
-        let w = synthetic_view(seed, i, 256, true);
-        let s = make_sample(&w, &aug, size, &mut Rng::derive(seed ^ 0xA6, i));
+        let w = synthetic_view_styled(seed, i, 256, true, style, &aug.assets);
+        let s = make_sample(&w, aug, size, &mut Rng::derive(seed ^ 0xA6, i));
         let n = (size * size) as usize;
         let mut img = RgbImage::from_fn(size, size, |x, y| {
             let k = (y * size + x) as usize;

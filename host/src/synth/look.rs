@@ -1,0 +1,614 @@
+//! The realistic style of the synthetic rig, for sim-to-real training: skin with blotches,
+//! pores, knuckle creases and nails; sleeves, watches and bare forearms; textured objects,
+//! photographs and material textures behind the hand, distractors, coloured lights with
+//! soft shadows and sheen; a wider range of hand orientations and larger objects, so that the
+//! object hides fingers as it does from a head-mounted camera; and the camera's own faults
+//! (lens distortion, white balance, exposure, vignetting, defocus, motion blur, noise, JPEG).
+//!
+//! Everything is drawn from its own random stream, after the classic moment is sampled, so a
+//! classic render of a seed is unchanged by this module's existence.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use glam::{DMat3, DVec3};
+use image::RgbImage;
+
+use crate::dataset::DatasetError;
+use crate::hand::{self, HandGeometry};
+use crate::render::{Background, Label, Light, Primitive, RichLighting, Shape, Surface};
+use crate::rng::Rng;
+use crate::synth::grasps;
+use crate::synth::hand_geometry::SKIN_TONES;
+use crate::synth::scene::Moment;
+use egograsp::skeleton::NUM_JOINTS;
+
+/// Images the realistic style draws from: photographs (backgrounds) and material textures
+/// (objects, sleeves, table tops). Without any, it falls back on procedural ones.
+#[derive(Debug, Clone, Default)]
+pub struct Assets {
+    pub photos: Vec<Arc<RgbImage>>,
+    pub textures: Vec<Arc<RgbImage>>,
+}
+
+impl Assets {
+    /// Splits a background list by name: files whose name starts with `texture` are
+    /// materials, the others photographs (the layout `dev-tools/fetch-backgrounds.py` writes).
+    pub fn from_named(images: Vec<(String, RgbImage)>) -> Assets {
+        let mut a = Assets::default();
+        for (name, img) in images {
+            if name.starts_with("texture") {
+                a.textures.push(Arc::new(img));
+            } else {
+                a.photos.push(Arc::new(img));
+            }
+        }
+        a
+    }
+
+    /// Reads a backgrounds folder (PNG and JPEG, sorted by name).
+    pub fn load(dir: &Path) -> Result<Assets, DatasetError> {
+        Ok(Assets::from_named(crate::train::sample::load_named_backgrounds(dir)?))
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.photos.is_empty() && self.textures.is_empty()
+    }
+}
+
+/// Smooth value noise in [-1, 1] at `p` (units of its cells), seeded.
+pub fn value_noise(p: DVec3, seed: u64) -> f32 {
+    let f = p.floor();
+    let t = p - f;
+    let s = t * t * (DVec3::splat(3.0) - 2.0 * t);
+    let (ix, iy, iz) = (f.x as i64, f.y as i64, f.z as i64);
+    let h = |x: i64, y: i64, z: i64| -> f32 {
+        // SplitMix64's finaliser over the seeded lattice point.
+        let mut v = seed.wrapping_mul(0xD6E8_FEB8_6659_FD93)
+            ^ (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ (z as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+        v = v.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        v = (v ^ (v >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        v = (v ^ (v >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        v ^= v >> 31;
+        ((v >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    };
+    let lerp = |a: f32, b: f32, t: f64| a + (b - a) * t as f32;
+    let x00 = lerp(h(ix, iy, iz), h(ix + 1, iy, iz), s.x);
+    let x10 = lerp(h(ix, iy + 1, iz), h(ix + 1, iy + 1, iz), s.x);
+    let x01 = lerp(h(ix, iy, iz + 1), h(ix + 1, iy, iz + 1), s.x);
+    let x11 = lerp(h(ix, iy + 1, iz + 1), h(ix + 1, iy + 1, iz + 1), s.x);
+    lerp(lerp(x00, x10, s.y), lerp(x01, x11, s.y), s.z)
+}
+
+/// A crease line across a finger at a joint: points within `half_width_mm` of the plane
+/// through `centre_mm` with normal `axis` (the bone) darken by up to `depth`.
+#[derive(Debug, Clone)]
+pub struct Crease {
+    pub centre_mm: DVec3,
+    pub axis: DVec3,
+    pub half_width_mm: f64,
+    pub reach_mm: f64,
+    pub depth: f32,
+}
+
+/// A fingernail on the back of a distal phalanx.
+#[derive(Debug, Clone)]
+pub struct Nail {
+    /// The fingertip cap's centre.
+    pub tip_mm: DVec3,
+    /// Along the phalanx, towards the tip.
+    pub axis: DVec3,
+    /// Out of the back of the finger.
+    pub dorsal: DVec3,
+    pub radius_mm: f64,
+    pub length_mm: f64,
+}
+
+/// What a hand's skin looks like (`Surface::Skin`).
+#[derive(Debug, Clone)]
+pub struct SkinLook {
+    pub tone: [f32; 3],
+    /// Where blood shows (knuckles, fingertips, palm): a redder, darker tone.
+    pub flush: [f32; 3],
+    pub blotch_amount: f32,
+    pub blotch_mm: f64,
+    pub pore_amount: f32,
+    pub seed: u64,
+    pub creases: Vec<Crease>,
+    pub nails: Vec<Nail>,
+    pub nail_colour: [f32; 3],
+    /// Knuckle centres, for the flush.
+    pub knuckles_mm: Vec<DVec3>,
+}
+
+impl SkinLook {
+    pub fn albedo(&self, p: DVec3) -> [f32; 3] {
+        for n in &self.nails {
+            let q = p - n.tip_mm;
+            let along = q.dot(n.axis);
+            let out = q.dot(n.dorsal) / n.radius_mm;
+            let side = q.dot(n.axis.cross(n.dorsal)).abs() / n.radius_mm;
+            if out > 0.45 && side < 0.72 && along > -n.length_mm && along < 0.75 * n.radius_mm {
+                // The free edge is paler; the base (lunula side) a little pinker.
+                let edge = ((along / n.radius_mm - 0.35) / 0.4).clamp(0.0, 1.0) as f32;
+                return std::array::from_fn(|c| {
+                    let base = 0.55 * self.tone[c] + 0.45 * self.nail_colour[c];
+                    base + (0.97 - base) * 0.6 * edge
+                });
+            }
+        }
+        let blotch = value_noise(p / self.blotch_mm, self.seed);
+        let pores = value_noise(p / 0.9, self.seed ^ 0x55);
+        let mut flush = 0.5 + 0.5 * value_noise(p / (2.5 * self.blotch_mm), self.seed ^ 0xF1);
+        for k in &self.knuckles_mm {
+            let d = p.distance(*k);
+            if d < 14.0 {
+                flush += (1.0 - d as f32 / 14.0) * 0.8;
+            }
+        }
+        let flush = (0.35 * flush).clamp(0.0, 0.6);
+        let mut shade = 1.0 + self.blotch_amount * blotch + self.pore_amount * pores;
+        for c in &self.creases {
+            let q = p - c.centre_mm;
+            let along = q.dot(c.axis).abs();
+            if along < c.half_width_mm && (q - c.axis * q.dot(c.axis)).length() < c.reach_mm {
+                let w = 1.0 - along / c.half_width_mm;
+                shade -= c.depth * (w * w) as f32;
+            }
+        }
+        std::array::from_fn(|i| (self.tone[i] * (1.0 - flush) + self.flush[i] * flush) * shade)
+    }
+}
+
+/// Camera faults applied after rendering, the same for both images of a pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraEffects {
+    pub white_balance: [f32; 3],
+    pub exposure: f32,
+    pub gamma: f32,
+    pub vignette: f32,
+    /// Gaussian σ (px) of the defocus blur; 0 for none.
+    pub defocus_px: f32,
+    /// Length (px) and direction (rad) of a linear motion blur; length 0 for none.
+    pub motion_px: f32,
+    pub motion_angle: f32,
+    /// Read noise σ (8-bit levels) and shot-noise gain (σ² per level).
+    pub read_noise: f32,
+    pub shot_noise: f32,
+    /// JPEG quality 1..=100; 0 for none.
+    pub jpeg_quality: u8,
+}
+
+/// What the realistic style adds to a moment.
+#[derive(Debug, Clone)]
+pub struct Realism {
+    pub skin: Arc<SkinLook>,
+    pub forearm: Forearm,
+    pub object_surface: Surface,
+    pub distractors: Vec<Primitive>,
+    pub camera: CameraEffects,
+    /// Radial distortion of the crop camera (wide-angle lens).
+    pub k1: f64,
+}
+
+/// What enters the frame behind the wrist.
+#[derive(Debug, Clone)]
+pub enum Forearm {
+    Bare,
+    /// A sleeve from `start_mm` behind the wrist, `radius_mm` thick.
+    Sleeve {
+        surface: Surface,
+        start_mm: f64,
+        radius_mm: f64,
+    },
+    /// A watch band at the wrist.
+    Watch {
+        band: [f32; 3],
+        face: [f32; 3],
+    },
+}
+
+fn range3(rng: &mut Rng, lo: f64, hi: f64) -> [f32; 3] {
+    [rng.range(lo, hi) as f32, rng.range(lo, hi) as f32, rng.range(lo, hi) as f32]
+}
+
+/// A skin tone anywhere between the reference tones, with a small hue and saturation jitter.
+fn skin_tone(rng: &mut Rng) -> [f32; 3] {
+    let t = rng.range(0.0, (SKIN_TONES.len() - 1) as f64);
+    let (i, f) = (t.floor() as usize, (t - t.floor()) as f32);
+    let j = (i + 1).min(SKIN_TONES.len() - 1);
+    let base: [f32; 3] = std::array::from_fn(|c| SKIN_TONES[i][c] * (1.0 - f) + SKIN_TONES[j][c] * f);
+    let warm = rng.range(-0.05, 0.05) as f32;
+    let gain = rng.range(0.9, 1.1) as f32;
+    [(base[0] + warm) * gain, base[1] * gain, (base[2] - warm) * gain].map(|c| c.clamp(0.05, 1.0))
+}
+
+fn skin_look(joints: &[DVec3; NUM_JOINTS], rot: DMat3, rng: &mut Rng) -> SkinLook {
+    let tone = skin_tone(rng);
+    let flush = [tone[0] * 0.95, tone[1] * 0.72, tone[2] * 0.72];
+    let x_h = rot * DVec3::X;
+    let z_h = rot * DVec3::Z;
+    let mut creases = Vec::new();
+    let mut nails = Vec::new();
+    let mut knuckles = Vec::new();
+    for f in 0..5 {
+        let base = 1 + 4 * f;
+        for k in 0..3 {
+            let (a, b) = (joints[base + k], joints[base + k + 1]);
+            let axis = (b - a).normalize_or(rot * DVec3::Y);
+            if k > 0 || f > 0 {
+                // Creases at the finger's joints (the thumb's CMC has none on the surface).
+                creases.push(Crease {
+                    centre_mm: a,
+                    axis,
+                    half_width_mm: rng.range(0.6, 1.3),
+                    reach_mm: 12.0,
+                    depth: rng.range(0.08, 0.22) as f32,
+                });
+                knuckles.push(a);
+            }
+            if k == 2 {
+                // Dorsal direction: the flexion axis (about x for fingers) crossed with the bone.
+                let flex_axis = if f == 0 {
+                    let c = (joints[base + 2] - joints[base + 1]).cross(b - a);
+                    if c.length() > 1e-3 { c.normalize() } else { x_h }
+                } else {
+                    x_h
+                };
+                let mut dorsal = flex_axis.cross(axis).normalize_or(z_h);
+                if f == 0 && dorsal.dot(z_h) < 0.0 {
+                    dorsal = -dorsal;
+                }
+                let r = crate::synth::hand_geometry::joint_radius_mm(base + 3);
+                nails.push(Nail {
+                    tip_mm: b - axis * (0.8 * r),
+                    axis,
+                    dorsal,
+                    radius_mm: r,
+                    length_mm: rng.range(0.9, 1.3) * r,
+                });
+            }
+        }
+    }
+    SkinLook {
+        tone,
+        flush,
+        blotch_amount: rng.range(0.03, 0.1) as f32,
+        blotch_mm: rng.range(6.0, 18.0),
+        pore_amount: rng.range(0.0, 0.05) as f32,
+        seed: rng.next_u64(),
+        creases,
+        nails,
+        nail_colour: [rng.range(0.85, 1.0) as f32, rng.range(0.7, 0.8) as f32, rng.range(0.68, 0.78) as f32],
+        knuckles_mm: knuckles,
+    }
+}
+
+/// A random tile of a texture from the assets, or procedural noise colours without any.
+fn material(assets: &Assets, rng: &mut Rng, centre: DVec3) -> Surface {
+    let u = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(DVec3::X);
+    let v = u.any_orthonormal_vector();
+    let pick = |list: &Vec<Arc<RgbImage>>, rng: &mut Rng| list[rng.below(list.len())].clone();
+    let image = if !assets.textures.is_empty() && rng.f64() < 0.7 {
+        Some(pick(&assets.textures, rng))
+    } else if !assets.photos.is_empty() && rng.f64() < 0.5 {
+        Some(pick(&assets.photos, rng))
+    } else {
+        None
+    };
+    match image {
+        Some(image) => Surface::Texture {
+            image,
+            origin_mm: centre,
+            u_axis: u,
+            v_axis: v,
+            tile_mm: rng.range(40.0, 300.0),
+            tint: range3(rng, 0.6, 1.15),
+        },
+        None => {
+            let a = range3(rng, 0.05, 0.95);
+            let b = range3(rng, 0.05, 0.95);
+            Surface::Checker { a, b, cell_mm: rng.range(4.0, 30.0) }
+        }
+    }
+}
+
+/// A `w x h` patch of a random photograph (random scale, position and mirror), softened by
+/// the defocus of a background far behind the hand; a texture, a flat green screen (for the
+/// keying augmentation) or the classic procedural clutter otherwise.
+fn background(assets: &Assets, w: u32, h: u32, rng: &mut Rng) -> Background {
+    let roll = rng.f64();
+    if roll < 0.1 {
+        return Background::Colour([0.1, rng.range(0.55, 0.75) as f32, 0.15]);
+    }
+    let source = if roll < 0.8 && !assets.photos.is_empty() {
+        Some(&assets.photos[rng.below(assets.photos.len())])
+    } else if roll < 0.92 && !assets.textures.is_empty() {
+        Some(&assets.textures[rng.below(assets.textures.len())])
+    } else {
+        None
+    };
+    let Some(src) = source else {
+        return Background::Procedural { seed: rng.next_u64() % 10_000, base: range3(rng, 0.2, 0.8) };
+    };
+    let (sw, sh) = src.dimensions();
+    let side = (rng.range(0.15, 0.9) * f64::from(sw.min(sh))).max(8.0) as u32;
+    let x0 = rng.below((sw - side.min(sw) + 1) as usize) as u32;
+    let y0 = rng.below((sh - side.min(sh) + 1) as usize) as u32;
+    let mirror = rng.f64() < 0.5;
+    let crop = image::imageops::crop_imm(src.as_ref(), x0, y0, side.min(sw), side.min(sh)).to_image();
+    let mut patch = image::imageops::resize(&crop, w, h, image::imageops::FilterType::Triangle);
+    if mirror {
+        image::imageops::flip_horizontal_in_place(&mut patch);
+    }
+    let blur = rng.range(0.0, 2.5) as f32;
+    if blur > 0.4 {
+        patch = image::imageops::blur(&patch, blur);
+    }
+    Background::Image(Arc::new(patch))
+}
+
+/// Rotates a shape rigidly by `r` about `pivot`.
+pub fn rotate_shape(shape: &Shape, r: DMat3, pivot: DVec3) -> Shape {
+    let m = |p: DVec3| pivot + r * (p - pivot);
+    match *shape {
+        Shape::Sphere { centre, radius } => Shape::Sphere { centre: m(centre), radius },
+        Shape::Capsule { a, b, radius } => Shape::Capsule { a: m(a), b: m(b), radius },
+        Shape::Ellipsoid { centre, axes } => Shape::Ellipsoid { centre: m(centre), axes: r * axes },
+        Shape::Cylinder { a, b, radius } => Shape::Cylinder { a: m(a), b: m(b), radius },
+        Shape::Cuboid { centre, rotation, half_mm } => {
+            Shape::Cuboid { centre: m(centre), rotation: r * rotation, half_mm }
+        }
+    }
+}
+
+/// Turns `moment` into its realistic version, drawing from `rng` only. `size` is the crop's
+/// side in pixels (for the background patch).
+pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, size: u32, rng: &mut Rng) {
+    // Pose: a head-mounted camera sees the hand from the thumb side, the little-finger side
+    // and the palm too, not only its back; and objects larger than the classic set hide more.
+    let rot0 = hand::rotation_matrix(moment.params.rotation());
+    if rng.f64() < 0.7 {
+        let wrist = moment.joints_mm[0];
+        let along = rot0 * DVec3::Y;
+        let roll = DMat3::from_axis_angle(along, rng.range(-1.4, 1.4));
+        let tilt = DMat3::from_axis_angle(rot0 * DVec3::X, rng.range(-0.5, 0.5));
+        let r = tilt * roll;
+        let rot = r * rot0;
+        let rv = crate::synth::scene::rotation_vector(rot);
+        let t = wrist + r * (moment.params.translation_mm() - wrist);
+        moment.params.phi = [rv.x, rv.y, rv.z, t.x, t.y, t.z];
+        moment.joints_mm = hand::forward(geometry, &moment.params);
+        moment.object = rotate_shape(&moment.object, r, wrist);
+    }
+    if rng.f64() < 0.5 {
+        moment.object = grasps::place_object(geometry, &moment.params, grasps::grasp(moment.feix), rng.range(1.1, 1.6));
+    }
+    let rot = hand::rotation_matrix(moment.params.rotation());
+    let skin = Arc::new(skin_look(&moment.joints_mm, rot, rng));
+    moment.skin = skin.tone;
+    let forearm = match rng.below(10) {
+        0..=3 => Forearm::Bare,
+        4..=8 => Forearm::Sleeve {
+            surface: if rng.f64() < 0.4 {
+                Surface::Solid(range3(rng, 0.03, 0.9))
+            } else {
+                material(assets, rng, moment.joints_mm[0])
+            },
+            start_mm: rng.range(15.0, 90.0),
+            radius_mm: rng.range(31.0, 42.0),
+        },
+        _ => Forearm::Watch { band: range3(rng, 0.02, 0.5), face: range3(rng, 0.05, 0.9) },
+    };
+    let object_surface = match rng.below(4) {
+        0 => Surface::Solid(range3(rng, 0.05, 0.95)),
+        _ => material(assets, rng, moment.joints_mm[9]),
+    };
+    // Distractors and a table top behind the hand: textured clutter with depth and shading.
+    let far = moment.joints_mm.iter().map(|j| j.length()).fold(0.0, f64::max) + 60.0;
+    let aim = (moment.joints_mm.iter().copied().sum::<DVec3>() / NUM_JOINTS as f64).normalize_or(DVec3::Z);
+    let mut distractors = Vec::new();
+    for _ in 0..rng.below(4) {
+        let dir = (aim + DVec3::new(rng.range(-0.4, 0.4), rng.range(-0.4, 0.4), 0.0)).normalize_or(aim);
+        let centre = dir * (far + rng.range(60.0, 400.0));
+        let shape = if rng.f64() < 0.5 {
+            let half = DVec3::new(rng.range(20.0, 120.0), rng.range(20.0, 120.0), rng.range(20.0, 120.0));
+            let rv = DVec3::new(rng.normal(), rng.normal(), rng.normal());
+            Shape::Cuboid { centre, rotation: hand::rotation_matrix(rv), half_mm: half }
+        } else {
+            let axis = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(DVec3::Y);
+            let len = rng.range(40.0, 250.0);
+            Shape::Cylinder { a: centre - axis * len, b: centre + axis * len, radius: rng.range(15.0, 80.0) }
+        };
+        distractors.push(Primitive { shape, surface: material(assets, rng, centre), label: Label::Scenery });
+    }
+    let key_warmth = rng.range(-0.25, 0.25) as f32;
+    let key_colour = [1.0 + key_warmth, 1.0, 1.0 - key_warmth];
+    let ambient_colour = range3(rng, 0.6, 1.2);
+    let fill = rng.range(0.0, 0.35) as f32;
+    let key = DVec3::new(rng.range(-1.0, 1.0), rng.range(-0.2, 1.0), rng.range(-0.3, 1.0)).normalize_or(DVec3::Y);
+    moment.light = Light {
+        direction: key,
+        ambient: rng.range(0.15, 0.5) as f32,
+        diffuse: rng.range(0.45, 1.0) as f32,
+        rich: Some(RichLighting {
+            key_colour,
+            fill_direction: DVec3::new(-key.x + rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), key.z.abs() + 0.2)
+                .normalize_or(DVec3::Z),
+            fill_colour: range3(rng, 0.7, 1.2).map(|c| c * fill),
+            ambient_colour,
+            specular: rng.range(0.0, 0.3) as f32,
+            shininess: rng.range(6.0, 40.0) as f32,
+            skin_wrap: rng.range(0.15, 0.5) as f32,
+            shadow_softness_rad: rng.range(0.02, 0.2),
+            shadow_strength: rng.range(0.2, 0.85) as f32,
+            blend_mm: rng.range(2.5, 5.0),
+        }),
+    };
+    moment.background = background(assets, size, size, rng);
+    let camera = CameraEffects {
+        white_balance: [rng.range(0.8, 1.2) as f32, 1.0, rng.range(0.8, 1.2) as f32],
+        exposure: rng.range(0.65, 1.4) as f32,
+        gamma: rng.range(0.8, 1.25) as f32,
+        vignette: rng.range(0.0, 0.35) as f32,
+        defocus_px: if rng.f64() < 0.4 { rng.range(0.3, 1.6) as f32 } else { 0.0 },
+        motion_px: if rng.f64() < 0.3 { rng.range(1.5, 7.0) as f32 } else { 0.0 },
+        motion_angle: rng.range(0.0, std::f64::consts::PI) as f32,
+        read_noise: rng.range(0.5, 5.0) as f32,
+        shot_noise: rng.range(0.0, 0.25) as f32,
+        jpeg_quality: if rng.f64() < 0.7 { rng.range(35.0, 95.0) as u8 } else { 0 },
+    };
+    let k1 = rng.range(-0.25, 0.05);
+    moment.realism = Some(Arc::new(Realism { skin, forearm, object_surface, distractors, camera, k1 }));
+}
+
+impl Realism {
+    /// The hand, forearm and object primitives of the realistic style, from the classic ones.
+    pub fn dress(&self, classic: Vec<Primitive>, joints: &[DVec3; NUM_JOINTS], rot: DMat3) -> Vec<Primitive> {
+        let skin = Surface::Skin(self.skin.clone());
+        let mut out: Vec<Primitive> = classic
+            .into_iter()
+            .map(|mut p| {
+                p.surface = match p.label {
+                    Label::Hand { .. } => skin.clone(),
+                    Label::Object => self.object_surface.clone(),
+                    _ => p.surface,
+                };
+                p
+            })
+            .collect();
+        // The last hand primitive is the forearm (hand_primitives' order): the sleeve runs
+        // along it, the watch sits on it at the wrist.
+        let forearm = out.iter().rev().find_map(|p| match (&p.label, &p.shape) {
+            (Label::Hand { joints: [0, 255, 255] }, Shape::Capsule { a, b, .. }) => Some((*a, *b)),
+            _ => None,
+        });
+        if let Some((a, b)) = forearm {
+            let dir = (b - a).normalize_or(rot * DVec3::NEG_Y);
+            let wrist = joints[0];
+            match &self.forearm {
+                Forearm::Bare => {}
+                Forearm::Sleeve { surface, start_mm, radius_mm } => out.push(Primitive {
+                    shape: Shape::Capsule { a: wrist + dir * *start_mm, b: b + dir * 40.0, radius: *radius_mm },
+                    surface: surface.clone(),
+                    label: Label::Hand { joints: [0, 255, 255] },
+                }),
+                Forearm::Watch { band, face } => {
+                    out.push(Primitive {
+                        shape: Shape::Cylinder { a: wrist + dir * 22.0, b: wrist + dir * 42.0, radius: 29.5 },
+                        surface: Surface::Solid(*band),
+                        label: Label::Hand { joints: [0, 255, 255] },
+                    });
+                    let up = (rot * DVec3::Z - dir * (rot * DVec3::Z).dot(dir)).normalize_or(rot * DVec3::Z);
+                    out.push(Primitive {
+                        shape: Shape::Cylinder {
+                            a: wrist + dir * 32.0 + up * 26.0,
+                            b: wrist + dir * 32.0 + up * 32.0,
+                            radius: 17.0,
+                        },
+                        surface: Surface::Solid(*face),
+                        label: Label::Hand { joints: [0, 255, 255] },
+                    });
+                }
+            }
+        }
+        out.extend(self.distractors.iter().cloned());
+        out
+    }
+}
+
+/// Applies the camera's faults to a rendered image in place (deterministic in `rng`).
+pub fn develop(img: &mut RgbImage, fx: &CameraEffects, rng: &mut Rng) {
+    let (w, h) = img.dimensions();
+    if fx.motion_px >= 1.0 {
+        let src = img.clone();
+        let steps = fx.motion_px.round() as i32;
+        let (dx, dy) = (fx.motion_angle.cos(), fx.motion_angle.sin());
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = [0.0f32; 3];
+                for s in 0..=steps {
+                    let t = s as f32 - 0.5 * steps as f32;
+                    let xx = (x as f32 + t * dx).round().clamp(0.0, (w - 1) as f32) as u32;
+                    let yy = (y as f32 + t * dy).round().clamp(0.0, (h - 1) as f32) as u32;
+                    let p = src.get_pixel(xx, yy);
+                    for c in 0..3 {
+                        acc[c] += f32::from(p[c]);
+                    }
+                }
+                img.put_pixel(x, y, image::Rgb(acc.map(|a| (a / (steps + 1) as f32).round() as u8)));
+            }
+        }
+    }
+    if fx.defocus_px > 0.25 {
+        *img = image::imageops::blur(img, fx.defocus_px);
+    }
+    let (cx, cy) = (0.5 * (w as f32 - 1.0), 0.5 * (h as f32 - 1.0));
+    let r2max = cx * cx + cy * cy;
+    for (x, y, p) in img.enumerate_pixels_mut() {
+        let r2 = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)) / r2max.max(1.0);
+        let v = 1.0 - fx.vignette * r2;
+        for c in 0..3 {
+            let lin = f32::from(p[c]) / 255.0 * fx.white_balance[c] * fx.exposure * v;
+            let mut level = lin.clamp(0.0, 1.0).powf(fx.gamma) * 255.0;
+            let sigma = (fx.read_noise * fx.read_noise + fx.shot_noise * level).sqrt();
+            level += sigma * rng.normal() as f32;
+            p[c] = level.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    if fx.jpeg_quality > 0 {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, fx.jpeg_quality.clamp(1, 100));
+        if image::ImageEncoder::write_image(enc, img.as_raw(), w, h, image::ExtendedColorType::Rgb8).is_ok()
+            && let Ok(decoded) = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+        {
+            *img = decoded.to_rgb8();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn value_noise_is_smooth_bounded_and_seeded() {
+        let mut max_step = 0.0f32;
+        for i in 0..2000 {
+            let p = DVec3::new(i as f64 * 0.013, 0.37 * i as f64 * 0.01, 1.7);
+            let a = value_noise(p, 7);
+            let b = value_noise(p + DVec3::splat(0.001), 7);
+            assert!((-1.0..=1.0).contains(&a));
+            max_step = max_step.max((a - b).abs());
+        }
+        assert!(max_step < 0.02, "noise jumps by {max_step} over 0.001 cells");
+        assert_ne!(value_noise(DVec3::new(0.5, 0.5, 0.5), 1), value_noise(DVec3::new(0.5, 0.5, 0.5), 2));
+    }
+
+    #[test]
+    fn camera_effects_change_an_image_deterministically_and_keep_its_size() {
+        let img = RgbImage::from_fn(64, 48, |x, y| image::Rgb([(x * 4) as u8, (y * 5) as u8, 128]));
+        let fx = CameraEffects {
+            white_balance: [1.1, 1.0, 0.9],
+            exposure: 1.2,
+            gamma: 0.9,
+            vignette: 0.3,
+            defocus_px: 1.0,
+            motion_px: 4.0,
+            motion_angle: 0.5,
+            read_noise: 2.0,
+            shot_noise: 0.1,
+            jpeg_quality: 60,
+        };
+        let (mut a, mut b) = (img.clone(), img.clone());
+        develop(&mut a, &fx, &mut Rng::new(3));
+        develop(&mut b, &fx, &mut Rng::new(3));
+        assert_eq!(a, b);
+        assert_eq!(a.dimensions(), (64, 48));
+        let diff: f64 = a.as_raw().iter().zip(img.as_raw()).map(|(x, y)| f64::from(x.abs_diff(*y))).sum::<f64>()
+            / a.as_raw().len() as f64;
+        assert!(diff > 2.0 && diff < 60.0, "mean change {diff}");
+    }
+}

@@ -1,0 +1,412 @@
+//! Reading a trained network back out of the f32 ONNX file that `export` wrote, so that a user
+//! who has only the shipped `models/*-f32.onnx` can fine-tune it (`train --init FILE.onnx`).
+//!
+//! The export folded every batch norm into its convolution, so the file holds `W' = s·W` and
+//! `b' = β − s·μ` but not the statistics. Loading puts `W'` back into the convolution and
+//! re-inflates each batch norm so that the network computes exactly what the file computes
+//! in inference, *and* trains like a batch-normalised network: the per-channel mean `m` and
+//! variance `v` of `W'·x` are measured on calibration images, then `running_mean = m`,
+//! `running_var = v`, `γ = √(v + ε)`, `β = m + b'`. Inference is then
+//! `(y − m)/√(v + ε)·√(v + ε) + m + b' = y + b'` whatever `m` and `v` are, and in training the
+//! batch statistics are close to `m` and `v`, so the first steps do not see a different network.
+//! What is lost is the original γ/β split (only their product with the statistics survives),
+//! so weight decay acts on slightly different parameters than in the original run.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::{Param, RunningState};
+use burn::nn::BatchNorm;
+use burn::nn::conv::Conv2d;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use prost::Message;
+
+use super::model::{ConvBn, HandNet, NetConfig};
+use egograsp::skeleton::NUM_JOINTS;
+
+/// Why an ONNX file cannot be read back into a network.
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: not an ONNX model: {message}", path.display())]
+    Decode { path: PathBuf, message: String },
+    #[error("{}: {message}", path.display())]
+    Graph { path: PathBuf, message: String },
+}
+
+/// One weighted layer of the file, in graph order.
+struct Layer {
+    op: String,
+    dims: Vec<usize>,
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+fn tensor_values(t: &tract_onnx::pb::TensorProto) -> Option<Vec<f32>> {
+    if !t.float_data.is_empty() {
+        return Some(t.float_data.clone());
+    }
+    if t.raw_data.len() % 4 != 0 || t.data_type != tract_onnx::pb::tensor_proto::DataType::Float as i32 {
+        return None;
+    }
+    Some(t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+}
+
+fn read_layers(path: &Path) -> Result<Vec<Layer>, ImportError> {
+    let bytes = std::fs::read(path).map_err(|source| ImportError::Io { path: path.into(), source })?;
+    let model = tract_onnx::pb::ModelProto::decode(bytes.as_slice())
+        .map_err(|e| ImportError::Decode { path: path.into(), message: e.to_string() })?;
+    let graph = model.graph.ok_or_else(|| ImportError::Graph { path: path.into(), message: "no graph".into() })?;
+    if graph.node.iter().any(|n| n.op_type == "QLinearConv") {
+        return Err(ImportError::Graph {
+            path: path.into(),
+            message: "is an int8 graph; fine-tuning starts from the f32 export (e.g. models/edge-f32.onnx)".into(),
+        });
+    }
+    let inits: HashMap<&str, &tract_onnx::pb::TensorProto> =
+        graph.initializer.iter().map(|t| (t.name.as_str(), t)).collect();
+    let value = |name: &str| -> Result<(Vec<usize>, Vec<f32>), ImportError> {
+        let t = inits.get(name).ok_or_else(|| ImportError::Graph {
+            path: path.into(),
+            message: format!("initializer `{name}` is missing"),
+        })?;
+        let v = tensor_values(t).ok_or_else(|| ImportError::Graph {
+            path: path.into(),
+            message: format!("initializer `{name}` is not f32 data"),
+        })?;
+        let dims: Vec<usize> = t.dims.iter().map(|&d| d.max(0) as usize).collect();
+        if dims.iter().product::<usize>() != v.len() {
+            return Err(ImportError::Graph {
+                path: path.into(),
+                message: format!("initializer `{name}`: {} values for shape {dims:?}", v.len()),
+            });
+        }
+        Ok((dims, v))
+    };
+    let mut layers = Vec::new();
+    for node in &graph.node {
+        if node.op_type != "Conv" && node.op_type != "Gemm" {
+            continue;
+        }
+        let (w, b) = match (node.input.get(1), node.input.get(2)) {
+            (Some(w), Some(b)) => (w, b),
+            _ => {
+                return Err(ImportError::Graph {
+                    path: path.into(),
+                    message: format!("{} node `{}` lacks its weight or bias", node.op_type, node.name),
+                });
+            }
+        };
+        let (dims, weight) = value(w)?;
+        let (_, bias) = value(b)?;
+        layers.push(Layer { op: node.op_type.clone(), dims, weight, bias });
+    }
+    Ok(layers)
+}
+
+/// Consumes the file's layers in the order `Ir::from_net` wrote them, checking each shape.
+struct Reader<'a> {
+    path: &'a Path,
+    layers: std::vec::IntoIter<Layer>,
+    index: usize,
+}
+
+impl Reader<'_> {
+    fn next(&mut self, op: &str, dims: &[usize], what: &str) -> Result<Layer, ImportError> {
+        self.index += 1;
+        let layer = self.layers.next().ok_or_else(|| ImportError::Graph {
+            path: self.path.into(),
+            message: format!("ends before {what} (weighted layer {})", self.index),
+        })?;
+        if layer.op != op || layer.dims != dims {
+            return Err(ImportError::Graph {
+                path: self.path.into(),
+                message: format!(
+                    "weighted layer {} ({what}) is {} {:?}, the configuration expects {op} {dims:?}",
+                    self.index, layer.op, layer.dims
+                ),
+            });
+        }
+        Ok(layer)
+    }
+}
+
+fn param<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Param<Tensor<D>> {
+    Param::from_data(TensorData::new(values, shape), device)
+}
+
+fn set_conv(conv: &mut Conv2d, weight: Vec<f32>, device: &Device) {
+    let dims = conv.weight.val().dims();
+    conv.weight = param(weight, dims, device);
+}
+
+/// Batch norm that adds `bias` in inference, with placeholder statistics (mean 0, variance 1)
+/// until `reinflate` measures the real ones.
+fn set_bn(bn: &mut BatchNorm, bias: Vec<f32>, device: &Device) {
+    let n = bias.len();
+    let eps = bn.epsilon as f32;
+    bn.gamma = param(vec![(1.0 + eps).sqrt(); n], [n], device);
+    bn.beta = param(bias, [n], device);
+    bn.running_mean = RunningState::new(Tensor::from_data(TensorData::new(vec![0.0f32; n], [n]), device));
+    bn.running_var = RunningState::new(Tensor::from_data(TensorData::new(vec![1.0f32; n], [n]), device));
+}
+
+fn conv_dims(conv: &Conv2d) -> Vec<usize> {
+    conv.weight.val().dims().to_vec()
+}
+
+fn load_conv_bn(r: &mut Reader<'_>, cb: &mut ConvBn, what: &str, device: &Device) -> Result<(), ImportError> {
+    let layer = r.next("Conv", &conv_dims(&cb.conv), what)?;
+    set_conv(&mut cb.conv, layer.weight, device);
+    set_bn(&mut cb.bn, layer.bias, device);
+    Ok(())
+}
+
+/// Reads `path` (an f32 export of a network with configuration `cfg`) into a `HandNet`, with
+/// batch norm statistics measured on `calibration` images ([3, S, S] each, normalised).
+pub fn net_from_onnx(
+    path: &Path,
+    cfg: &NetConfig,
+    calibration: &[Vec<f32>],
+    device: &Device,
+) -> Result<HandNet, ImportError> {
+    let layers = read_layers(path)?;
+    let total = layers.len();
+    let mut r = Reader { path, layers: layers.into_iter(), index: 0 };
+    let mut net = HandNet::new(cfg, device);
+    load_conv_bn(&mut r, &mut net.stem, "the stem", device)?;
+    for (s, stage) in net.stages.iter_mut().enumerate() {
+        for (b, block) in stage.iter_mut().enumerate() {
+            if let Some(d) = block.downsample.as_mut() {
+                load_conv_bn(&mut r, d, &format!("stage {s} block {b} downsample"), device)?;
+            }
+            load_conv_bn(&mut r, &mut block.conv1, &format!("stage {s} block {b} conv1"), device)?;
+            load_conv_bn(&mut r, &mut block.conv2, &format!("stage {s} block {b} conv2"), device)?;
+        }
+    }
+    let enc = *cfg.stage_channels.last().unwrap_or(&0);
+    let p1 = r.next("Gemm", &[enc, cfg.pose_hidden], "the pose MLP's first layer")?;
+    net.pose1.weight = param(p1.weight, [enc, cfg.pose_hidden], device);
+    net.pose1.bias = Some(param(p1.bias, [cfg.pose_hidden], device));
+    let p2 = r.next("Gemm", &[cfg.pose_hidden, 3 * NUM_JOINTS], "the pose MLP's second layer")?;
+    net.pose2.weight = param(p2.weight, [cfg.pose_hidden, 3 * NUM_JOINTS], device);
+    net.pose2.bias = Some(param(p2.bias, [3 * NUM_JOINTS], device));
+    for (i, up) in net.decoder.iter_mut().enumerate() {
+        let mut bias: Option<Vec<f32>> = None;
+        for p in 0..4 {
+            let what = format!("decoder stage {i} phase {p}");
+            let layer = r.next("Conv", &conv_dims(&up.phases[p]), &what)?;
+            set_conv(&mut up.phases[p], layer.weight, device);
+            // The four phases share one batch norm, so the export gave them one bias.
+            if let Some(b0) = &bias
+                && b0.iter().zip(&layer.bias).any(|(a, b)| (a - b).abs() > 1e-5 * (1.0 + a.abs()))
+            {
+                return Err(ImportError::Graph {
+                    path: path.into(),
+                    message: format!("{what}: its bias differs from phase 0's; not a phase-split export"),
+                });
+            }
+            bias.get_or_insert(layer.bias);
+        }
+        set_bn(&mut up.bn, bias.unwrap_or_default(), device);
+    }
+    let head = r.next("Conv", &conv_dims(&net.head), "the heatmap head")?;
+    set_conv(&mut net.head, head.weight, device);
+    net.head.bias = Some(param(head.bias, [NUM_JOINTS], device));
+    if r.index != total {
+        return Err(ImportError::Graph {
+            path: path.into(),
+            message: format!("holds {total} weighted layers, configuration `{}` has {}", cfg.name, r.index),
+        });
+    }
+    reinflate(&mut net, cfg, calibration, device);
+    Ok(net)
+}
+
+/// Per-channel sums of the pre-batch-norm activations, one entry per batch norm.
+#[derive(Default)]
+struct Moments {
+    sum: Vec<Vec<f64>>,
+    sum_sq: Vec<Vec<f64>>,
+    count: Vec<f64>,
+}
+
+impl Moments {
+    fn add(&mut self, k: usize, t: &Tensor<4>) {
+        let [n, c, h, w] = t.dims();
+        let v = t.clone().into_data().try_to_vec::<f32>().unwrap_or_default();
+        if self.sum.len() <= k {
+            self.sum.resize(k + 1, Vec::new());
+            self.sum_sq.resize(k + 1, Vec::new());
+            self.count.resize(k + 1, 0.0);
+        }
+        self.sum[k].resize(c, 0.0);
+        self.sum_sq[k].resize(c, 0.0);
+        for i in 0..n {
+            for ch in 0..c {
+                let plane = &v[(i * c + ch) * h * w..(i * c + ch + 1) * h * w];
+                for &x in plane {
+                    self.sum[k][ch] += f64::from(x);
+                    self.sum_sq[k][ch] += f64::from(x) * f64::from(x);
+                }
+            }
+        }
+        self.count[k] += (n * h * w) as f64;
+    }
+
+    fn mean_var(&self, k: usize) -> (Vec<f32>, Vec<f32>) {
+        let n = self.count.get(k).copied().unwrap_or(0.0).max(1.0);
+        let mean: Vec<f64> = self.sum.get(k).map(|s| s.iter().map(|v| v / n).collect()).unwrap_or_default();
+        let var = self
+            .sum_sq
+            .get(k)
+            .map(|s| s.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0) as f32).collect())
+            .unwrap_or_default();
+        (mean.into_iter().map(|m| m as f32).collect(), var)
+    }
+}
+
+/// The forward pass of `HandNet::forward` (inference), recording each batch norm's input in
+/// a fixed order: stem, then per block downsample, conv1, conv2, then the decoder stages.
+fn record(net: &HandNet, x: Tensor<4>, m: &mut Moments) {
+    fn bn(cb: &ConvBn, x: Tensor<4>, m: &mut Moments, k: &mut usize) -> Tensor<4> {
+        let y = cb.conv.forward(x);
+        m.add(*k, &y);
+        *k += 1;
+        cb.bn.forward(y)
+    }
+    let mut k = 0usize;
+    let mut y = net.pool.forward(relu(bn(&net.stem, x, m, &mut k)));
+    for stage in &net.stages {
+        for block in stage {
+            let skip = match &block.downsample {
+                Some(d) => bn(d, y.clone(), m, &mut k),
+                None => y.clone(),
+            };
+            let h = relu(bn(&block.conv1, y, m, &mut k));
+            y = relu(bn(&block.conv2, h, m, &mut k) + skip);
+        }
+    }
+    for up in &net.decoder {
+        let [n, _, h, w] = y.dims();
+        let outs: Vec<Tensor<4>> = up.phases.iter().map(|c| c.forward(y.clone())).collect();
+        let c = outs[0].dims()[1];
+        let stacked: Tensor<5> = Tensor::stack(outs, 1);
+        let pre = stacked.reshape([n, 2, 2, c, h, w]).permute([0, 3, 4, 1, 5, 2]).reshape([n, c, 2 * h, 2 * w]);
+        m.add(k, &pre);
+        k += 1;
+        y = relu(up.bn.forward(pre));
+    }
+}
+
+fn bn_list(net: &mut HandNet) -> Vec<&mut BatchNorm> {
+    let mut out = vec![&mut net.stem.bn];
+    for stage in net.stages.iter_mut() {
+        for block in stage.iter_mut() {
+            if let Some(d) = block.downsample.as_mut() {
+                out.push(&mut d.bn);
+            }
+            out.push(&mut block.conv1.bn);
+            out.push(&mut block.conv2.bn);
+        }
+    }
+    for up in net.decoder.iter_mut() {
+        out.push(&mut up.bn);
+    }
+    out
+}
+
+/// Measures each batch norm's input statistics and rewrites the layer so that inference is
+/// unchanged and training-mode statistics match (see the module's comment).
+fn reinflate(net: &mut HandNet, cfg: &NetConfig, calibration: &[Vec<f32>], device: &Device) {
+    if calibration.is_empty() {
+        return;
+    }
+    let s = cfg.input_size;
+    let mut m = Moments::default();
+    for chunk in calibration.chunks(16) {
+        let data: Vec<f32> = chunk.iter().flatten().copied().collect();
+        let x = Tensor::<4>::from_data(TensorData::new(data, [chunk.len(), 3, s, s]), device);
+        // Inference is exact whatever the statistics, so one pass measures every layer.
+        record(net, x, &mut m);
+    }
+    for (k, bn) in bn_list(net).into_iter().enumerate() {
+        let (mean, var) = m.mean_var(k);
+        let n = mean.len();
+        let eps = bn.epsilon as f32;
+        let bias = bn.beta.val().into_data().try_to_vec::<f32>().unwrap_or_default();
+        bn.gamma = param(var.iter().map(|v| (v + eps).sqrt()).collect(), [n], device);
+        bn.beta = param(bias.iter().zip(&mean).map(|(b, m)| b + m).collect(), [n], device);
+        bn.running_mean = RunningState::new(Tensor::from_data(TensorData::new(mean, [n]), device));
+        bn.running_var = RunningState::new(Tensor::from_data(TensorData::new(var, [n]), device));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::export::{Ir, synthetic_images};
+    use crate::train::predict;
+    use burn::module::Module;
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn an_export_reads_back_into_the_same_network() {
+        let device = Device::flex();
+        let cfg = NetConfig::tiny();
+        device.seed(3);
+        let net = HandNet::new(&cfg, &device);
+        // Non-trivial statistics, as a trained network has: a few training-mode passes.
+        let images = synthetic_images(5, 8, cfg.input_size);
+        let flat: Vec<f32> = images.iter().flatten().copied().collect();
+        let ad = device.clone().autodiff();
+        let mut trained = net.to_device(&ad);
+        for _ in 0..3 {
+            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [8, 3, 64, 64]), &ad);
+            let _ = trained.forward(x);
+        }
+        trained = trained.to_device(&device);
+        let net = trained.valid();
+        let bytes = Ir::from_net(&net, &cfg).map(|ir| ir.to_f32_onnx("t", false)).expect("export");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("t-f32.onnx");
+        std::fs::write(&path, &bytes).expect("write");
+        let back = net_from_onnx(&path, &cfg, &images, &device).expect("import");
+        let (h0, p0) = predict(&net, &flat, 8, &device);
+        let (h1, p1) = predict(&back, &flat, 8, &device);
+        assert!(max_diff(&h0, &h1) < 1e-4, "heatmaps differ by {}", max_diff(&h0, &h1));
+        assert!(max_diff(&p0, &p1) < 1e-4, "pose differs by {}", max_diff(&p0, &p1));
+        // The re-inflated statistics are what the layer sees: training-mode batch norm on the
+        // calibration batch gives nearly the inference output.
+        let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [8, 3, 64, 64]), &ad);
+        let train_mode =
+            back.clone().to_device(&ad).forward(x).heatmaps.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let scale = h1.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-3);
+        assert!(
+            max_diff(&train_mode, &h1) < 0.05 * scale,
+            "training mode moves heatmaps by {}",
+            max_diff(&train_mode, &h1)
+        );
+    }
+
+    #[test]
+    fn a_file_of_another_shape_or_an_int8_graph_is_refused_naming_the_layer() {
+        let device = Device::flex();
+        let dir = tempfile::tempdir().expect("tempdir");
+        let tiny = HandNet::new(&NetConfig::tiny(), &device);
+        let bytes = Ir::from_net(&tiny, &NetConfig::tiny()).map(|ir| ir.to_f32_onnx("t", false)).expect("export");
+        let path = dir.path().join("tiny.onnx");
+        std::fs::write(&path, &bytes).expect("write");
+        let e = net_from_onnx(&path, &NetConfig::edge(), &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("tiny.onnx") && e.contains("weighted layer 1 (the stem)"), "{e}");
+        let junk = dir.path().join("junk.onnx");
+        std::fs::write(&junk, b"not a model").expect("write");
+        let e = net_from_onnx(&junk, &NetConfig::tiny(), &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("junk.onnx") && e.contains("not an ONNX model"), "{e}");
+    }
+}
