@@ -40,9 +40,13 @@ enum Command {
         #[arg(long)]
         preview: bool,
         /// A folder of PNG/JPEG images used as backdrops (one picked per frame), instead of
-        /// the green screen and procedural clutter.
+        /// the green screen and procedural clutter; with `--style realistic`, the style's
+        /// photographs and textures.
         #[arg(long)]
         backgrounds: Option<PathBuf>,
+        /// The look of hand crops (pairs, grasps), as for `train`.
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
+        style: egograsp_host::train::sample::Style,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -327,18 +331,23 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
-        Command::Synth { scene, count, out, seed, size, preview, backgrounds } => {
+        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let backgrounds = match &backgrounds {
-                Some(d) => {
-                    egograsp_host::train::sample::load_backgrounds(d)?.into_iter().map(std::sync::Arc::new).collect()
-                }
-                None => Vec::new(),
+            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
+            let opts = SynthOptions {
+                scene,
+                count,
+                out: out.clone(),
+                seed,
+                width: size.0,
+                height: size.1,
+                backgrounds,
+                style,
+                assets,
             };
-            let opts =
-                SynthOptions { scene, count, out: out.clone(), seed, width: size.0, height: size.1, backgrounds };
             let bar = indicatif::ProgressBar::new(count as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} eta {eta}")
@@ -406,30 +415,37 @@ fn run(cli: Cli) -> Result<()> {
             }
             let ds = egograsp_host::dataset::egosiam::read(&dir)?;
             let mut per_class = [0usize; egograsp::taxonomy::NUM_FEIX];
-            let (mut seen, mut by_object, mut by_hand, mut total) = (0usize, 0usize, 0usize, 0usize);
+            // [visible, behind the object, behind the hand, all] over every view, then per view.
+            let mut counts: std::collections::BTreeMap<String, [usize; 4]> = Default::default();
             for f in &ds.frames {
                 per_class[usize::from(f.feix) - 1] += 1;
-                for v in f.views.values() {
+                for (name, v) in &f.views {
                     for vis in &v.visibility {
-                        total += 1;
-                        match vis {
-                            Visibility::Visible => seen += 1,
-                            Visibility::OccludedByObject => by_object += 1,
-                            Visibility::OccludedByHand => by_hand += 1,
-                            Visibility::OutOfView => {}
+                        for key in ["", name.as_str()] {
+                            let c = counts.entry(key.to_string()).or_default();
+                            c[3] += 1;
+                            match vis {
+                                Visibility::Visible => c[0] += 1,
+                                Visibility::OccludedByObject => c[1] += 1,
+                                Visibility::OccludedByHand => c[2] += 1,
+                                Visibility::OutOfView => {}
+                            }
                         }
                     }
                 }
             }
-            let pct = |n: usize| 100.0 * n as f64 / total.max(1) as f64;
             println!("{}: egosiam v{} scene {} seed {}", dir.display(), ds.info.version, ds.info.scene, ds.info.seed);
             println!("frames: {}  size: {}x{}", ds.frames.len(), ds.info.width, ds.info.height);
-            println!(
-                "joints: {:.1} % visible, {:.1} % behind the object, {:.1} % behind the hand",
-                pct(seen),
-                pct(by_object),
-                pct(by_hand)
-            );
+            for (name, c) in &counts {
+                let pct = |n: usize| 100.0 * n as f64 / c[3].max(1) as f64;
+                let label = if name.is_empty() { "joints".to_string() } else { format!("  {name} views") };
+                println!(
+                    "{label}: {:.1} % visible, {:.1} % behind the object, {:.1} % behind the hand",
+                    pct(c[0]),
+                    pct(c[1]),
+                    pct(c[2])
+                );
+            }
             let used = per_class.iter().filter(|&&n| n > 0).count();
             println!("grasp types present: {used} of 33");
         }

@@ -26,6 +26,8 @@ fn rig_markers_are_found_within_half_a_pixel_of_their_projection() {
         width: 1280,
         height: 720,
         backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
     };
     for index in 0..3 {
         // The views exactly as `synth --scene rig` writes them (noise included).

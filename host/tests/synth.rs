@@ -12,7 +12,7 @@ use egograsp_host::synth::scene::{self, Visibility};
 use glam::{DVec2, DVec3};
 
 fn opts(dir: &Path, scene: SceneKind, seed: u64) -> SynthOptions {
-    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96, backgrounds: Vec::new() }
+    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96, backgrounds: Vec::new(), style: Default::default(), assets: Default::default() }
 }
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {

@@ -370,10 +370,19 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
     // Pose: a head-mounted camera sees the hand from the thumb side, the little-finger side
     // and the palm too, not only its back; and objects larger than the classic set hide more.
     let rot0 = hand::rotation_matrix(moment.params.rotation());
-    if rng.f64() < 0.7 {
+    {
         let wrist = moment.joints_mm[0];
         let along = rot0 * DVec3::Y;
-        let roll = DMat3::from_axis_angle(along, rng.range(-1.4, 1.4));
+        // Pronation and supination: a third of the views near the classic back-of-hand view,
+        // a third from the thumb or little-finger side, a third with the palm (and what it
+        // holds) turned toward the camera, which hides the fingers behind the object.
+        let side = if rng.f64() < 0.5 { -1.0 } else { 1.0 };
+        let angle = match rng.below(10) {
+            0..=1 => rng.range(-0.5, 0.5),
+            2..=4 => side * rng.range(0.5, 1.6),
+            _ => side * rng.range(1.6, std::f64::consts::PI),
+        };
+        let roll = DMat3::from_axis_angle(along, angle);
         let tilt = DMat3::from_axis_angle(rot0 * DVec3::X, rng.range(-0.5, 0.5));
         let r = tilt * roll;
         let rot = r * rot0;

@@ -47,6 +47,10 @@ pub struct SynthOptions {
     pub height: u32,
     /// Backdrop images (`synth --backgrounds DIR`); empty: green screen or procedural.
     pub backgrounds: Vec<Arc<image::RgbImage>>,
+    /// The look of hand crops (pairs and grasps scenes): classic, realistic or mixed.
+    pub style: crate::train::sample::Style,
+    /// The realistic style's photographs and textures (from the same `--backgrounds`).
+    pub assets: Arc<crate::synth::look::Assets>,
 }
 
 /// Frame `index`'s backdrop image, drawn from its own random stream so that a run with
@@ -110,15 +114,26 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
     if let Some(b) = backdrop(opts, index) {
         moment.background = b;
     }
-    let renderer = Renderer::new(moment.crop_camera(opts.width, opts.height));
     let noise = rng.range(0.5, 4.0);
     let blur = rng.f64() < 0.3;
+    // The realistic style draws from the stream training uses, so a dataset on disk holds the
+    // looks that `train --style` renders on the fly.
+    if let Some(mut look_rng) = crate::train::sample::realistic_stream(opts.style, opts.seed, index as u64) {
+        let size = opts.width.max(opts.height);
+        crate::synth::look::realize(&mut moment, &geometry, &opts.assets, size, &mut look_rng);
+        rng = look_rng;
+    }
+    let renderer = Renderer::new(moment.crop_camera(opts.width, opts.height));
     let mut views = vec![("with_object", scene::render_view(&renderer, &moment.scene(true), &moment.joints_mm))];
     if opts.scene == SceneKind::Pairs {
         views.push(("without_object", scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm)));
     }
     for (_, v) in &mut views {
-        scene::degrade(&mut v.render.rgb, noise, blur, &mut rng);
+        match &moment.realism {
+            // Both images of a pair develop from the same generator state, as in training.
+            Some(real) => crate::synth::look::develop(&mut v.render.rgb, &real.camera, &mut rng.clone()),
+            None => scene::degrade(&mut v.render.rgb, noise, blur, &mut rng),
+        }
     }
     FrameOut { moment, views, cube_from_world: None }
 }

@@ -103,19 +103,25 @@ struct PairSetup {
     rng: Rng,
 }
 
-fn pair_setup(seed: u64, index: u64, size: u32, style: Style, assets: &Assets) -> PairSetup {
-    let mut rng = Rng::derive(seed, index);
-    let geometry = HandGeometry::default();
-    let mut moment = scene::sample_moment(&geometry, None, &mut rng);
-    let noise = rng.range(0.5, 4.0);
-    let blur = rng.f64() < 0.3;
+/// The realistic style's random stream for item `index` of a run, or None where `style`
+/// renders that item classic (always for `Classic`, half the items for `Mixed`).
+pub fn realistic_stream(style: Style, seed: u64, index: u64) -> Option<Rng> {
     let mut look_rng = Rng::derive(seed ^ REALISM_STREAM, index);
     let realistic = match style {
         Style::Classic => false,
         Style::Realistic => true,
         Style::Mixed => look_rng.f64() < 0.5,
     };
-    if realistic {
+    realistic.then_some(look_rng)
+}
+
+fn pair_setup(seed: u64, index: u64, size: u32, style: Style, assets: &Assets) -> PairSetup {
+    let mut rng = Rng::derive(seed, index);
+    let geometry = HandGeometry::default();
+    let mut moment = scene::sample_moment(&geometry, None, &mut rng);
+    let noise = rng.range(0.5, 4.0);
+    let blur = rng.f64() < 0.3;
+    if let Some(mut look_rng) = realistic_stream(style, seed, index) {
         look::realize(&mut moment, &geometry, assets, size, &mut look_rng);
         rng = look_rng;
     }
