@@ -12,7 +12,17 @@ use egograsp_host::synth::scene::{self, Visibility};
 use glam::{DVec2, DVec3};
 
 fn opts(dir: &Path, scene: SceneKind, seed: u64) -> SynthOptions {
-    SynthOptions { scene, count: 3, out: dir.to_path_buf(), seed, width: 96, height: 96, backgrounds: Vec::new(), style: Default::default(), assets: Default::default() }
+    SynthOptions {
+        scene,
+        count: 3,
+        out: dir.to_path_buf(),
+        seed,
+        width: 96,
+        height: 96,
+        backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
+    }
 }
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -237,4 +247,118 @@ fn backgrounds_folder_replaces_the_backdrop_and_keeps_the_poses() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("missing"), "{e}");
+}
+
+/// The share of joints behind the object in the with-object views of `count` pairs.
+fn behind_object_share(style: egograsp_host::train::sample::Style, count: usize) -> f64 {
+    let mut o = opts(Path::new("unused"), SceneKind::Pairs, 1);
+    o.style = style;
+    o.width = 64;
+    o.height = 64;
+    let (mut behind, mut total) = (0usize, 0usize);
+    for index in 0..count {
+        let frame = egograsp_host::synth::run::render_frame(&o, index);
+        let (_, with) = frame.views.iter().find(|(n, _)| *n == "with_object").unwrap();
+        total += with.visibility.len();
+        behind += with.visibility.iter().filter(|v| **v == Visibility::OccludedByObject).count();
+    }
+    behind as f64 / total as f64
+}
+
+#[test]
+fn realistic_pairs_hide_a_realistic_share_of_joints_behind_the_object() {
+    use egograsp_host::train::sample::Style;
+    // The classic rig hides a few per cent (the reason for the realistic views); the realistic
+    // style's pronation, supination and larger objects about 10 % (`dataset check` on 150
+    // pairs at 256 px: 2.4 % and 10.5 %).
+    let classic = behind_object_share(Style::Classic, 60);
+    let realistic = behind_object_share(Style::Realistic, 60);
+    assert!(
+        classic < 0.05 && realistic > 0.08 && realistic > 2.0 * classic,
+        "classic {classic}, realistic {realistic}"
+    );
+}
+
+#[test]
+fn realistic_frames_are_deterministic_and_classic_frames_do_not_depend_on_the_style_code() {
+    use egograsp_host::train::sample::{Style, synthetic_pair, synthetic_pair_styled};
+    let assets = egograsp_host::synth::look::Assets::default();
+    for index in [0u64, 3] {
+        let (a, _) = synthetic_pair_styled(9, index, 96, Style::Realistic, &assets);
+        let (b, _) = synthetic_pair_styled(9, index, 96, Style::Realistic, &assets);
+        assert!(a.rgb == b.rgb && a.joints_2d_px == b.joints_2d_px, "realistic pair {index} not deterministic");
+        let (c, _) = synthetic_pair(9, index, 96);
+        let (d, _) = synthetic_pair_styled(9, index, 96, Style::Classic, &assets);
+        assert!(c.rgb == d.rgb && c.joints_2d_px == d.joints_2d_px);
+        assert!(a.rgb != c.rgb, "the realistic style must change the image");
+    }
+    // Mixed renders about half of the pairs realistic (its own coin, so not the very looks of
+    // `Realistic`) and the others exactly classic, labels included.
+    let mut realistic = 0;
+    for index in 0..40u64 {
+        let (m, _) = synthetic_pair_styled(9, index, 32, Style::Mixed, &assets);
+        let (c, _) = synthetic_pair_styled(9, index, 32, Style::Classic, &assets);
+        if m.rgb != c.rgb {
+            realistic += 1;
+        } else {
+            assert_eq!(m.joints_2d_px, c.joints_2d_px);
+        }
+    }
+    assert!((12..=28).contains(&realistic), "{realistic} of 40 realistic");
+}
+
+#[test]
+fn rich_lighting_casts_shadows_and_leaves_the_plain_shading_alone() {
+    use egograsp_host::camera::{Camera, Intrinsics};
+    use egograsp_host::render::{Background, Light, RichLighting, Scene};
+    let cam =
+        Camera::look_at(Intrinsics::from_fov(64, 64, 0.8), DVec3::ZERO, DVec3::new(0.0, 0.0, 500.0), DVec3::NEG_Y);
+    let wall = Primitive {
+        shape: Shape::Cuboid {
+            centre: DVec3::new(0.0, 0.0, 600.0),
+            rotation: glam::DMat3::IDENTITY,
+            half_mm: DVec3::new(400.0, 400.0, 5.0),
+        },
+        surface: Surface::Solid([0.8, 0.8, 0.8]),
+        label: Label::Scenery,
+    };
+    // A ball between the light (travelling +z, from behind the camera) and the wall.
+    let ball = Primitive {
+        shape: Shape::Sphere { centre: DVec3::new(0.0, 0.0, 450.0), radius: 30.0 },
+        surface: Surface::Solid([0.8, 0.2, 0.2]),
+        label: Label::Object,
+    };
+    let rich = RichLighting {
+        key_colour: [1.0; 3],
+        fill_direction: DVec3::Z,
+        fill_colour: [0.0; 3],
+        ambient_colour: [1.0; 3],
+        specular: 0.0,
+        shininess: 10.0,
+        skin_wrap: 0.0,
+        shadow_softness_rad: 0.01,
+        shadow_strength: 0.9,
+        blend_mm: 0.0,
+    };
+    let light = |rich: Option<RichLighting>| Light {
+        direction: DVec3::new(0.5, 0.0, 1.0).normalize(),
+        ambient: 0.3,
+        diffuse: 0.7,
+        rich,
+    };
+    let scene = |prims: Vec<Primitive>, rich: Option<RichLighting>| Scene {
+        primitives: prims,
+        light: light(rich),
+        background: Background::Colour([0.0; 3]),
+    };
+    let r = Renderer::new(cam);
+    // The light comes from the camera's left and behind it: the ball's shadow falls on the
+    // wall about 0.12 rad right of the view axis (9 px at this focal length), clear of the ball.
+    let at = |img: &image::RgbImage| img.get_pixel(41, 32)[0];
+    let lit = r.render(&scene(vec![wall.clone()], Some(rich.clone()))).rgb;
+    let shadowed = r.render(&scene(vec![wall.clone(), ball.clone()], Some(rich))).rgb;
+    let plain_with = r.render(&scene(vec![wall.clone(), ball.clone()], None)).rgb;
+    let plain_without = r.render(&scene(vec![wall], None)).rgb;
+    assert_eq!(at(&plain_with), at(&plain_without), "plain shading has no shadows");
+    assert!(f32::from(at(&shadowed)) < 0.5 * f32::from(at(&lit)), "shadow {} vs lit {}", at(&shadowed), at(&lit));
 }

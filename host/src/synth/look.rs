@@ -597,6 +597,35 @@ mod tests {
     }
 
     #[test]
+    fn nails_sit_on_the_back_of_the_fingertip_and_creases_darken_the_joints() {
+        let look = SkinLook {
+            tone: [0.8, 0.6, 0.5],
+            flush: [0.8, 0.5, 0.4],
+            blotch_amount: 0.0,
+            blotch_mm: 10.0,
+            pore_amount: 0.0,
+            seed: 1,
+            creases: vec![Crease {
+                centre_mm: DVec3::new(0.0, 20.0, 0.0),
+                axis: DVec3::Y,
+                half_width_mm: 1.0,
+                reach_mm: 12.0,
+                depth: 0.2,
+            }],
+            nails: vec![Nail { tip_mm: DVec3::ZERO, axis: DVec3::Y, dorsal: DVec3::Z, radius_mm: 7.0, length_mm: 8.0 }],
+            nail_colour: [0.95, 0.75, 0.72],
+            knuckles_mm: Vec::new(),
+        };
+        let lum = |c: [f32; 3]| c[0] + c[1] + c[2];
+        let back = look.albedo(DVec3::new(0.0, -3.0, 6.5));
+        let pad = look.albedo(DVec3::new(0.0, -3.0, -6.5));
+        assert!(back[2] > pad[2] + 0.1, "nail {back:?} vs pad {pad:?}");
+        let on_crease = look.albedo(DVec3::new(0.0, 20.0, -6.0));
+        let beside = look.albedo(DVec3::new(0.0, 23.0, -6.0));
+        assert!(lum(on_crease) < 0.85 * lum(beside), "crease {on_crease:?} vs {beside:?}");
+    }
+
+    #[test]
     fn camera_effects_change_an_image_deterministically_and_keep_its_size() {
         let img = RgbImage::from_fn(64, 48, |x, y| image::Rgb([(x * 4) as u8, (y * 5) as u8, 128]));
         let fx = CameraEffects {
