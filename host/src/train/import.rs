@@ -48,7 +48,7 @@ fn tensor_values(t: &tract_onnx::pb::TensorProto) -> Option<Vec<f32>> {
     if !t.float_data.is_empty() {
         return Some(t.float_data.clone());
     }
-    if t.raw_data.len() % 4 != 0 || t.data_type != tract_onnx::pb::tensor_proto::DataType::Float as i32 {
+    if !t.raw_data.len().is_multiple_of(4) || t.data_type != tract_onnx::pb::tensor_proto::DataType::Float as i32 {
         return None;
     }
     Some(t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
