@@ -547,6 +547,14 @@ pub struct ExportReport {
     pub macs: u64,
 }
 
+/// `, style realistic` for the styles that are not the classic one (which older cards imply).
+fn style_note(style: super::sample::Style) -> String {
+    match style {
+        super::sample::Style::Classic => String::new(),
+        other => format!(", style {} (photographs and textures from --backgrounds)", other.name()),
+    }
+}
+
 /// The chain of runs a fine-tuned checkpoint started from, back to random weights, read from
 /// each run's `config.json` and `state.json`: `"; fine-tuned (fresh AdamW, peak lr 0.001) from
 /// A, itself seed 2, 1200 steps x 16 images, mode pairs, peak lr 0.0005, fine-tuned from B, …"`.
@@ -575,12 +583,13 @@ fn lineage(cfg: &super::TrainConfig) -> String {
         };
         let steps = super::read_state(&init).map(|s| s.step).unwrap_or(0);
         out.push_str(&format!(
-            ", itself seed {}, {} steps x {} images, mode {}, augment {}, peak lr {}",
+            ", itself seed {}, {} steps x {} images, mode {}, augment {}{}, peak lr {}",
             base.seed,
             steps,
             2 * base.pairs_per_step,
             base.mode.name(),
             base.augment.name(),
+            style_note(base.style),
             base.learning_rate
         ));
         match base.init_from {
@@ -769,12 +778,13 @@ pub fn export_checkpoint(
         let provenance = Provenance {
             command: command.into(),
             data: format!(
-                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}, augment {}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}, augment {}{}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
                 cfg.seed,
                 state.as_ref().map(|s| s.step).unwrap_or(0),
                 2 * cfg.pairs_per_step,
                 cfg.mode.name(),
                 cfg.augment.name(),
+                style_note(cfg.style),
                 calib.len()
             ),
             seed: cfg.seed,
