@@ -1,0 +1,43 @@
+//! Every model shipped in `models/` loads in tract against its card, with the shapes the
+//! device expects of its kind, and runs.
+
+use std::path::Path;
+
+use egograsp::contract::ModelKind;
+use egograsp::model::LoadedModel;
+use tract_onnx::prelude::*;
+
+#[test]
+fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let mut onnx: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "onnx"))
+        .collect();
+    onnx.sort();
+    // The board default pair, the realistic-style pair and the classifiers.
+    assert!(onnx.len() >= 7, "{onnx:?}");
+    for path in &onnx {
+        let mut m = LoadedModel::load(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let card = m.card.clone();
+        assert_eq!(card.file, path.file_name().unwrap().to_string_lossy(), "{}", path.display());
+        let shapes: Vec<Vec<usize>> = card.outputs.iter().map(|o| o.shape.clone()).collect();
+        match card.kind {
+            ModelKind::Keypoints => {
+                assert_eq!(card.input.shape, vec![1, 3, 128, 128], "{}", path.display());
+                assert_eq!(shapes, vec![vec![1, 21, 32, 32], vec![1, 63]], "{}", path.display());
+            }
+            ModelKind::Grasp => {
+                assert_eq!(card.input.shape, vec![1, 63], "{}", path.display());
+                assert!(shapes == vec![vec![1, 33]] || shapes == vec![vec![1, 17]], "{}: {shapes:?}", path.display());
+            }
+        }
+        let input = Tensor::zero::<f32>(&card.input.shape).unwrap();
+        let out = m.run(input).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        for (o, shape) in out.iter().zip(&shapes) {
+            assert_eq!(o.shape(), shape.as_slice(), "{}", path.display());
+            assert!(o.to_plain_array_view::<f32>().unwrap().iter().all(|v| v.is_finite()), "{}", path.display());
+        }
+    }
+}
