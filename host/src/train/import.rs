@@ -149,8 +149,13 @@ fn set_bn(bn: &mut BatchNorm, bias: Vec<f32>, device: &Device) {
     let eps = bn.epsilon as f32;
     bn.gamma = param(vec![(1.0 + eps).sqrt(); n], [n], device);
     bn.beta = param(bias, [n], device);
-    bn.running_mean = RunningState::new(Tensor::from_data(TensorData::new(vec![0.0f32; n], [n]), device));
-    bn.running_var = RunningState::new(Tensor::from_data(TensorData::new(vec![1.0f32; n], [n]), device));
+    bn.running_mean = state(vec![0.0; n], device);
+    bn.running_var = state(vec![1.0; n], device);
+}
+
+fn state(values: Vec<f32>, device: &Device) -> RunningState<Tensor<1>> {
+    let n = values.len();
+    RunningState::new(Tensor::from_data(TensorData::new(values, [n]), device))
 }
 
 fn conv_dims(conv: &Conv2d) -> Vec<usize> {
@@ -290,11 +295,7 @@ fn record(net: &HandNet, x: Tensor<4>, m: &mut Moments) {
         }
     }
     for up in &net.decoder {
-        let [n, _, h, w] = y.dims();
-        let outs: Vec<Tensor<4>> = up.phases.iter().map(|c| c.forward(y.clone())).collect();
-        let c = outs[0].dims()[1];
-        let stacked: Tensor<5> = Tensor::stack(outs, 1);
-        let pre = stacked.reshape([n, 2, 2, c, h, w]).permute([0, 3, 4, 1, 5, 2]).reshape([n, c, 2 * h, 2 * w]);
+        let pre = up.interleaved(y);
         m.add(k, &pre);
         k += 1;
         y = relu(up.bn.forward(pre));
@@ -339,8 +340,8 @@ fn reinflate(net: &mut HandNet, cfg: &NetConfig, calibration: &[Vec<f32>], devic
         let bias = bn.beta.val().into_data().try_to_vec::<f32>().unwrap_or_default();
         bn.gamma = param(var.iter().map(|v| (v + eps).sqrt()).collect(), [n], device);
         bn.beta = param(bias.iter().zip(&mean).map(|(b, m)| b + m).collect(), [n], device);
-        bn.running_mean = RunningState::new(Tensor::from_data(TensorData::new(mean, [n]), device));
-        bn.running_var = RunningState::new(Tensor::from_data(TensorData::new(var, [n]), device));
+        bn.running_mean = state(mean, device);
+        bn.running_var = state(var, device);
     }
 }
 

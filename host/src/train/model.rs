@@ -205,13 +205,17 @@ impl Upsample {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        relu(self.bn.forward(self.interleaved(x)))
+    }
+
+    /// The four phase convolutions interleaved into the 2x upsampled map, before batch norm.
+    pub fn interleaved(&self, x: Tensor<4>) -> Tensor<4> {
         let [n, _, h, w] = x.dims();
         let outs: Vec<Tensor<4>> = self.phases.iter().map(|c| c.forward(x.clone())).collect();
         let c = outs[0].dims()[1];
         // [N, 4, C, H, W] with phase index a*2+b, i.e. ONNX DepthToSpace in DCR order.
         let stacked: Tensor<5> = Tensor::stack(outs, 1);
-        let y = stacked.reshape([n, 2, 2, c, h, w]).permute([0, 3, 4, 1, 5, 2]).reshape([n, c, 2 * h, 2 * w]);
-        relu(self.bn.forward(y))
+        stacked.reshape([n, 2, 2, c, h, w]).permute([0, 3, 4, 1, 5, 2]).reshape([n, c, 2 * h, 2 * w])
     }
 }
 
