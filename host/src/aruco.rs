@@ -1,4 +1,5 @@
-//! ArUco markers: OpenCV's DICT_4X4_50 and DICT_6X6_250, marker rendering and decoding, and the
+//! ArUco markers: all of OpenCV's predefined dictionaries (DICT_{4X4,5X5,6X6,7X7}_{50,100,250,1000}
+//! and DICT_ARUCO_ORIGINAL, with OpenCV's bits), marker rendering and decoding, and the
 //! calibration cube (six faces, four markers each) as a file that calibration reads.
 //!
 //! Each marker is stored as its rotation-0 bits, row-major, first bit most significant (the
@@ -8,13 +9,126 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A predefined dictionary.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+use crate::aruco_tables as tables;
+
+/// A predefined dictionary, named as OpenCV names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum DictionaryName {
     #[serde(rename = "DICT_4X4_50")]
     Dict4x4_50,
+    #[serde(rename = "DICT_4X4_100")]
+    Dict4x4_100,
+    #[serde(rename = "DICT_4X4_250")]
+    Dict4x4_250,
+    #[serde(rename = "DICT_4X4_1000")]
+    Dict4x4_1000,
+    #[serde(rename = "DICT_5X5_50")]
+    Dict5x5_50,
+    #[serde(rename = "DICT_5X5_100")]
+    Dict5x5_100,
+    #[serde(rename = "DICT_5X5_250")]
+    Dict5x5_250,
+    #[serde(rename = "DICT_5X5_1000")]
+    Dict5x5_1000,
+    #[serde(rename = "DICT_6X6_50")]
+    Dict6x6_50,
+    #[serde(rename = "DICT_6X6_100")]
+    Dict6x6_100,
     #[serde(rename = "DICT_6X6_250")]
     Dict6x6_250,
+    #[serde(rename = "DICT_6X6_1000")]
+    Dict6x6_1000,
+    #[serde(rename = "DICT_7X7_50")]
+    Dict7x7_50,
+    #[serde(rename = "DICT_7X7_100")]
+    Dict7x7_100,
+    #[serde(rename = "DICT_7X7_250")]
+    Dict7x7_250,
+    #[serde(rename = "DICT_7X7_1000")]
+    Dict7x7_1000,
+    #[serde(rename = "DICT_ARUCO_ORIGINAL")]
+    DictArucoOriginal,
+}
+
+/// A dictionary name that is not one of OpenCV's predefined ones.
+#[derive(Debug, thiserror::Error)]
+#[error("unknown ArUco dictionary `{0}` (expected one of OpenCV's names, e.g. DICT_6X6_250; all: {all})", all = DictionaryName::ALL.iter().map(|d| d.as_str()).collect::<Vec<_>>().join(", "))]
+pub struct UnknownDictionary(pub String);
+
+impl DictionaryName {
+    pub const ALL: [DictionaryName; 17] = [
+        DictionaryName::Dict4x4_50,
+        DictionaryName::Dict4x4_100,
+        DictionaryName::Dict4x4_250,
+        DictionaryName::Dict4x4_1000,
+        DictionaryName::Dict5x5_50,
+        DictionaryName::Dict5x5_100,
+        DictionaryName::Dict5x5_250,
+        DictionaryName::Dict5x5_1000,
+        DictionaryName::Dict6x6_50,
+        DictionaryName::Dict6x6_100,
+        DictionaryName::Dict6x6_250,
+        DictionaryName::Dict6x6_1000,
+        DictionaryName::Dict7x7_50,
+        DictionaryName::Dict7x7_100,
+        DictionaryName::Dict7x7_250,
+        DictionaryName::Dict7x7_1000,
+        DictionaryName::DictArucoOriginal,
+    ];
+
+    /// OpenCV's name, e.g. `DICT_6X6_250`.
+    pub fn as_str(self) -> &'static str {
+        self.spec().0
+    }
+
+    /// (name, bits per side, marker count, OpenCV's maxCorrectionBits, codes).
+    fn spec(self) -> (&'static str, usize, usize, u32, &'static [u64]) {
+        use DictionaryName::*;
+        match self {
+            Dict4x4_50 => ("DICT_4X4_50", 4, 50, 1, &tables::DICT_4X4),
+            Dict4x4_100 => ("DICT_4X4_100", 4, 100, 1, &tables::DICT_4X4),
+            Dict4x4_250 => ("DICT_4X4_250", 4, 250, 1, &tables::DICT_4X4),
+            Dict4x4_1000 => ("DICT_4X4_1000", 4, 1000, 0, &tables::DICT_4X4),
+            Dict5x5_50 => ("DICT_5X5_50", 5, 50, 3, &tables::DICT_5X5),
+            Dict5x5_100 => ("DICT_5X5_100", 5, 100, 3, &tables::DICT_5X5),
+            Dict5x5_250 => ("DICT_5X5_250", 5, 250, 2, &tables::DICT_5X5),
+            Dict5x5_1000 => ("DICT_5X5_1000", 5, 1000, 2, &tables::DICT_5X5),
+            Dict6x6_50 => ("DICT_6X6_50", 6, 50, 6, &tables::DICT_6X6),
+            Dict6x6_100 => ("DICT_6X6_100", 6, 100, 5, &tables::DICT_6X6),
+            Dict6x6_250 => ("DICT_6X6_250", 6, 250, 5, &tables::DICT_6X6),
+            Dict6x6_1000 => ("DICT_6X6_1000", 6, 1000, 4, &tables::DICT_6X6),
+            Dict7x7_50 => ("DICT_7X7_50", 7, 50, 9, &tables::DICT_7X7),
+            Dict7x7_100 => ("DICT_7X7_100", 7, 100, 8, &tables::DICT_7X7),
+            Dict7x7_250 => ("DICT_7X7_250", 7, 250, 8, &tables::DICT_7X7),
+            Dict7x7_1000 => ("DICT_7X7_1000", 7, 1000, 6, &tables::DICT_7X7),
+            DictArucoOriginal => ("DICT_ARUCO_ORIGINAL", 5, 1024, 0, &tables::DICT_ARUCO_ORIGINAL),
+        }
+    }
+
+    pub fn dictionary(self) -> Dictionary {
+        let (_, size, count, max_correction_bits, codes) = self.spec();
+        Dictionary { name: self, size, max_correction_bits, codes: &codes[..count] }
+    }
+}
+
+impl std::str::FromStr for DictionaryName {
+    type Err = UnknownDictionary;
+
+    /// OpenCV's names, case-insensitive, with or without the `DICT_` prefix (`6x6_250`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let want = s.trim().to_ascii_uppercase();
+        let want = want.strip_prefix("DICT_").unwrap_or(&want);
+        DictionaryName::ALL
+            .into_iter()
+            .find(|d| d.as_str().strip_prefix("DICT_") == Some(want))
+            .ok_or_else(|| UnknownDictionary(s.to_string()))
+    }
+}
+
+impl std::fmt::Display for DictionaryName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 /// A marker dictionary: `size x size` inner bits per marker.
@@ -22,282 +136,10 @@ pub enum DictionaryName {
 pub struct Dictionary {
     pub name: DictionaryName,
     pub size: usize,
-    /// Minimum Hamming distance of the dictionary (OpenCV's maxCorrectionBits is derived from it).
+    /// OpenCV's maxCorrectionBits for the dictionary; the detector corrects up to a share of
+    /// it (OpenCV's errorCorrectionRate).
     pub max_correction_bits: u32,
     codes: &'static [u64],
-}
-
-const DICT_4X4_50_CODES: [u64; 50] = [
-    0xb532, 0x0f9a, 0x332d, 0x9946, 0x549e, 0x79cd, 0x9e2e, 0xc4f2, 0xfeda, 0xcf56, 0xf991, 0x11a7, 0x0eb7, 0x2a0f,
-    0x24b1, 0x263e, 0x4665, 0x6600, 0x6c5e, 0x76af, 0x868b, 0xb02b, 0xccd5, 0xdd82, 0xfe47, 0x9471, 0xace4, 0xa554,
-    0x2123, 0x346f, 0x4415, 0x57b2, 0x9ecf, 0xf0cb, 0x08ae, 0x0929, 0x1875, 0x04ff, 0x0df6, 0x1c5a, 0x1718, 0x2a28,
-    0x328c, 0x38b2, 0x24e8, 0x2eeb, 0x2d3f, 0x4b64, 0x502e, 0x5013,
-];
-
-const DICT_6X6_250_CODES: [u64; 250] = [
-    0x1e3dd82a6,
-    0x0efba3891,
-    0x15907eacd,
-    0xc91b3069e,
-    0xd607d6e15,
-    0xd8e8e0e68,
-    0x4268b41f5,
-    0x88a50f29a,
-    0x307d524fd,
-    0x3c2f34b3c,
-    0x45dfc74e3,
-    0x48d85b257,
-    0x710558fc6,
-    0x86dcfad07,
-    0x8d72a93f6,
-    0xa2b89dcde,
-    0x09fd1e9c4,
-    0x154dbd18f,
-    0x300a310e2,
-    0x4807efafd,
-    0x56df11db6,
-    0x66883274c,
-    0x76e8cb781,
-    0x9a53d9cf3,
-    0xa9cb84024,
-    0xc67549490,
-    0xc1d288941,
-    0xe7480852b,
-    0xea2fca848,
-    0xe963b77b1,
-    0xfa36652af,
-    0x065bff7bd,
-    0x0541d72d6,
-    0x0cf7246a2,
-    0x1338a39eb,
-    0x15a893e74,
-    0x3a417ee9e,
-    0x4f11e26c0,
-    0x530db6d20,
-    0x589bfae34,
-    0x6409e8a0b,
-    0x60537a891,
-    0x6159069ba,
-    0x6bff78d7b,
-    0x70ad96a4f,
-    0x75846f71a,
-    0x7a95192fc,
-    0x8609760aa,
-    0x8a2d44c3f,
-    0x93eb78b14,
-    0x988da84d4,
-    0x9ede2b3c8,
-    0xa529e07b8,
-    0xb593b855f,
-    0xb7f8e426f,
-    0xbc205225e,
-    0xc04487765,
-    0xc4c324259,
-    0xc5a91bd8d,
-    0xce73e6b2c,
-    0xcd0ca6272,
-    0xc9435d44d,
-    0xcfbe80f34,
-    0xe57d15877,
-    0xefc6858e9,
-    0xf77ef3772,
-    0x2ce43f254,
-    0x2bdcff4b3,
-    0x37c7ddbda,
-    0xa1a254e0f,
-    0xa982c1bb5,
-    0xd81b49b08,
-    0x035829f86,
-    0x07c4095fc,
-    0x0fe26617b,
-    0x144836441,
-    0x10ad5ffb7,
-    0x12829553f,
-    0x16e13184c,
-    0x187a496b0,
-    0x1ae886112,
-    0x1913ae0a1,
-    0x1b67b5a17,
-    0x25dc95f0b,
-    0x288961f76,
-    0x3354146aa,
-    0x31c16c1f7,
-    0x33cb18c66,
-    0x3ecfe490f,
-    0x464518a3f,
-    0x44ba70b67,
-    0x419c623e8,
-    0x48d1914a1,
-    0x54f499f6d,
-    0x575a9c813,
-    0x558355b2c,
-    0x57b77610f,
-    0x5c3436fe4,
-    0x5c48fc77e,
-    0x5e6eef402,
-    0x5f233b6ff,
-    0x5b742a632,
-    0x650fa33ae,
-    0x65d3175cc,
-    0x6a9c245ae,
-    0x69c5f3042,
-    0x69d2484ea,
-    0x7479e2de6,
-    0x72cf23eab,
-    0x77b1dc414,
-    0x7e0c07217,
-    0x7a6970647,
-    0x78b2d8707,
-    0x79c585794,
-    0x866f59fc6,
-    0x82f6727f5,
-    0x854e2f414,
-    0x9a1185934,
-    0x9c7160c97,
-    0x9dd194fd8,
-    0xa21e12e38,
-    0xae701c82c,
-    0xad01219c1,
-    0xb0351f9ee,
-    0xb64ad80d4,
-    0xb537314b4,
-    0xbeaac7e3b,
-    0xbb683dbcf,
-    0xc672f72c1,
-    0xc1e74dbab,
-    0xcb55ee59d,
-    0xcba053724,
-    0xd0090fcf1,
-    0xd06c3ad54,
-    0xd3f120574,
-    0xe6e33b1a7,
-    0xe3533ea4a,
-    0xe8068eb14,
-    0xec07c0597,
-    0xeaf3803da,
-    0xf63b27d88,
-    0xf30798379,
-    0xfe4bba9b9,
-    0xaba57d86b,
-    0xc0d1625ab,
-    0x13ce7bae7,
-    0x4e81fd617,
-    0x56e076320,
-    0x6a708a540,
-    0x72a898a18,
-    0x815d42f80,
-    0xcf4cc3d5f,
-    0xd6bb65864,
-    0xecd313a31,
-    0xf521f5207,
-    0xf91fa5df7,
-    0x0024f47a7,
-    0x00084d882,
-    0x043cc2f29,
-    0x047b50211,
-    0x067ae4c1d,
-    0x00aa968a3,
-    0x04d138e94,
-    0x0510a80da,
-    0x0140b0007,
-    0x019d9cee1,
-    0x081057e3b,
-    0x086b97b66,
-    0x0ee8b860a,
-    0x0b6c76b9b,
-    0x0fdcb98cb,
-    0x0fcacf3a0,
-    0x14249fd98,
-    0x1407201fd,
-    0x150910d57,
-    0x135cd7307,
-    0x11479abb6,
-    0x1cb9a9238,
-    0x1cdd07766,
-    0x1f2e7c24b,
-    0x196642477,
-    0x1957d4c84,
-    0x1fa8f4f04,
-    0x1b8246ed8,
-    0x1baee10fe,
-    0x22a4b63ca,
-    0x22bf9012f,
-    0x232c15b40,
-    0x255aa966c,
-    0x27a5afa97,
-    0x25f40e425,
-    0x286655cde,
-    0x2c427e0e0,
-    0x2ab97cbd0,
-    0x2946e1d23,
-    0x2da628410,
-    0x2bfb209a6,
-    0x368cd66bc,
-    0x3487777c7,
-    0x34ddeb840,
-    0x3791f76f1,
-    0x3a228e175,
-    0x3e13bd408,
-    0x3c9843ca2,
-    0x39589d179,
-    0x3974daeeb,
-    0x3f6dbc731,
-    0x3d6bc050c,
-    0x39ab27497,
-    0x46024e25e,
-    0x4682ba0bc,
-    0x42e9cd5ae,
-    0x44c9b7b3f,
-    0x40c7d41e9,
-    0x46d2b4cce,
-    0x43195356b,
-    0x4122e6dd9,
-    0x4753a59ab,
-    0x4e1ef1e08,
-    0x4e4ac0960,
-    0x4e5faa06f,
-    0x4a8d32943,
-    0x491594b39,
-    0x4d4ddb621,
-    0x4ba761e81,
-    0x49d483d8e,
-    0x56290ef6c,
-    0x537ed5ffc,
-    0x55f5a7afa,
-    0x55d5ea64f,
-    0x581bab1da,
-    0x5ebe926dd,
-    0x5f10f99b5,
-    0x5d1edfa5c,
-    0x5f718df02,
-    0x5de11e468,
-    0x6033bb247,
-    0x64581afe1,
-    0x63c8dda76,
-    0x61da3d8fd,
-    0x6e3a22afa,
-    0x6e6105b71,
-    0x6a89a9e8c,
-    0x6a97224f5,
-    0x6b12c3801,
-    0x6b684b22a,
-    0x6f94c1579,
-    0x6da6fea0d,
-    0x6feaca457,
-    0x703d38a60,
-];
-
-impl DictionaryName {
-    pub fn dictionary(self) -> Dictionary {
-        match self {
-            DictionaryName::Dict4x4_50 => {
-                Dictionary { name: self, size: 4, max_correction_bits: 1, codes: &DICT_4X4_50_CODES }
-            }
-            DictionaryName::Dict6x6_250 => {
-                Dictionary { name: self, size: 6, max_correction_bits: 5, codes: &DICT_6X6_250_CODES }
-            }
-        }
-    }
 }
 
 /// Bits of a marker, row-major, `true` = white.
@@ -350,6 +192,11 @@ impl Dictionary {
     /// within `max_correction_bits`, where `rotation` is the number of anticlockwise quarter
     /// turns that map the stored marker onto the observation.
     pub fn identify(&self, observed: &[bool]) -> Option<(usize, usize, u32)> {
+        self.identify_within(observed, self.max_correction_bits)
+    }
+
+    /// [`Dictionary::identify`] correcting at most `max_bits` bits.
+    pub fn identify_within(&self, observed: &[bool], max_bits: u32) -> Option<(usize, usize, u32)> {
         let n = self.size * self.size;
         if observed.len() != n {
             return None;
@@ -360,7 +207,7 @@ impl Dictionary {
             let code = rot.iter().fold(0u64, |acc, &b| (acc << 1) | u64::from(b));
             for (id, &c) in self.codes.iter().enumerate() {
                 let d = (c ^ code).count_ones();
-                if d <= self.max_correction_bits && best.is_none_or(|(_, _, bd)| d < bd) {
+                if d <= max_bits && best.is_none_or(|(_, _, bd)| d < bd) {
                     // The observation turned r times clockwise is the stored marker, so the
                     // stored marker appears turned r times anticlockwise.
                     best = Some((id, r, d));
@@ -569,6 +416,108 @@ mod tests {
         assert_eq!(d6.byte_list(100, 0).unwrap(), vec![95, 35, 59, 111, 15]);
         assert_eq!(d6.len(), 250);
         assert!(d6.bits(250).is_none());
+    }
+
+    #[test]
+    fn every_predefined_dictionary_matches_opencv() {
+        // (dictionary, id, bytes of rotations 0..4) from opencv-contrib-python 4.10's
+        // `getPredefinedDictionary(...).bytesList`.
+        let cases: [(DictionaryName, usize, [&[u8]; 4]); 8] = [
+            (DictionaryName::Dict4x4_1000, 999, [&[247, 191], &[255, 219], &[253, 239], &[219, 255]]),
+            (
+                DictionaryName::Dict5x5_1000,
+                0,
+                [&[162, 217, 94, 0], &[82, 46, 217, 1], &[61, 77, 162, 1], &[205, 186, 37, 0]],
+            ),
+            (
+                DictionaryName::Dict5x5_1000,
+                999,
+                [&[251, 201, 14, 1], &[206, 59, 153, 1], &[184, 73, 239, 1], &[204, 238, 57, 1]],
+            ),
+            (
+                DictionaryName::Dict6x6_1000,
+                999,
+                [
+                    &[254, 214, 62, 31, 15],
+                    &[206, 125, 253, 183, 5],
+                    &[255, 135, 198, 183, 15],
+                    &[174, 219, 251, 231, 3],
+                ],
+            ),
+            (
+                DictionaryName::Dict7x7_1000,
+                0,
+                [
+                    &[221, 92, 108, 165, 202, 10, 1],
+                    &[99, 179, 173, 228, 49, 180, 0],
+                    &[168, 41, 210, 155, 29, 93, 1],
+                    &[22, 198, 19, 218, 230, 227, 0],
+                ],
+            ),
+            (
+                DictionaryName::Dict7x7_1000,
+                999,
+                [
+                    &[231, 230, 150, 226, 6, 159, 1],
+                    &[195, 108, 74, 190, 250, 124, 0],
+                    &[252, 176, 35, 180, 179, 243, 1],
+                    &[31, 47, 190, 169, 27, 97, 1],
+                ],
+            ),
+            (
+                DictionaryName::DictArucoOriginal,
+                0,
+                [&[132, 33, 8, 0], &[0, 0, 15, 1], &[8, 66, 16, 1], &[248, 0, 0, 0]],
+            ),
+            (
+                DictionaryName::DictArucoOriginal,
+                1023,
+                [&[115, 156, 231, 0], &[7, 255, 240, 0], &[115, 156, 231, 0], &[7, 255, 240, 0]],
+            ),
+        ];
+        for (name, id, rots) in cases {
+            let d = name.dictionary();
+            for (r, bytes) in rots.iter().enumerate() {
+                assert_eq!(d.byte_list(id, r).unwrap(), bytes.to_vec(), "{name} id {id} rot {r}");
+            }
+        }
+        // Sizes, counts and OpenCV's maxCorrectionBits; the smaller ones are prefixes.
+        let want = [
+            (4, 50, 1),
+            (4, 100, 1),
+            (4, 250, 1),
+            (4, 1000, 0),
+            (5, 50, 3),
+            (5, 100, 3),
+            (5, 250, 2),
+            (5, 1000, 2),
+            (6, 50, 6),
+            (6, 100, 5),
+            (6, 250, 5),
+            (6, 1000, 4),
+            (7, 50, 9),
+            (7, 100, 8),
+            (7, 250, 8),
+            (7, 1000, 6),
+            (5, 1024, 0),
+        ];
+        for (name, (size, count, corr)) in DictionaryName::ALL.into_iter().zip(want) {
+            let d = name.dictionary();
+            assert_eq!((d.size, d.len(), d.max_correction_bits), (size, count, corr), "{name}");
+            assert!(d.bits(count).is_none());
+            let last = d.bits(count - 1).unwrap();
+            assert_eq!(last.len(), size * size);
+            assert_eq!(name.as_str().parse::<DictionaryName>().unwrap(), name);
+            let json = serde_json::to_string(&name).unwrap();
+            assert_eq!(json, format!("\"{}\"", name.as_str()));
+        }
+        let d250 = DictionaryName::Dict6x6_250.dictionary();
+        let d1000 = DictionaryName::Dict6x6_1000.dictionary();
+        assert!((0..250).all(|i| d250.bits(i) == d1000.bits(i)));
+        assert_eq!("6x6_250".parse::<DictionaryName>().unwrap(), DictionaryName::Dict6x6_250);
+        assert_eq!("dict_aruco_original".parse::<DictionaryName>().unwrap(), DictionaryName::DictArucoOriginal);
+        let err = "DICT_9X9_50".parse::<DictionaryName>().unwrap_err().to_string();
+        assert!(err.contains("DICT_9X9_50") && err.contains("DICT_7X7_1000"), "{err}");
     }
 
     #[test]

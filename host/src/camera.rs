@@ -1,10 +1,12 @@
-//! Pinhole cameras with radial distortion (k1, k2) and extrinsics, in OpenCV's conventions:
-//! camera frame x right, y down, z forward; pixel centres at integer coordinates.
+//! Pinhole cameras with OpenCV's distortion model (k1, k2, p1, p2, k3) and extrinsics, in
+//! OpenCV's conventions: camera frame x right, y down, z forward; pixel centres at integer
+//! coordinates.
 
 use glam::{DMat3, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
-/// Intrinsics of a pinhole camera with two radial distortion terms.
+/// Intrinsics of a pinhole camera with OpenCV's five distortion terms (the rig renderer uses
+/// k1 and k2; p1, p2 and k3 are written only when non-zero, so older files read unchanged).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Intrinsics {
@@ -18,6 +20,16 @@ pub struct Intrinsics {
     pub k1: f64,
     #[serde(default)]
     pub k2: f64,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub p1: f64,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub p2: f64,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub k3: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Intrinsics {
@@ -33,22 +45,55 @@ impl Intrinsics {
             cy: 0.5 * (height as f64 - 1.0),
             k1: 0.0,
             k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
         }
     }
 
     fn distortion(&self, r2: f64) -> f64 {
-        1.0 + self.k1 * r2 + self.k2 * r2 * r2
+        1.0 + self.k1 * r2 + self.k2 * r2 * r2 + self.k3 * r2 * r2 * r2
+    }
+
+    fn tangential(&self) -> bool {
+        self.p1 != 0.0 || self.p2 != 0.0
+    }
+
+    /// Normalised image coordinates to distorted normalised coordinates (OpenCV's model).
+    pub fn distort_normalised(&self, n: DVec2) -> DVec2 {
+        let r2 = n.length_squared();
+        let d = self.distortion(r2);
+        if !self.tangential() {
+            return n * d;
+        }
+        DVec2::new(
+            n.x * d + 2.0 * self.p1 * n.x * n.y + self.p2 * (r2 + 2.0 * n.x * n.x),
+            n.y * d + self.p1 * (r2 + 2.0 * n.y * n.y) + 2.0 * self.p2 * n.x * n.y,
+        )
     }
 
     /// Normalised image coordinates (x/z, y/z) to pixels.
     pub fn distort_to_pixel(&self, n: DVec2) -> DVec2 {
-        let d = self.distortion(n.length_squared());
-        DVec2::new(self.fx * n.x * d + self.cx, self.fy * n.y * d + self.cy)
+        if !self.tangential() {
+            // Kept in this order so that renders and labels stay bit-identical.
+            let d = self.distortion(n.length_squared());
+            return DVec2::new(self.fx * n.x * d + self.cx, self.fy * n.y * d + self.cy);
+        }
+        let d = self.distort_normalised(n);
+        DVec2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy)
+    }
+
+    /// The camera matrix K as rows.
+    pub fn matrix(&self) -> [[f64; 3]; 3] {
+        [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
     }
 
     /// Pixels to normalised image coordinates, inverting the distortion by Newton steps.
     pub fn pixel_to_normalised(&self, px: DVec2) -> DVec2 {
         let target = DVec2::new((px.x - self.cx) / self.fx, (px.y - self.cy) / self.fy);
+        if self.tangential() {
+            return self.undistort_newton(target);
+        }
         // Distortion is radial: solve r * d(r^2) = |target| for r.
         let rt = target.length();
         if rt < 1e-15 {
@@ -58,7 +103,7 @@ impl Intrinsics {
         for _ in 0..20 {
             let r2 = r * r;
             let f = r * self.distortion(r2) - rt;
-            let df = 1.0 + 3.0 * self.k1 * r2 + 5.0 * self.k2 * r2 * r2;
+            let df = 1.0 + 3.0 * self.k1 * r2 + 5.0 * self.k2 * r2 * r2 + 7.0 * self.k3 * r2 * r2 * r2;
             if df.abs() < 1e-12 {
                 break;
             }
@@ -69,6 +114,32 @@ impl Intrinsics {
             }
         }
         target * (r / rt)
+    }
+
+    /// Inverts the full model (radial and tangential) by Newton steps on both coordinates,
+    /// with a numerical Jacobian: a few steps reach 1e-12 where OpenCV's fixed-point loop
+    /// stops at its iteration count.
+    fn undistort_newton(&self, target: DVec2) -> DVec2 {
+        let mut n = target;
+        for _ in 0..30 {
+            let f = self.distort_normalised(n) - target;
+            if f.length() < 1e-14 {
+                break;
+            }
+            let h = 1e-7;
+            let jx = (self.distort_normalised(n + DVec2::new(h, 0.0)) - self.distort_normalised(n)) / h;
+            let jy = (self.distort_normalised(n + DVec2::new(0.0, h)) - self.distort_normalised(n)) / h;
+            let det = jx.x * jy.y - jy.x * jx.y;
+            if det.abs() < 1e-12 {
+                break;
+            }
+            let step = DVec2::new(jy.y * f.x - jy.x * f.y, -jx.y * f.x + jx.x * f.y) / det;
+            n -= step;
+            if step.length() < 1e-15 {
+                break;
+            }
+        }
+        n
     }
 }
 
@@ -162,6 +233,25 @@ mod tests {
         let p = cam.project(ahead).unwrap();
         assert!((p - DVec2::new(k.cx, k.cy)).length() < 1e-9);
         assert!(cam.project(cam.centre_mm() - (ahead - cam.centre_mm())).is_none());
+    }
+
+    #[test]
+    fn full_opencv_model_inverts_and_matches_its_formula() {
+        let mut k = Intrinsics::from_fov(1280, 720, 1.3);
+        (k.k1, k.k2, k.p1, k.p2, k.k3) = (-0.28, 0.09, 0.0012, -0.0008, -0.012);
+        for &(u, v) in &[(0.0, 0.0), (1279.0, 719.0), (640.0, 12.5), (100.25, 600.75)] {
+            let px = DVec2::new(u, v);
+            let n = k.pixel_to_normalised(px);
+            assert!((k.distort_to_pixel(n) - px).length() < 1e-8, "{px:?}");
+        }
+        // OpenCV's formula at one point, written out.
+        let (x, y) = (0.3, -0.2);
+        let r2: f64 = x * x + y * y;
+        let radial = 1.0 - 0.28 * r2 + 0.09 * r2 * r2 - 0.012 * r2 * r2 * r2;
+        let xd = x * radial + 2.0 * 0.0012 * x * y - 0.0008 * (r2 + 2.0 * x * x);
+        let yd = y * radial + 0.0012 * (r2 + 2.0 * y * y) + 2.0 * -0.0008 * x * y;
+        let p = k.distort_to_pixel(DVec2::new(x, y));
+        assert!((p - DVec2::new(k.fx * xd + k.cx, k.fy * yd + k.cy)).length() < 1e-9);
     }
 
     #[test]

@@ -3,6 +3,8 @@
 //! device through the `egograsp` library.
 
 pub mod aruco;
+mod aruco_tables;
+pub mod calib;
 pub mod camera;
 pub mod dataset;
 pub mod eval;

@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+mod calib_cli;
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use egograsp_host::synth::run::{SceneKind, SynthOptions, contact_sheet, synth};
@@ -17,6 +19,16 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// ArUco markers in an image: detection and per-marker pose.
+    Aruco {
+        #[command(subcommand)]
+        command: calib_cli::ArucoCommand,
+    },
+    /// The calibration cube: its pose in an image, a new cube file.
+    Cube {
+        #[command(subcommand)]
+        command: calib_cli::CubeCommand,
+    },
     /// Print the Feix 33 taxonomy with its Cutkosky 17 mapping.
     Taxonomy,
     /// Print the canonical joint order.
@@ -285,7 +297,7 @@ enum DatasetCommand {
     },
 }
 
-fn parse_size(s: &str) -> Result<(u32, u32), String> {
+pub(crate) fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("`{s}` is not WxH, e.g. 256x256"))?;
     let parse = |v: &str| v.trim().parse::<u32>().map_err(|_| format!("`{s}` is not WxH, e.g. 256x256"));
     let (w, h) = (parse(w)?, parse(h)?);
@@ -329,6 +341,8 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Aruco { command } => calib_cli::aruco(command)?,
+        Command::Cube { command } => calib_cli::cube(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
         Command::Synth { scene, count, out, seed, size, preview, backgrounds, style } => {

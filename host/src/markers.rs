@@ -31,11 +31,19 @@ pub struct DetectorParams {
     pub threshold_offset: f32,
     /// Smallest marker side (px) considered.
     pub min_side_px: f64,
+    /// Share of the dictionary's maxCorrectionBits that may be corrected (OpenCV's
+    /// errorCorrectionRate, 0.6 by default): fewer corrections, fewer false ids in clutter.
+    pub error_correction_rate: f64,
 }
 
 impl Default for DetectorParams {
     fn default() -> Self {
-        DetectorParams { window_radii: vec![3, 6, 12, 24], threshold_offset: 7.0, min_side_px: 16.0 }
+        DetectorParams {
+            window_radii: vec![3, 6, 12, 24],
+            threshold_offset: 7.0,
+            min_side_px: 16.0,
+            error_correction_rate: 0.6,
+        }
     }
 }
 
@@ -77,7 +85,8 @@ pub fn detect(
         let dark = threshold(gray, &integral, radius, params.threshold_offset);
         for quad in candidate_quads(&dark, w, h, params.min_side_px) {
             let Some(corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
-            let Some(det) = read_marker(gray, &corners, &lens, dict) else { continue };
+            let max_bits = (f64::from(dict.max_correction_bits) * params.error_correction_rate).floor() as u32;
+            let Some(det) = read_marker(gray, &corners, &lens, dict, max_bits) else { continue };
             let centre = det.corners_px.iter().copied().sum::<DVec2>() / 4.0;
             let side = (det.corners_px[0] - det.corners_px[2]).length();
             let same = found.iter().position(|f| {
@@ -388,7 +397,13 @@ fn square_to_quad(q: &[DVec2; 4]) -> Option<DMat3> {
 
 /// Reads the (size + 2)² cells through the quad (in the undistorted plane, so the cells
 /// follow the lens), checks the black border and identifies the inner bits.
-fn read_marker(gray: &GrayImage, corners: &[DVec2; 4], lens: &Lens<'_>, dict: &Dictionary) -> Option<Detection> {
+fn read_marker(
+    gray: &GrayImage,
+    corners: &[DVec2; 4],
+    lens: &Lens<'_>,
+    dict: &Dictionary,
+    max_bits: u32,
+) -> Option<Detection> {
     let n = dict.size;
     let cells = n + 2;
     let plane: [DVec2; 4] = std::array::from_fn(|i| lens.undistort(corners[i]));
@@ -423,7 +438,7 @@ fn read_marker(gray: &GrayImage, corners: &[DVec2; 4], lens: &Lens<'_>, dict: &D
         return None;
     }
     let bits: Vec<bool> = (0..n * n).map(|k| means[(k / n + 1) * cells + k % n + 1] >= mid).collect();
-    let (id, rotation, hamming) = dict.identify(&bits)?;
+    let (id, rotation, hamming) = dict.identify_within(&bits, max_bits)?;
     // The stored marker appears turned `rotation` times anticlockwise: its top-left corner
     // sits that many places back in the sampled order.
     let k = (4 - rotation % 4) % 4;

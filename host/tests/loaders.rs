@@ -221,7 +221,8 @@ fn egodexter_fingertips_through_the_release_cameras() {
     let [fx, fy, cx, cy] = egodexter::COLOUR_INTRINSICS;
     // Rendered with the principal point mirrored, so that the flipped image is exactly the
     // mirrored hand seen by the release's camera.
-    let k = Intrinsics { width: 640, height: 480, fx, fy, cx: 639.0 - cx, cy, k1: 0.0, k2: 0.0 };
+    let k =
+        Intrinsics { width: 640, height: 480, fx, fy, cx: 639.0 - cx, cy, k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 };
     let m = egodexter::COLOUR_FROM_DEPTH;
     let r = DMat3::from_cols_array(&[m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]]);
     let t = DVec3::new(m[0][3], m[1][3], m[2][3]);

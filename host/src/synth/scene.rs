@@ -130,6 +130,9 @@ impl Moment {
             // A wide-angle lens bends the crop a little (the realistic style).
             k1: self.realism.as_ref().map_or(0.0, |r| r.k1),
             k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
         };
         Camera::look_at(k, DVec3::ZERO, centre, DVec3::NEG_Y)
     }

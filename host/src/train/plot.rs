@@ -31,7 +31,7 @@ const DIGITS: [[u8; 5]; 11] = [
     [0b000, 0b000, 0b000, 0b000, 0b010],
 ];
 
-fn draw_text(img: &mut RgbImage, x: i32, y: i32, text: &str, colour: [u8; 3]) {
+pub(crate) fn draw_text(img: &mut RgbImage, x: i32, y: i32, text: &str, colour: [u8; 3]) {
     let mut cx = x;
     for ch in text.chars() {
         let glyph = match ch {
@@ -54,13 +54,13 @@ fn draw_text(img: &mut RgbImage, x: i32, y: i32, text: &str, colour: [u8; 3]) {
     }
 }
 
-fn put(img: &mut RgbImage, x: i32, y: i32, c: [u8; 3]) {
+pub(crate) fn put(img: &mut RgbImage, x: i32, y: i32, c: [u8; 3]) {
     if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
         img.put_pixel(x as u32, y as u32, Rgb(c));
     }
 }
 
-fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), c: [u8; 3]) {
+pub(crate) fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), c: [u8; 3]) {
     let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
     for s in 0..=steps {
         let t = s as f32 / steps as f32;

@@ -1,0 +1,207 @@
+//! Calibration from ArUco targets: detection, marker and cube pose on the synthetic rig (the
+//! issue's figures, held as regression bounds), detection through photographic degradations
+//! (perspective, lighting gradient, blur, noise, JPEG), and the commands' output and errors.
+
+use std::path::Path;
+use std::process::Command;
+
+use egograsp_host::aruco::DictionaryName;
+use egograsp_host::calib::bench::rig_benchmark;
+use egograsp_host::calib::pose::homography_dlt;
+use egograsp_host::markers::{DetectorParams, detect};
+use glam::{DVec2, DVec3};
+use image::{GrayImage, Luma};
+
+#[test]
+fn rig_markers_and_cube_poses_meet_the_calibration_targets() {
+    // Two rig frames, six 1280x720 views with σ 2 noise.
+    let r = rig_benchmark(2, 2, 1280, 720);
+    eprintln!("{r:?}");
+    assert!(r.readable_markers >= 20, "{r:?}");
+    assert_eq!(r.readable_detected, r.readable_markers, "every readable marker found");
+    assert_eq!(r.wrong_ids, 0);
+    assert!(r.corner_error_mean_px <= 0.2 && r.corner_error_p99_px <= 0.5, "{r:?}");
+    assert_eq!(r.cube_poses, r.views, "a cube pose in every view");
+    assert!(r.cube_translation_median_mm <= 1.0 && r.cube_rotation_median_deg <= 0.2, "{r:?}");
+}
+
+/// A marker photographed: projected through a homography with 4x4 supersampling onto a
+/// white card, under a lighting gradient, blurred, with sensor noise and JPEG at quality 75.
+fn photographed(id: usize, quad: [DVec2; 4], seed: u64) -> (GrayImage, [DVec2; 4]) {
+    let dict = DictionaryName::Dict6x6_250.dictionary();
+    let cells = dict.size + 2;
+    // The marker's outer square (cells units, with a 1.5-cell white card around it).
+    let unit = [DVec2::new(0.0, 0.0), DVec2::new(1.0, 0.0), DVec2::new(1.0, 1.0), DVec2::new(0.0, 1.0)];
+    let h = homography_dlt(&quad, &unit).unwrap();
+    let (w, ht) = (640u32, 480u32);
+    let mut rng = egograsp_host::rng::Rng::derive(seed, 0);
+    let mut img = GrayImage::new(w, ht);
+    for y in 0..ht {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for s in 0..16 {
+                let p = DVec2::new(x as f64 - 0.375 + 0.25 * (s % 4) as f64, y as f64 - 0.375 + 0.25 * (s / 4) as f64);
+                let q = h * p.extend(1.0);
+                let (u, v) = (q.x / q.z, q.y / q.z);
+                let card = (-0.2..1.2).contains(&u) && (-0.2..1.2).contains(&v);
+                let white = if (0.0..1.0).contains(&u) && (0.0..1.0).contains(&v) {
+                    let (col, row) = ((u * cells as f64) as usize, (v * cells as f64) as usize);
+                    dict.cell_white(id, row, col)
+                } else {
+                    card
+                };
+                acc += if white {
+                    215.0
+                } else if card {
+                    30.0
+                } else {
+                    95.0
+                };
+            }
+            // Light falls off across the frame: 100 % at the left, 55 % at the right.
+            let light = 1.0 - 0.45 * x as f64 / w as f64;
+            img.put_pixel(x, y, Luma([((acc / 16.0) * light).clamp(0.0, 255.0) as u8]));
+        }
+    }
+    let mut img = image::imageops::blur(&img, 0.9);
+    for p in img.pixels_mut() {
+        let n = (rng.f64() + rng.f64() + rng.f64() - 1.5) * 2.0 * 2.0;
+        p.0[0] = (f64::from(p.0[0]) + n).clamp(0.0, 255.0) as u8;
+    }
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 75).encode_image(&img).unwrap();
+    let img = image::load_from_memory(&jpeg).unwrap().to_luma8();
+    // Corners: the outer square's corners are the quad (pixel centres at integers).
+    (img, quad)
+}
+
+#[test]
+fn markers_survive_perspective_gradient_blur_noise_and_jpeg() {
+    let dict = DictionaryName::Dict6x6_250.dictionary();
+    let quads = [
+        [DVec2::new(200.0, 120.0), DVec2::new(420.0, 150.0), DVec2::new(400.0, 360.0), DVec2::new(180.0, 330.0)],
+        // Strong perspective, 35-50 px sides.
+        [DVec2::new(300.0, 200.0), DVec2::new(345.0, 210.0), DVec2::new(340.0, 240.0), DVec2::new(302.0, 236.0)],
+        // Turned by about 120°.
+        [DVec2::new(400.0, 300.0), DVec2::new(330.0, 380.0), DVec2::new(250.0, 310.0), DVec2::new(320.0, 230.0)],
+    ];
+    let mut worst: f64 = 0.0;
+    for (i, quad) in quads.iter().enumerate() {
+        let id = [23, 124, 203][i];
+        let (img, truth) = photographed(id, *quad, i as u64);
+        let found = detect(&img, &dict, None, &DetectorParams::default());
+        assert_eq!(found.len(), 1, "case {i}: {found:?}");
+        assert_eq!(found[0].id, id, "case {i}");
+        for (c, t) in found[0].corners_px.iter().zip(&truth) {
+            worst = worst.max((*c - *t).length());
+        }
+    }
+    eprintln!("worst corner error through the degradations: {worst:.3} px");
+    assert!(worst < 0.6, "{worst}");
+}
+
+fn host(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn write_k(path: &Path, k: &egograsp_host::camera::Intrinsics) {
+    let file = egograsp_host::calib::IntrinsicsFile::from_intrinsics(k);
+    std::fs::write(path, serde_json::to_string(&file).unwrap()).unwrap();
+}
+
+#[test]
+fn commands_print_detections_poses_and_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A rig view and its camera.
+    let opts = egograsp_host::synth::run::SynthOptions {
+        scene: egograsp_host::synth::run::SceneKind::Rig,
+        count: 1,
+        out: d.join("rig"),
+        seed: 4,
+        width: 1280,
+        height: 720,
+        backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
+    };
+    egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
+    let view = d.join("rig/frames/000000_left.png");
+    let frame: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("rig/frames/000000.json")).unwrap()).unwrap();
+    let k: egograsp_host::camera::Intrinsics =
+        serde_json::from_value(frame["views"]["left"]["camera"]["intrinsics"].clone()).unwrap();
+    let kpath = d.join("K.json");
+    write_k(&kpath, &k);
+    let (view_s, k_s, cube_s) = (view.to_str().unwrap(), kpath.to_str().unwrap(), d.join("rig/cube.json"));
+    let cube_s = cube_s.to_str().unwrap();
+
+    let (rc, out, err) = host(&["aruco", "detect", view_s, "--dict", "DICT_6X6_250", "--json"]);
+    assert_eq!(rc, 0, "{err}");
+    let list: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
+    assert!(list.len() >= 4, "{out}");
+    for m in &list {
+        assert!(m["id"].as_u64().unwrap() < 24 && m["corners"].as_array().unwrap().len() == 4, "{m}");
+        assert_eq!(m.as_object().unwrap().len(), 2, "exactly id and corners: {m}");
+    }
+    let overlay = d.join("overlay.png");
+    let (rc, out, _) = host(&["aruco", "detect", view_s, "--overlay", overlay.to_str().unwrap()]);
+    assert_eq!(rc, 0);
+    assert!(out.contains("top-left") && image::open(&overlay).is_ok());
+
+    let (rc, out, err) = host(&["aruco", "pose", view_s, "--intrinsics", k_s, "--marker-mm", "24", "--json"]);
+    assert_eq!(rc, 0, "{err}");
+    let poses: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
+    assert_eq!(poses.len(), list.len());
+    for p in &poses {
+        let r = p["reproj_px"].as_f64().unwrap();
+        assert!(r < 0.5 && p["alternative"]["reproj_px"].as_f64().unwrap() >= r, "{p}");
+        assert!(p["t_mm"][2].as_f64().unwrap() > 100.0);
+    }
+
+    let (rc, out, err) = host(&["cube", "pose", view_s, "--intrinsics", k_s, "--cube", cube_s, "--json"]);
+    assert_eq!(rc, 0, "{err}");
+    let pose: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(pose["found"], true);
+    assert!(pose["reproj_px"].as_f64().unwrap() < 0.3 && pose["inliers"].as_u64().unwrap() >= 4, "{pose}");
+    // The truth: camera_from_world ∘ world_from_cube, from the frame file.
+    let cam = &frame["views"]["left"]["camera"];
+    let r_cw: [[f64; 3]; 3] = serde_json::from_value(cam["camera_from_world_rotation"].clone()).unwrap();
+    let t_cw: [f64; 3] = serde_json::from_value(cam["camera_from_world_translation_mm"].clone()).unwrap();
+    let t_wc: [f64; 3] = serde_json::from_value(frame["cube_from_world"]["translation_mm"].clone()).unwrap();
+    // cube_from_world records world_from_cube's rotation and cube_from_world's translation:
+    // the cube origin in the world is -Rᵀ t with R = cube_from_world.
+    let r_wc: [[f64; 3]; 3] = serde_json::from_value(frame["cube_from_world"]["rotation"].clone()).unwrap();
+    let world_from_cube = glam::DMat3::from_cols_array_2d(&r_wc);
+    let origin_world = -(world_from_cube * DVec3::from_array(t_wc));
+    let rows = glam::DMat3::from_cols_array_2d(&r_cw).transpose();
+    let origin_cam = rows * origin_world + DVec3::from_array(t_cw);
+    let got: [f64; 3] = serde_json::from_value(pose["t_mm"].clone()).unwrap();
+    assert!((DVec3::from_array(got) - origin_cam).length() < 1.0, "{got:?} vs {origin_cam}");
+
+    // No markers: empty list, exit 0.
+    let blank = d.join("blank.png");
+    GrayImage::from_pixel(320, 240, Luma([140])).save(&blank).unwrap();
+    let (rc, out, _) = host(&["aruco", "detect", blank.to_str().unwrap(), "--json"]);
+    assert_eq!((rc, out.trim()), (0, "[]"));
+    let (rc, out, _) =
+        host(&["cube", "pose", blank.to_str().unwrap(), "--intrinsics", k_s, "--cube", cube_s, "--json"]);
+    assert_eq!(rc, 0);
+    assert!(out.contains("\"found\":false") && !out.contains("NaN"), "{out}");
+    // Unreadable image, bad K.json, unknown dictionary: non-zero, naming the file or value.
+    let junk = d.join("junk.png");
+    std::fs::write(&junk, b"not a png").unwrap();
+    let (rc, _, err) = host(&["aruco", "detect", junk.to_str().unwrap()]);
+    assert!(rc != 0 && err.contains("junk.png"), "{err}");
+    let badk = d.join("badK.json");
+    std::fs::write(&badk, r#"{"fx": 0, "fy": 900, "cx": 1, "cy": 1, "dist": [], "width": 10, "height": 10}"#).unwrap();
+    let (rc, _, err) = host(&["cube", "pose", view_s, "--intrinsics", badk.to_str().unwrap(), "--cube", cube_s]);
+    assert!(rc != 0 && err.contains("badK.json") && err.contains("`fx`"), "{err}");
+    let (rc, _, err) = host(&["aruco", "detect", view_s, "--dict", "DICT_9X9_1"]);
+    assert!(rc != 0 && err.contains("DICT_9X9_1"), "{err}");
+}
