@@ -70,6 +70,12 @@ pub enum CubeCommand {
         seed: u64,
         #[arg(long, default_value = "1280x720", value_parser = crate::parse_size)]
         size: (u32, u32),
+        /// Marker-free pairs (realistic style) searched for false ids.
+        #[arg(long, default_value_t = 50)]
+        clutter: usize,
+        /// Photographs and textures for the clutter frames (docs/backgrounds.md).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -246,8 +252,9 @@ pub fn cube(command: CubeCommand) -> Result<()> {
                 write_overlay(&out, &rgb)?;
             }
         }
-        CubeCommand::Bench { frames, seed, size, json } => {
-            let r = egograsp_host::calib::bench::rig_benchmark(seed, frames, size.0, size.1);
+        CubeCommand::Bench { frames, seed, size, clutter, backgrounds, json } => {
+            let (_, assets) = crate::backgrounds_and_assets(backgrounds.as_deref())?;
+            let r = egograsp_host::calib::bench::rig_benchmark(seed, frames, size.0, size.1, clutter, assets);
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
@@ -270,6 +277,10 @@ pub fn cube(command: CubeCommand) -> Result<()> {
                     r.cube_translation_p90_mm,
                     r.cube_rotation_median_deg,
                     r.cube_rotation_p90_deg
+                );
+                println!(
+                    "marker-free views (hands, objects, textures): {}, false ids {}",
+                    r.clutter_views, r.clutter_false_ids
                 );
                 println!(
                     "time per view (p50, one thread): detection {:.2} ms, detection + cube pose {:.2} ms",

@@ -317,7 +317,7 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 
 /// `--backgrounds DIR` for a run that may render the realistic style: the keying backgrounds
 /// and the same images as the style's photographs and textures (split by file name).
-fn backgrounds_and_assets(
+pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {

@@ -34,6 +34,9 @@ pub struct DetectorParams {
     /// Share of the dictionary's maxCorrectionBits that may be corrected (OpenCV's
     /// errorCorrectionRate, 0.6 by default): fewer corrections, fewer false ids in clutter.
     pub error_correction_rate: f64,
+    /// Look for candidates in a reduced image where `min_side_px` allows (see
+    /// `search_factor`); corners are refined at full resolution either way.
+    pub reduced_search: bool,
 }
 
 impl Default for DetectorParams {
@@ -43,6 +46,7 @@ impl Default for DetectorParams {
             threshold_offset: 7.0,
             min_side_px: 16.0,
             error_correction_rate: 0.6,
+            reduced_search: true,
         }
     }
 }
@@ -79,12 +83,43 @@ pub fn detect(
         return Vec::new();
     }
     let lens = Lens(intrinsics);
-    let integral = integral_image(gray);
+    // The larger windows look for candidates in a reduced image (a quarter of the pixels per
+    // halving), the smallest at full resolution so that small markers are not lost; corners
+    // are refined in the full image either way, so accuracy does not depend on the search.
+    let factor = search_factor(w, h, params);
+    let reduced = (factor > 1).then(|| downscale(gray, factor));
+    let full_integral = integral_image(gray);
+    let reduced_integral = reduced.as_ref().map(integral_image);
     let mut found: Vec<Detection> = Vec::new();
     for &radius in &params.window_radii {
-        let dark = threshold(gray, &integral, radius, params.threshold_offset);
-        for quad in candidate_quads(&dark, w, h, params.min_side_px) {
-            let Some(corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
+        let (search, integral, f) = match (&reduced, &reduced_integral) {
+            (Some(r), Some(ri)) if radius / factor as usize >= 12 => (r, ri, factor),
+            _ => (gray, &full_integral, 1),
+        };
+        let (sw, sh) = (search.width() as usize, search.height() as usize);
+        let scale = f as f64;
+        let dark = threshold(search, integral, radius / f as usize, params.threshold_offset);
+        for quad in candidate_quads(&dark, sw, sh, params.min_side_px / scale) {
+            let quad = quad.map(|p| (p + DVec2::splat(0.5)) * scale - DVec2::splat(0.5));
+            // A marker found at an earlier window size is not refined and read again.
+            let centre = quad.iter().copied().sum::<DVec2>() / 4.0;
+            // The hull runs through the centres of the outermost dark pixels, half a search
+            // pixel inside the edge: move a reduced search's corners out by the extra inset so
+            // that refinement starts as close as at full resolution.
+            let quad =
+                quad.map(|p| p + (p - centre).normalize_or_zero() * (0.5 * (scale - 1.0) * std::f64::consts::SQRT_2));
+            let side = (quad[0] - quad[2]).length();
+            if found.iter().any(|f| (f.corners_px.iter().copied().sum::<DVec2>() / 4.0 - centre).length() < 0.1 * side)
+            {
+                continue;
+            }
+            let Some(mut corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
+            if f > 1 {
+                // The reduced image's quad is a pixel or two off: refine once more from the
+                // refined corners, within the same reach.
+                let Some(again) = refine_corners(gray, &corners, &lens, dict.size) else { continue };
+                corners = again;
+            }
             let max_bits = (f64::from(dict.max_correction_bits) * params.error_correction_rate).floor() as u32;
             let Some(det) = read_marker(gray, &corners, &lens, dict, max_bits) else { continue };
             let centre = det.corners_px.iter().copied().sum::<DVec2>() / 4.0;
@@ -103,6 +138,40 @@ pub fn detect(
     found
 }
 
+/// The reduction of the larger windows' candidate search: halvings while the smallest marker
+/// keeps 8 px a side and the image stays 320 px or more across.
+fn search_factor(w: usize, h: usize, params: &DetectorParams) -> u32 {
+    if !params.reduced_search {
+        return 1;
+    }
+    let mut f = 1u32;
+    while params.min_side_px / f64::from(2 * f) >= 8.0 && w.min(h) / (2 * f as usize) >= 320 {
+        f *= 2;
+    }
+    f
+}
+
+/// Box-filter reduction by `factor` (the mean of each factor x factor block).
+fn downscale(gray: &GrayImage, factor: u32) -> GrayImage {
+    let (w, h) = (gray.width() / factor, gray.height() / factor);
+    let f = factor as usize;
+    let src = gray.as_raw();
+    let sw = gray.width() as usize;
+    let area = (f * f) as u32;
+    let mut out = vec![0u8; (w * h) as usize];
+    for y in 0..h as usize {
+        for x in 0..w as usize {
+            let mut acc = 0u32;
+            for dy in 0..f {
+                let row = (y * f + dy) * sw + x * f;
+                acc += src[row..row + f].iter().map(|&v| u32::from(v)).sum::<u32>();
+            }
+            out[y * w as usize + x] = ((acc + area / 2) / area) as u8;
+        }
+    }
+    GrayImage::from_raw(w, h, out).unwrap_or_else(|| GrayImage::new(w, h))
+}
+
 fn integral_image(gray: &GrayImage) -> Vec<u64> {
     let (w, h) = (gray.width() as usize, gray.height() as usize);
     let mut s = vec![0u64; (w + 1) * (h + 1)];
@@ -116,18 +185,24 @@ fn integral_image(gray: &GrayImage) -> Vec<u64> {
     s
 }
 
+/// Dark where the pixel is below its local mean minus `offset`, compared in integers
+/// (v + offset) · area < sum, with the offset in sixteenths of a grey level.
 fn threshold(gray: &GrayImage, integral: &[u64], radius: usize, offset: f32) -> Vec<bool> {
     let (w, h) = (gray.width() as usize, gray.height() as usize);
     let mut dark = vec![false; w * h];
+    let off16 = (offset.max(0.0) * 16.0).round() as u64;
+    let px = gray.as_raw();
+    let stride = w + 1;
     for y in 0..h {
         let (y0, y1) = (y.saturating_sub(radius), (y + radius + 1).min(h));
+        let (r0, r1) = (y0 * stride, y1 * stride);
+        let row = &px[y * w..(y + 1) * w];
+        let out = &mut dark[y * w..(y + 1) * w];
         for x in 0..w {
             let (x0, x1) = (x.saturating_sub(radius), (x + radius + 1).min(w));
-            let sum = integral[y1 * (w + 1) + x1] + integral[y0 * (w + 1) + x0]
-                - integral[y0 * (w + 1) + x1]
-                - integral[y1 * (w + 1) + x0];
-            let area = ((y1 - y0) * (x1 - x0)) as f32;
-            dark[y * w + x] = f32::from(gray.as_raw()[y * w + x]) < sum as f32 / area - offset;
+            let sum = integral[r1 + x1] + integral[r0 + x0] - integral[r0 + x1] - integral[r1 + x0];
+            let area = ((y1 - y0) * (x1 - x0)) as u64;
+            out[x] = (u64::from(row[x]) * 16 + off16) * area < sum * 16;
         }
     }
     dark

@@ -15,11 +15,12 @@ use image::{GrayImage, Luma};
 #[test]
 fn rig_markers_and_cube_poses_meet_the_calibration_targets() {
     // Two rig frames, six 1280x720 views with σ 2 noise.
-    let r = rig_benchmark(2, 2, 1280, 720);
+    let r = rig_benchmark(2, 2, 1280, 720, 8, Default::default());
     eprintln!("{r:?}");
     assert!(r.readable_markers >= 20, "{r:?}");
     assert_eq!(r.readable_detected, r.readable_markers, "every readable marker found");
     assert_eq!(r.wrong_ids, 0);
+    assert_eq!((r.clutter_views, r.clutter_false_ids), (16, 0), "no marker where there is none");
     assert!(r.corner_error_mean_px <= 0.2 && r.corner_error_p99_px <= 0.5, "{r:?}");
     assert_eq!(r.cube_poses, r.views, "a cube pose in every view");
     assert!(r.cube_translation_median_mm <= 1.0 && r.cube_rotation_median_deg <= 0.2, "{r:?}");

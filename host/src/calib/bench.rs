@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{DVec2, DVec3};
+use rayon::prelude::*;
 
 use super::cube::{CubeParams, cube_pose};
 use super::pose::Rigid;
@@ -35,6 +36,10 @@ pub struct RigBenchReport {
     pub cube_rotation_p90_deg: f64,
     pub detect_p50_ms: f64,
     pub detect_and_cube_p50_ms: f64,
+    /// Views without any marker (hands holding objects, in the realistic style with the
+    /// photographs and textures given, both images of a pair) and the markers found in them.
+    pub clutter_views: usize,
+    pub clutter_false_ids: usize,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -46,8 +51,16 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// Renders `frames` rig frames of `seed` (three views each, σ 2 noise as `synth --scene rig`)
-/// at `width x height` and measures detection and cube pose on every view.
-pub fn rig_benchmark(seed: u64, frames: usize, width: u32, height: u32) -> RigBenchReport {
+/// at `width x height` and measures detection and cube pose on every view; then
+/// `clutter_frames` marker-free pairs (640x480, realistic style with `assets`) for false ids.
+pub fn rig_benchmark(
+    seed: u64,
+    frames: usize,
+    width: u32,
+    height: u32,
+    clutter_frames: usize,
+    assets: Arc<crate::synth::look::Assets>,
+) -> RigBenchReport {
     let cube = Arc::new(sequences::rig_cube());
     let dict = cube.dictionary.dictionary();
     let opts = SynthOptions {
@@ -137,6 +150,30 @@ pub fn rig_benchmark(seed: u64, frames: usize, width: u32, height: u32) -> RigBe
             }
         }
     }
+    let clutter = SynthOptions {
+        scene: SceneKind::Pairs,
+        count: clutter_frames,
+        width: 640,
+        height: 480,
+        style: crate::train::sample::Style::Realistic,
+        assets,
+        seed: seed ^ 0xC1u64,
+        ..opts
+    };
+    let false_ids: Vec<(usize, usize)> = (0..clutter_frames)
+        .into_par_iter()
+        .map(|index| {
+            let rendered = render_frame(&clutter, index);
+            let mut n = 0;
+            for (_, view) in &rendered.views {
+                let gray = image::DynamicImage::ImageRgb8(view.render.rgb.clone()).to_luma8();
+                n += detect(&gray, &dict, None, &DetectorParams::default()).len();
+            }
+            (rendered.views.len(), n)
+        })
+        .collect();
+    report.clutter_views = false_ids.iter().map(|v| v.0).sum();
+    report.clutter_false_ids = false_ids.iter().map(|v| v.1).sum();
     report.corner_error_mean_px = corner_errors.iter().sum::<f64>() / corner_errors.len().max(1) as f64;
     report.corner_error_median_px = quantile(&mut corner_errors, 0.5);
     report.corner_error_p99_px = quantile(&mut corner_errors, 0.99);
