@@ -46,7 +46,8 @@ def main():
     tmp = tempfile.mkdtemp()
     for fj in sorted(glob.glob(os.path.join(a.rig, "frames", "*.json"))):
         frame = json.load(open(fj))
-        world_from_cube = np.array(frame["cube_from_world"]["rotation"])
+        # The record holds world_from_cube's columns (glam's column-major arrays).
+        world_from_cube = np.array(frame["cube_from_world"]["rotation"]).T
         t_cube_from_world = np.array(frame["cube_from_world"]["translation_mm"])
         for name, view in frame["views"].items():
             cam = view["camera"]
