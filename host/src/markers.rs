@@ -34,9 +34,6 @@ pub struct DetectorParams {
     /// Share of the dictionary's maxCorrectionBits that may be corrected (OpenCV's
     /// errorCorrectionRate, 0.6 by default): fewer corrections, fewer false ids in clutter.
     pub error_correction_rate: f64,
-    /// Look for candidates in a reduced image where `min_side_px` allows (see
-    /// `search_factor`); corners are refined at full resolution either way.
-    pub reduced_search: bool,
 }
 
 impl Default for DetectorParams {
@@ -46,7 +43,6 @@ impl Default for DetectorParams {
             threshold_offset: 7.0,
             min_side_px: 16.0,
             error_correction_rate: 0.6,
-            reduced_search: true,
         }
     }
 }
@@ -83,43 +79,19 @@ pub fn detect(
         return Vec::new();
     }
     let lens = Lens(intrinsics);
-    // The larger windows look for candidates in a reduced image (a quarter of the pixels per
-    // halving), the smallest at full resolution so that small markers are not lost; corners
-    // are refined in the full image either way, so accuracy does not depend on the search.
-    let factor = search_factor(w, h, params);
-    let reduced = (factor > 1).then(|| downscale(gray, factor));
-    let full_integral = integral_image(gray);
-    let reduced_integral = reduced.as_ref().map(integral_image);
+    let integral = integral_image(gray);
     let mut found: Vec<Detection> = Vec::new();
     for &radius in &params.window_radii {
-        let (search, integral, f) = match (&reduced, &reduced_integral) {
-            (Some(r), Some(ri)) if radius / factor as usize >= 12 => (r, ri, factor),
-            _ => (gray, &full_integral, 1),
-        };
-        let (sw, sh) = (search.width() as usize, search.height() as usize);
-        let scale = f as f64;
-        let dark = threshold(search, integral, radius / f as usize, params.threshold_offset);
-        for quad in candidate_quads(&dark, sw, sh, params.min_side_px / scale) {
-            let quad = quad.map(|p| (p + DVec2::splat(0.5)) * scale - DVec2::splat(0.5));
+        let dark = threshold(gray, &integral, radius, params.threshold_offset);
+        for quad in candidate_quads(&dark, w, h, params.min_side_px) {
             // A marker found at an earlier window size is not refined and read again.
             let centre = quad.iter().copied().sum::<DVec2>() / 4.0;
-            // The hull runs through the centres of the outermost dark pixels, half a search
-            // pixel inside the edge: move a reduced search's corners out by the extra inset so
-            // that refinement starts as close as at full resolution.
-            let quad =
-                quad.map(|p| p + (p - centre).normalize_or_zero() * (0.5 * (scale - 1.0) * std::f64::consts::SQRT_2));
             let side = (quad[0] - quad[2]).length();
             if found.iter().any(|f| (f.corners_px.iter().copied().sum::<DVec2>() / 4.0 - centre).length() < 0.1 * side)
             {
                 continue;
             }
-            let Some(mut corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
-            if f > 1 {
-                // The reduced image's quad is a pixel or two off: refine once more from the
-                // refined corners, within the same reach.
-                let Some(again) = refine_corners(gray, &corners, &lens, dict.size) else { continue };
-                corners = again;
-            }
+            let Some(corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
             let max_bits = (f64::from(dict.max_correction_bits) * params.error_correction_rate).floor() as u32;
             let Some(det) = read_marker(gray, &corners, &lens, dict, max_bits) else { continue };
             let centre = det.corners_px.iter().copied().sum::<DVec2>() / 4.0;
@@ -136,40 +108,6 @@ pub fn detect(
     }
     found.sort_by_key(|d| d.id);
     found
-}
-
-/// The reduction of the larger windows' candidate search: halvings while the smallest marker
-/// keeps 8 px a side and the image stays 320 px or more across.
-fn search_factor(w: usize, h: usize, params: &DetectorParams) -> u32 {
-    if !params.reduced_search {
-        return 1;
-    }
-    let mut f = 1u32;
-    while params.min_side_px / f64::from(2 * f) >= 8.0 && w.min(h) / (2 * f as usize) >= 320 {
-        f *= 2;
-    }
-    f
-}
-
-/// Box-filter reduction by `factor` (the mean of each factor x factor block).
-fn downscale(gray: &GrayImage, factor: u32) -> GrayImage {
-    let (w, h) = (gray.width() / factor, gray.height() / factor);
-    let f = factor as usize;
-    let src = gray.as_raw();
-    let sw = gray.width() as usize;
-    let area = (f * f) as u32;
-    let mut out = vec![0u8; (w * h) as usize];
-    for y in 0..h as usize {
-        for x in 0..w as usize {
-            let mut acc = 0u32;
-            for dy in 0..f {
-                let row = (y * f + dy) * sw + x * f;
-                acc += src[row..row + f].iter().map(|&v| u32::from(v)).sum::<u32>();
-            }
-            out[y * w as usize + x] = ((acc + area / 2) / area) as u8;
-        }
-    }
-    GrayImage::from_raw(w, h, out).unwrap_or_else(|| GrayImage::new(w, h))
 }
 
 fn integral_image(gray: &GrayImage) -> Vec<u64> {
