@@ -80,6 +80,7 @@ pub fn detect(
     }
     let lens = Lens(intrinsics);
     let integral = integral_image(gray);
+    let max_bits = (f64::from(dict.max_correction_bits) * params.error_correction_rate).floor() as u32;
     let mut found: Vec<Detection> = Vec::new();
     for &radius in &params.window_radii {
         let dark = threshold(gray, &integral, radius, params.threshold_offset);
@@ -92,7 +93,6 @@ pub fn detect(
                 continue;
             }
             let Some(corners) = refine_corners(gray, &quad, &lens, dict.size) else { continue };
-            let max_bits = (f64::from(dict.max_correction_bits) * params.error_correction_rate).floor() as u32;
             let Some(det) = read_marker(gray, &corners, &lens, dict, max_bits) else { continue };
             let centre = det.corners_px.iter().copied().sum::<DVec2>() / 4.0;
             let side = (det.corners_px[0] - det.corners_px[2]).length();

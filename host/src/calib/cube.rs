@@ -118,14 +118,12 @@ pub fn cube_pose(
             best = Some((*h, inl, err));
         }
     }
-    let Some((mut pose, mut inliers, _)) = best else { return Err(CubePoseError::Degenerate) };
-    if inliers.is_empty() {
-        // No hypothesis explains even its own marker within tolerance: take the best single
-        // marker's pose as it is.
-        inliers = vec![0];
-    }
+    // No hypothesis that explains even its own marker within tolerance (each faces away or
+    // reprojects badly) is no pose.
+    let Some((mut pose, mut inliers, _)) = best.filter(|b| !b.1.is_empty()) else {
+        return Err(CubePoseError::Degenerate);
+    };
     // Refine on the inliers, then let markers rejoin that the refined pose explains.
-    let mut rms = f64::INFINITY;
     for _ in 0..2 {
         let (object, image) = correspondences(&observed, &inliers);
         let (refined, r) = pose::refine_pose(k, &pose, &object, &image);
@@ -133,17 +131,15 @@ pub fn cube_pose(
             break;
         }
         pose = refined;
-        rms = r;
         let (again, _) = score(&pose);
         if again.len() <= inliers.len() {
             break;
         }
         inliers = again;
     }
-    if !rms.is_finite() {
-        let (object, image) = correspondences(&observed, &inliers);
-        rms = pose::reprojection_rms(k, &pose, &object, &image);
-    }
+    // Over the final inliers (the last pass may have let markers rejoin after refining).
+    let (object, image) = correspondences(&observed, &inliers);
+    let rms = pose::reprojection_rms(k, &pose, &object, &image);
     if !(pose.is_finite() && rms.is_finite()) {
         return Err(CubePoseError::Degenerate);
     }
