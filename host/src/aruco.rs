@@ -241,7 +241,7 @@ pub fn rotate_clockwise(bits: &[bool], n: usize) -> Bits {
 }
 
 /// One face of the cube, by its outward normal in the cube frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Face {
     #[serde(rename = "+x")]
     PosX,

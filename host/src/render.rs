@@ -62,6 +62,13 @@ pub enum Surface {
         rotation: DMat3,
         translation_mm: DVec3,
     },
+    /// A printed flat calibration board on its box's front face (board frame z = 0);
+    /// `rotation`, `translation_mm` map world points into the board's frame.
+    Board {
+        board: Arc<crate::calib::target::Board>,
+        rotation: DMat3,
+        translation_mm: DVec3,
+    },
     /// Skin with blotches, pores, creases and nails (`crate::synth::look`).
     Skin(Arc<crate::synth::look::SkinLook>),
     /// An image projected onto the surface along `u_axis` and `v_axis` (world, unit), tiled
@@ -594,6 +601,11 @@ fn albedo(surface: &Surface, p_world: DVec3) -> [f32; 3] {
         Surface::Aruco { cube, rotation, translation_mm } => {
             let p = *rotation * p_world + *translation_mm;
             if aruco_white(cube, p) { [0.92, 0.92, 0.9] } else { [0.04, 0.04, 0.05] }
+        }
+        Surface::Board { board, rotation, translation_mm } => {
+            let p = *rotation * p_world + *translation_mm;
+            let white = p.z.abs() > 0.5 || board.white_at(glam::DVec2::new(p.x, p.y));
+            if white { [0.92, 0.92, 0.9] } else { [0.04, 0.04, 0.05] }
         }
         Surface::Skin(look) => look.albedo(p_world),
         Surface::Texture { image, origin_mm, u_axis, v_axis, tile_mm, tint } => {

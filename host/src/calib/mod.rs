@@ -3,9 +3,12 @@
 
 pub mod bench;
 pub mod cube;
+pub mod intrinsics;
 pub mod lm;
 pub mod overlay;
 pub mod pose;
+pub mod synthetic;
+pub mod target;
 
 use std::path::{Path, PathBuf};
 

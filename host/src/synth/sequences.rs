@@ -58,11 +58,21 @@ pub fn rig_frame(seed: u64, index: usize, width: u32, height: u32) -> RigFrame {
     let eye = DVec3::new(rng.range(-30.0, 30.0), rng.range(-30.0, 30.0), rng.range(-20.0, 20.0));
     let aim = (centre + cube_origin) * 0.5 + DVec3::new(rng.range(-20.0, 20.0), rng.range(-20.0, 20.0), 0.0);
     let ego = Camera::look_at(ego_k, eye, aim, DVec3::NEG_Y);
+    let [(_, left), (_, right)] = fixed_cameras(width, height);
+    RigFrame { moment, cube_rotation, cube_translation_mm, cameras: [("ego", ego), ("left", left), ("right", right)] }
+}
+
+/// Where the fixed cameras look: the middle of where hands and the cube appear.
+pub const FIXED_AIM_MM: DVec3 = DVec3::new(-40.0, 130.0, 415.0);
+
+/// The two external cameras: fixed in the world for the whole session, as a rig's are.
+pub fn fixed_cameras(width: u32, height: u32) -> [(&'static str, Camera); 2] {
     let mut ext_k = Intrinsics::from_fov(width, height, 0.9);
     ext_k.k1 = -0.05;
-    let left = Camera::look_at(ext_k, DVec3::new(-450.0, -150.0, 750.0), aim, DVec3::NEG_Y);
-    let right = Camera::look_at(ext_k, DVec3::new(450.0, -200.0, 700.0), aim, DVec3::NEG_Y);
-    RigFrame { moment, cube_rotation, cube_translation_mm, cameras: [("ego", ego), ("left", left), ("right", right)] }
+    [
+        ("left", Camera::look_at(ext_k, DVec3::new(-450.0, -150.0, 750.0), FIXED_AIM_MM, DVec3::NEG_Y)),
+        ("right", Camera::look_at(ext_k, DVec3::new(450.0, -200.0, 700.0), FIXED_AIM_MM, DVec3::NEG_Y)),
+    ]
 }
 
 impl RigFrame {
