@@ -7,6 +7,8 @@ pub mod intrinsics;
 pub mod lm;
 pub mod overlay;
 pub mod pose;
+pub mod print;
+pub mod rig;
 pub mod synthetic;
 pub mod target;
 
