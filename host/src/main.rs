@@ -29,6 +29,16 @@ enum Command {
         #[command(subcommand)]
         command: calib_cli::CubeCommand,
     },
+    /// Flat calibration boards (ArUco grid, ChArUco): a new board file, a printable sheet.
+    Board {
+        #[command(subcommand)]
+        command: calib_cli::BoardCommand,
+    },
+    /// Camera calibration: intrinsics from target views, a rig from a session, benchmarks.
+    Calib {
+        #[command(subcommand)]
+        command: calib_cli::CalibCommand,
+    },
     /// Print the Feix 33 taxonomy with its Cutkosky 17 mapping.
     Taxonomy,
     /// Print the canonical joint order.
@@ -333,7 +343,8 @@ fn main() -> std::process::ExitCode {
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("egograsp-host: error: {e}");
+            // `{:#}`: the whole chain, so a file named in a context keeps its cause.
+            eprintln!("egograsp-host: error: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }
@@ -343,6 +354,8 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Aruco { command } => calib_cli::aruco(command)?,
         Command::Cube { command } => calib_cli::cube(command)?,
+        Command::Board { command } => calib_cli::board(command)?,
+        Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
         Command::Synth { scene, count, out, seed, size, preview, backgrounds, style } => {

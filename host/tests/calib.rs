@@ -206,3 +206,203 @@ fn commands_print_detections_poses_and_clear_errors() {
     let (rc, _, err) = host(&["aruco", "detect", view_s, "--dict", "DICT_9X9_1"]);
     assert!(rc != 0 && err.contains("DICT_9X9_1"), "{err}");
 }
+
+fn rigid_of(camera: &egograsp_host::camera::Camera) -> egograsp_host::calib::pose::Rigid {
+    egograsp_host::calib::pose::Rigid { rotation: camera.rotation(), translation_mm: camera.translation_mm() }
+}
+
+/// The user's path for intrinsics: rendered views of a ChArUco board written to disk, then
+/// `calib intrinsics` on the PNGs recovers the camera that drew them (issue 16's bounds:
+/// fx, fy within 0.5 %, cx, cy within 2 px, undistorted points within 0.3 px; measured at
+/// 1280x720 with 15 views: 0.004 %, 0.05 px, 0.03 px).
+#[test]
+fn intrinsics_from_board_images_on_disk_match_the_true_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let views = d.join("views");
+    let (rc, out, err) = host(&[
+        "calib",
+        "bench",
+        "intrinsics",
+        "--target",
+        "charuco",
+        "--views",
+        "12",
+        "--size",
+        "640x360",
+        "--write-views",
+        views.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{out}{err}");
+    let mut images: Vec<String> = std::fs::read_dir(&views)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .map(|p| p.to_str().unwrap().to_string())
+        .collect();
+    images.sort();
+    assert_eq!(images.len(), 12);
+    let (k_out, yaml) = (d.join("K.json"), d.join("K.yaml"));
+    let board = format!("board:{}", views.join("board.json").display());
+    let mut args = vec!["calib", "intrinsics"];
+    args.extend(images.iter().map(String::as_str));
+    args.extend(["--target", &board, "--out", k_out.to_str().unwrap(), "--opencv-yaml", yaml.to_str().unwrap()]);
+    let (rc, out, err) = host(&args);
+    assert_eq!(rc, 0, "{out}{err}");
+    assert!(out.contains("RMS reprojection error") && out.contains("view00.png"), "{out}");
+    let read = |p: &Path| egograsp_host::calib::IntrinsicsFile::read(p).unwrap();
+    let (k, truth) = (read(&k_out), read(&views.join("K_true.json")));
+    eprintln!("{k:?}\n{truth:?}");
+    assert!((k.fx / truth.fx - 1.0).abs() < 0.002 && (k.fy / truth.fy - 1.0).abs() < 0.002, "{k:?}");
+    assert!((k.cx - truth.cx).abs() < 1.0 && (k.cy - truth.cy).abs() < 1.0, "{k:?}");
+    let (mean, max) = egograsp_host::calib::intrinsics::undistortion_error_px(&k, &truth);
+    assert!(mean < 0.1 && max < 0.3, "undistortion error {mean} / {max} px");
+    let y = std::fs::read_to_string(&yaml).unwrap();
+    assert!(
+        y.starts_with("%YAML:1.0")
+            && y.contains("camera_matrix: !!opencv-matrix")
+            && y.contains("distortion_coefficients")
+    );
+    // Too few views and a bad board file: non-zero, saying why and naming the file; the K.json
+    // already written is left as it was.
+    let before = std::fs::read_to_string(&k_out).unwrap();
+    let (rc, _, err) =
+        host(&["calib", "intrinsics", &images[0], &images[1], "--target", &board, "--out", k_out.to_str().unwrap()]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("usable views"), "{err}");
+    assert_eq!(std::fs::read_to_string(&k_out).unwrap(), before);
+    let bad = d.join("bad_board.json");
+    std::fs::write(&bad, r#"{"format_version":1,"dictionary":"DICT_4X4_50","kind":"charuco","cols":5,"rows":5,"square_mm":20,"marker_mm":25}"#).unwrap();
+    let (rc, _, err) =
+        host(&["calib", "intrinsics", &images[0], "--target", &format!("board:{}", bad.display()), "--out", "x.json"]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("bad_board.json") && err.contains("`marker_mm`"), "{err}");
+}
+
+/// `synth --scene rig` as a session on disk, then `calib rig` with each camera's K.json: the
+/// fixed camera's extrinsics within issue 16's 1 mm and 0.1 degrees, with and without bundle
+/// adjustment, and the moving camera per frame.
+#[test]
+fn rig_session_on_disk_gives_the_fixed_cameras_extrinsics() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let session = d.join("session");
+    let opts = egograsp_host::synth::run::SynthOptions {
+        scene: egograsp_host::synth::run::SceneKind::Rig,
+        count: 6,
+        out: session.clone(),
+        seed: 11,
+        width: 960,
+        height: 540,
+        backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
+    };
+    egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
+    let frame = |i: usize| -> egograsp_host::dataset::egosiam::FrameRecord {
+        serde_json::from_str(&std::fs::read_to_string(session.join(format!("frames/{i:06}.json"))).unwrap()).unwrap()
+    };
+    let f0 = frame(0);
+    let mut kargs = Vec::new();
+    for name in ["ego", "left", "right"] {
+        let p = d.join(format!("K_{name}.json"));
+        write_k(&p, &f0.views[name].camera.intrinsics);
+        kargs.push(format!("{name}={}", p.display()));
+    }
+    let truth = rigid_of(&f0.views["right"].camera).compose(&rigid_of(&f0.views["left"].camera).inverse());
+    for extra in [None, Some("--no-bundle")] {
+        let out_path = d.join("rig.json");
+        let mut args = vec!["calib", "rig", session.to_str().unwrap(), "--out", out_path.to_str().unwrap()];
+        for k in &kargs {
+            args.extend(["--intrinsics", k.as_str()]);
+        }
+        args.extend(extra);
+        let (rc, out, err) = host(&args);
+        assert_eq!(rc, 0, "{out}{err}");
+        let rig: egograsp_host::calib::rig::RigFile =
+            serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+        assert_eq!(rig.reference, "left");
+        assert_eq!(rig.frames.len(), 6);
+        assert!(rig.cameras["left"].fixed && !rig.cameras["ego"].fixed);
+        let got = egograsp_host::calib::rig::from_record(rig.cameras["right"].camera_from_reference.as_ref().unwrap());
+        let (dt, dr) = ((got.translation_mm - truth.translation_mm).length(), got.angle_to(&truth).to_degrees());
+        eprintln!("{extra:?}: right from left off by {dt:.3} mm {dr:.4} deg; {:?}", rig.bundle_adjustment);
+        // Six frames at 960x540: bundle adjustment within the issue's 1 mm and 0.1 degrees
+        // (measured 0.61 mm 0.065 degrees); the consensus with the reference's cube poses held
+        // carries their errors over its 900 mm lever arm (measured 10.3 mm 0.99 degrees).
+        let (max_mm, max_deg) = if extra.is_none() { (1.0, 0.1) } else { (20.0, 2.0) };
+        assert!(dt < max_mm && dr < max_deg, "{extra:?}: {dt} mm {dr} deg");
+        assert_eq!(rig.bundle_adjustment.enabled, extra.is_none());
+        // The moving camera relative to the reference, per frame.
+        let mut worst: f64 = 0.0;
+        for (i, fr) in rig.frames.iter().enumerate() {
+            let rec = frame(i);
+            let want = rigid_of(&rec.views["ego"].camera).compose(&rigid_of(&rec.views["left"].camera).inverse());
+            let got = egograsp_host::calib::rig::from_record(fr.views["ego"].camera_from_reference.as_ref().unwrap());
+            worst = worst.max((got.translation_mm - want.translation_mm).length());
+        }
+        assert!(worst < 6.0, "moving camera off by {worst} mm");
+        assert!(!std::fs::read_to_string(&out_path).unwrap().contains("NaN"));
+    }
+    // A camera without intrinsics: refused, naming it.
+    let (rc, _, err) = host(&["calib", "rig", session.to_str().unwrap(), "--out", "r.json", "--intrinsics", &kargs[1]]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("camera `ego` has no intrinsics"), "{err}");
+}
+
+/// Printable targets: the cube net and both boards as SVG, 1:1 (mm user units) with the ruler.
+#[test]
+fn targets_print_to_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (cube, board) = (d.join("cube.json"), d.join("board.json"));
+    assert_eq!(host(&["cube", "new", "--edge-mm", "60", "--out", cube.to_str().unwrap()]).0, 0);
+    let svg = d.join("cube.svg");
+    let (rc, _, err) = host(&["cube", "print", "--cube", cube.to_str().unwrap(), "--out", svg.to_str().unwrap()]);
+    assert_eq!(rc, 0, "{err}");
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.contains("width=\"264.000mm\"") && text.contains("100 mm"), "{}", &text[..300]);
+    let (rc, out, err) = host(&[
+        "board",
+        "new",
+        "--kind",
+        "charuco",
+        "--cols",
+        "7",
+        "--rows",
+        "5",
+        "--square-mm",
+        "30",
+        "--marker-mm",
+        "22",
+        "--dict",
+        "DICT_5X5_100",
+        "--out",
+        board.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("17 markers"), "{out}");
+    let bsvg = d.join("board.svg");
+    assert_eq!(host(&["board", "print", "--board", board.to_str().unwrap(), "--out", bsvg.to_str().unwrap()]).0, 0);
+    let text = std::fs::read_to_string(&bsvg).unwrap();
+    // 7 x 5 squares of 30 mm plus 8 mm margins: 226 mm wide, at least.
+    assert!(text.contains("ChArUco 7x5") && text.contains("mm\" height="), "{}", &text[..300]);
+    let (rc, _, err) = host(&[
+        "board",
+        "new",
+        "--kind",
+        "grid",
+        "--cols",
+        "30",
+        "--rows",
+        "30",
+        "--marker-mm",
+        "10",
+        "--dict",
+        "DICT_4X4_50",
+        "--out",
+        board.to_str().unwrap(),
+    ]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("`first_id`") || err.contains("do not fit"), "{err}");
+}

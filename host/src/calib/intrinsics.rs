@@ -683,6 +683,30 @@ pub fn ray_error_px(estimated: &Intrinsics, truth: &Intrinsics) -> (f64, f64) {
     (sum / n as f64, max)
 }
 
+/// How far each model's undistorted pixels (`K · undistort(p)`, each through its own K) are
+/// apart over the image: (mean, max) over a 33x19 grid. The issue's "undistorted points within
+/// 0.3 px of the truth": the distortion's recovery, with the focal and centre errors that
+/// `ray_error_px` also counts cancelled to first order.
+pub fn undistortion_error_px(estimated: &Intrinsics, truth: &Intrinsics) -> (f64, f64) {
+    let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0);
+    let ideal = |k: &Intrinsics, n: DVec2| DVec2::new(k.fx * n.x + k.cx, k.fy * n.y + k.cy);
+    for gy in 0..19 {
+        for gx in 0..33 {
+            let px = DVec2::new(
+                gx as f64 / 32.0 * (f64::from(truth.width) - 1.0),
+                gy as f64 / 18.0 * (f64::from(truth.height) - 1.0),
+            );
+            let a = ideal(estimated, estimated.pixel_to_normalised(px));
+            let b = ideal(truth, truth.pixel_to_normalised(px));
+            let e = (a - b).length();
+            sum += e;
+            max = max.max(e);
+            n += 1;
+        }
+    }
+    (sum / n as f64, max)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

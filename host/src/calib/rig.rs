@@ -3,7 +3,7 @@
 //! over all frames), the moving camera per frame, and a bundle adjustment of the fixed
 //! cameras and all cube poses together (sparse: a Schur complement on the cameras).
 
-use glam::{DMat3, DVec2, DVec3};
+use glam::{DMat3, DVec3};
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
 use super::cube::{CubeParams, CubePose, cube_pose};
@@ -66,7 +66,7 @@ pub struct RigFrame {
 }
 
 /// Figures of the fixed-camera solve before and after bundle adjustment.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct BundleReport {
     pub enabled: bool,
     pub observations: usize,
@@ -573,11 +573,148 @@ pub fn view_rms(k: &Intrinsics, camera_from_cube: &Rigid, c: &Correspondences) -
     pose::reprojection_rms(k, camera_from_cube, &c.object_mm, &c.image_px)
 }
 
+/// `rig.json`: what `calib rig` writes and annotation reads (docs/calibration.md).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigFile {
+    pub format: String,
+    pub version: u32,
+    /// The cube file the session was solved with.
+    pub cube: String,
+    /// The camera whose frame is the rig's frame.
+    pub reference: String,
+    pub cameras: std::collections::BTreeMap<String, RigFileCamera>,
+    pub frames: Vec<RigFileFrame>,
+    pub bundle_adjustment: BundleReport,
+    pub warnings: Vec<String>,
+}
+
+pub const RIG_FORMAT: &str = "egograsp-rig";
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigFileCamera {
+    pub fixed: bool,
+    pub intrinsics: crate::calib::IntrinsicsFile,
+    /// Fixed cameras: camera_from_reference for the whole session (bundle-adjusted when on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_from_reference: Option<RigidRecord>,
+    /// The same before bundle adjustment (consensus refined with the cube poses held).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_from_reference_joint: Option<RigidRecord>,
+    /// Frames in which this camera found the cube.
+    pub frames_with_cube: usize,
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigFileFrame {
+    pub index: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_from_cube: Option<RigidRecord>,
+    pub views: std::collections::BTreeMap<String, RigFileView>,
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigFileView {
+    /// This view's own solve; absent with `reason` where it found no cube pose.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_from_cube: Option<RigidRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reproj_px: Option<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub inlier_ids: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// The camera in this frame relative to the reference; absent where unknown (a moving
+    /// camera in a frame where it or the fixed cameras missed the cube).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_from_reference: Option<RigidRecord>,
+}
+
+use crate::dataset::egosiam::RigidRecord;
+
+fn record(r: &Rigid) -> Option<RigidRecord> {
+    r.is_finite().then(|| RigidRecord { rotation: r.rotation_rows(), translation_mm: r.translation_mm.to_array() })
+}
+
+/// The rigid transform of a record (rows of the rotation).
+pub fn from_record(r: &RigidRecord) -> Rigid {
+    Rigid {
+        rotation: DMat3::from_cols_array_2d(&r.rotation).transpose(),
+        translation_mm: DVec3::from_array(r.translation_mm),
+    }
+}
+
+impl RigSolution {
+    /// The file for `cameras`, solved with the cube file `cube_path`.
+    pub fn to_file(&self, cameras: &[RigCamera], cube_path: &str) -> RigFile {
+        let mut cams = std::collections::BTreeMap::new();
+        for (c, cam) in cameras.iter().enumerate() {
+            cams.insert(
+                cam.name.clone(),
+                RigFileCamera {
+                    fixed: cam.fixed,
+                    intrinsics: crate::calib::IntrinsicsFile::from_intrinsics(&cam.intrinsics),
+                    camera_from_reference: self.fixed[c].as_ref().and_then(record),
+                    camera_from_reference_joint: self.fixed_joint[c].as_ref().and_then(record),
+                    frames_with_cube: self
+                        .frames
+                        .iter()
+                        .filter(|f| f.views[c].as_ref().is_some_and(|v| v.cube.is_ok()))
+                        .count(),
+                },
+            );
+        }
+        let frames = self
+            .frames
+            .iter()
+            .map(|f| RigFileFrame {
+                index: f.index,
+                reference_from_cube: f.reference_from_cube.as_ref().and_then(record),
+                views: cameras
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(c, cam)| {
+                        let v = f.views[c].as_ref()?;
+                        let (pose, reason) = match &v.cube {
+                            Ok(p) => (Some(p), None),
+                            Err(e) => (None, Some(e.clone())),
+                        };
+                        Some((
+                            cam.name.clone(),
+                            RigFileView {
+                                camera_from_cube: pose.and_then(|p| record(&p.camera_from_cube)),
+                                reproj_px: pose.map(|p| p.reproj_px).filter(|e| e.is_finite()),
+                                inlier_ids: pose.map(|p| p.inlier_ids.clone()).unwrap_or_default(),
+                                reason,
+                                camera_from_reference: v.camera_from_reference.as_ref().and_then(record),
+                            },
+                        ))
+                    })
+                    .collect(),
+            })
+            .collect();
+        RigFile {
+            format: RIG_FORMAT.into(),
+            version: 1,
+            cube: cube_path.into(),
+            reference: cameras[self.reference].name.clone(),
+            cameras: cams,
+            frames,
+            bundle_adjustment: self.bundle.clone(),
+            warnings: self.warnings.clone(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::aruco::DictionaryName;
     use crate::rng::Rng;
+    use glam::DVec2;
 
     /// Exact detections (plus 0.1 px noise) of a cube seen by two fixed cameras and a moving
     /// one: the solve recovers the fixed camera's extrinsics, and bundle adjustment does not

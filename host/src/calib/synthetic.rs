@@ -86,7 +86,7 @@ fn looking_along(forward: DVec3, roll: f64) -> DMat3 {
     DMat3::from_cols(x, y, z).transpose()
 }
 
-/// `n` varied camera_from_target poses: the target's centre anywhere in the middle 60 % of
+/// `n` varied camera_from_target poses: the target's centre anywhere in the middle 76 % of
 /// the image, filling a fifth to a half of its width, seen 15-50 degrees off its faces.
 pub fn sample_poses(spec: &TargetSpec, k: &Intrinsics, n: usize, seed: u64) -> Vec<Rigid> {
     let mut rng = Rng::derive(seed, 0xCA1B);
@@ -109,7 +109,7 @@ pub fn sample_poses(spec: &TargetSpec, k: &Intrinsics, n: usize, seed: u64) -> V
             let rotation = looking_along(forward, rng.range(-0.5, 0.5));
             let share = rng.range(0.2, 0.5);
             let z = k.fx * spec.extent_mm() / (share * f64::from(k.width));
-            let px = DVec2::new(rng.range(0.2, 0.8) * f64::from(k.width), rng.range(0.2, 0.8) * f64::from(k.height));
+            let px = DVec2::new(rng.range(0.12, 0.88) * f64::from(k.width), rng.range(0.2, 0.8) * f64::from(k.height));
             let centre_camera = k.pixel_to_normalised(px).extend(1.0) * z;
             Rigid { rotation, translation_mm: centre_camera - rotation * spec.centre_mm() }
         })
@@ -173,6 +173,8 @@ pub struct IntrinsicsBenchReport {
     pub cy_error_px: f64,
     pub ray_error_mean_px: f64,
     pub ray_error_max_px: f64,
+    pub undistortion_error_mean_px: f64,
+    pub undistortion_error_max_px: f64,
     pub rms_px: f64,
     pub std_dev: [f64; 9],
     pub warnings: Vec<String>,
@@ -214,6 +216,7 @@ pub fn intrinsics_benchmark(
     let secs = t0.elapsed().as_secs_f64();
     let k = cal.intrinsics;
     let (ray_mean, ray_max) = intrinsics::ray_error_px(&k, &truth);
+    let (und_mean, und_max) = intrinsics::undistortion_error_px(&k, &truth);
     let report = IntrinsicsBenchReport {
         target: name.to_string(),
         views,
@@ -226,10 +229,152 @@ pub fn intrinsics_benchmark(
         cy_error_px: k.cy - truth.cy,
         ray_error_mean_px: ray_mean,
         ray_error_max_px: ray_max,
+        undistortion_error_mean_px: und_mean,
+        undistortion_error_max_px: und_max,
         rms_px: cal.rms_px,
         std_dev: cal.std_dev,
         warnings: cal.warnings.clone(),
         detect_and_solve_secs: secs,
     };
     Ok((report, cal))
+}
+
+/// What `calib bench rig` measured: fixed-camera extrinsics against the truth with and
+/// without bundle adjustment, and the moving camera per frame.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RigSessionReport {
+    pub frames: usize,
+    /// Frames in which each camera (ego, left, right) found the cube.
+    pub frames_with_cube: [usize; 3],
+    pub intrinsics: String,
+    pub joint_translation_error_mm: f64,
+    pub joint_rotation_error_deg: f64,
+    pub bundle_translation_error_mm: f64,
+    pub bundle_rotation_error_deg: f64,
+    pub rms_before_bundle_px: f64,
+    pub rms_after_bundle_px: f64,
+    pub bundle_iterations: usize,
+    pub ego_translation_median_mm: f64,
+    pub ego_rotation_median_deg: f64,
+    pub ego_translation_p90_mm: f64,
+    pub solve_secs: f64,
+    pub warnings: Vec<String>,
+}
+
+/// Renders a rig session (`synth --scene rig`, seed `seed`), detects the cube in every view and
+/// solves the rig with `left` as the reference; intrinsics are the truth, or calibrated from
+/// each camera's own views of the cube in the session when `self_calibrate`.
+pub fn rig_session_benchmark(
+    seed: u64,
+    frames: usize,
+    width: u32,
+    height: u32,
+    self_calibrate: bool,
+) -> Result<RigSessionReport, String> {
+    use super::rig::{RigCamera, RigFrameInput, RigOptions, solve_rig};
+    use crate::synth::run::{SceneKind, SynthOptions, render_frame};
+    use crate::synth::sequences;
+    let cube = sequences::rig_cube();
+    let dict = cube.dictionary.dictionary();
+    let opts = SynthOptions {
+        scene: SceneKind::Rig,
+        count: frames,
+        out: "unused".into(),
+        seed,
+        width,
+        height,
+        backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
+    };
+    // Detections per frame and camera (ego, left, right), and the truth.
+    let rendered: Vec<(Vec<Vec<crate::markers::Detection>>, Vec<Camera>)> = (0..frames)
+        .into_par_iter()
+        .map(|i| {
+            let out = render_frame(&opts, i);
+            let dets = out
+                .views
+                .iter()
+                .map(|(_, v)| {
+                    let gray = image::DynamicImage::ImageRgb8(v.render.rgb.clone()).to_luma8();
+                    detect(&gray, &dict, Some(&v.camera.intrinsics), &DetectorParams::default())
+                })
+                .collect();
+            (dets, out.views.iter().map(|(_, v)| v.camera).collect())
+        })
+        .collect();
+    let names = ["ego", "left", "right"];
+    let mut cameras: Vec<RigCamera> = (0..3)
+        .map(|c| RigCamera { name: names[c].into(), intrinsics: rendered[0].1[c].intrinsics, fixed: c != 0 })
+        .collect();
+    let mut warnings = Vec::new();
+    if self_calibrate {
+        let target = Target::from_cube(&cube);
+        for (c, cam) in cameras.iter_mut().enumerate() {
+            let views: Vec<ViewInput> = rendered
+                .iter()
+                .enumerate()
+                .map(|(i, r)| ViewInput {
+                    name: format!("{}/{i}", names[c]),
+                    correspondences: target.correspondences(&r.0[c]),
+                })
+                .collect();
+            let cal = intrinsics::calibrate(width, height, &target, &views, &IntrinsicsOptions::default())
+                .map_err(|e| format!("camera {}: {e}", names[c]))?;
+            warnings.extend(cal.warnings.iter().map(|w| format!("{}: {w}", names[c])));
+            cam.intrinsics = cal.intrinsics;
+        }
+    }
+    let inputs: Vec<RigFrameInput> = rendered
+        .iter()
+        .enumerate()
+        .map(|(i, r)| RigFrameInput { index: i, detections: r.0.iter().cloned().map(Some).collect() })
+        .collect();
+    let t0 = std::time::Instant::now();
+    let joint = solve_rig(&cameras, 1, &cube, &inputs, &RigOptions { bundle_adjust: false, ..Default::default() })
+        .map_err(|e| e.to_string())?;
+    let sol = solve_rig(&cameras, 1, &cube, &inputs, &RigOptions::default()).map_err(|e| e.to_string())?;
+    let solve_secs = t0.elapsed().as_secs_f64();
+    warnings.extend(sol.warnings.iter().cloned());
+    let cw = |cam: &Camera| Rigid { rotation: cam.rotation(), translation_mm: cam.translation_mm() };
+    let left = cw(&rendered[0].1[1]);
+    let right_truth = cw(&rendered[0].1[2]).compose(&left.inverse());
+    let err = |got: Option<Rigid>| -> (f64, f64) {
+        got.map_or((f64::INFINITY, f64::INFINITY), |g| {
+            ((g.translation_mm - right_truth.translation_mm).length(), g.angle_to(&right_truth).to_degrees())
+        })
+    };
+    let (jt, jr) = err(joint.fixed[2]);
+    let (bt, br) = err(sol.fixed[2]);
+    let (mut ego_t, mut ego_r) = (Vec::new(), Vec::new());
+    for (f, frame) in sol.frames.iter().enumerate() {
+        let Some(got) = frame.views[0].as_ref().and_then(|v| v.camera_from_reference) else { continue };
+        let truth = cw(&rendered[f].1[0]).compose(&left.inverse());
+        ego_t.push((got.translation_mm - truth.translation_mm).length());
+        ego_r.push(got.angle_to(&truth).to_degrees());
+    }
+    let q = |v: &mut Vec<f64>, p: f64| -> f64 {
+        v.sort_by(f64::total_cmp);
+        v.get(((v.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(f64::NAN)
+    };
+    let frames_with_cube: [usize; 3] = std::array::from_fn(|c| {
+        sol.frames.iter().filter(|f| f.views[c].as_ref().is_some_and(|v| v.cube.is_ok())).count()
+    });
+    Ok(RigSessionReport {
+        frames,
+        frames_with_cube,
+        intrinsics: if self_calibrate { "calibrated from the session's own views".into() } else { "truth".into() },
+        joint_translation_error_mm: jt,
+        joint_rotation_error_deg: jr,
+        bundle_translation_error_mm: bt,
+        bundle_rotation_error_deg: br,
+        rms_before_bundle_px: sol.bundle.rms_before_px,
+        rms_after_bundle_px: sol.bundle.rms_after_px,
+        bundle_iterations: sol.bundle.iterations,
+        ego_translation_median_mm: q(&mut ego_t.clone(), 0.5),
+        ego_rotation_median_deg: q(&mut ego_r, 0.5),
+        ego_translation_p90_mm: q(&mut ego_t, 0.9),
+        solve_secs,
+        warnings,
+    })
 }
