@@ -517,8 +517,8 @@ impl<'a> Bundle<'a> {
                         let wv = wa * vi;
                         let mut ra = rhs.rows_mut(6 * a, 6);
                         ra += wv * gf[f];
-                        for b in 0..nc {
-                            let Some(wb) = w[b][f] else { continue };
+                        for (b, wrow) in w.iter().enumerate() {
+                            let Some(wb) = wrow[f] else { continue };
                             let mut sb = s.view_mut((6 * a, 6 * b), (6, 6));
                             sb -= wv * wb.transpose();
                         }
@@ -540,8 +540,8 @@ impl<'a> Bundle<'a> {
                 for f in 0..nf {
                     let (Some(vi), Some(p)) = (vinv[f], self.frames[f]) else { continue };
                     let mut b = -gf[f];
-                    for a in 0..nc {
-                        if let Some(wa) = w[a][f] {
+                    for (a, wrow) in w.iter().enumerate() {
+                        if let Some(wa) = wrow[f] {
                             b -= wa.transpose() * Vector6::from_iterator(dc.rows(6 * a, 6).iter().copied());
                         }
                     }

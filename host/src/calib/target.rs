@@ -334,9 +334,9 @@ impl Target {
         for d in ds {
             let Some(&(id, plane, corners)) = self.marker(d.id) else { continue };
             out.ids.push(id);
-            for k in 0..4 {
-                out.object_mm.push(corners[k]);
-                out.image_px.push(d.corners_px[k]);
+            for (corner, px) in corners.iter().zip(&d.corners_px) {
+                out.object_mm.push(*corner);
+                out.image_px.push(*px);
                 out.plane.push(plane);
             }
         }
