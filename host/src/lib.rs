@@ -2,6 +2,7 @@
 //! annotation, datasets, training, evaluation, export). Shares every definition with the
 //! device through the `egograsp` library.
 
+pub mod annotate;
 pub mod aruco;
 mod aruco_tables;
 pub mod calib;

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+mod annotate_cli;
 mod calib_cli;
 
 use anyhow::Result;
@@ -28,6 +29,11 @@ enum Command {
     Cube {
         #[command(subcommand)]
         command: calib_cli::CubeCommand,
+    },
+    /// 3-D annotation by fitting the hand model to keypoints from calibrated views.
+    Annotate {
+        #[command(subcommand)]
+        command: annotate_cli::AnnotateCommand,
     },
     /// Flat calibration boards (ArUco grid, ChArUco): a new board file, a printable sheet.
     Board {
@@ -355,6 +361,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Aruco { command } => calib_cli::aruco(command)?,
         Command::Cube { command } => calib_cli::cube(command)?,
         Command::Board { command } => calib_cli::board(command)?,
+        Command::Annotate { command } => annotate_cli::annotate(command)?,
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),

@@ -360,6 +360,12 @@ impl Renderer {
         Renderer { camera, rays, supersample: 1 }
     }
 
+    /// A renderer for `trace` and `joint_visibility` only (no per-pixel rays are made, so
+    /// `render` must not be called on it).
+    pub fn for_tracing(camera: Camera) -> Self {
+        Renderer { camera, rays: Vec::new(), supersample: 1 }
+    }
+
     /// A renderer that integrates over the pixel area where the colour changes within a
     /// pixel's neighbourhood (`n x n` rays there), as a sensor does: edges then have the
     /// sub-pixel grey levels that corner refinement relies on. Masks, depth and primitive

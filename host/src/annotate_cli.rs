@@ -1,0 +1,76 @@
+//! The annotation commands: `annotate bench` (the multi-view fitter on synthetic sessions).
+
+use anyhow::Result;
+use clap::Subcommand;
+use egograsp_host::annotate::bench::{FitBenchOptions, fit_benchmark};
+use egograsp_host::annotate::fit::Kernel;
+
+#[derive(Subcommand)]
+pub enum AnnotateCommand {
+    /// The hand-model fitter on rendered rig frames (three calibrated views, simulated
+    /// keypoints with σ noise and outliers): 3-D joint error against the truth, joint limits,
+    /// time per frame on one thread.
+    Bench {
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 2.0)]
+        noise_px: f64,
+        #[arg(long, default_value_t = 0.15)]
+        outliers: f64,
+        /// Fit the with-object views instead of the no-object ones.
+        #[arg(long)]
+        with_object: bool,
+        #[arg(long, value_enum, default_value = "huber")]
+        kernel: Kernel,
+        /// Start each frame from the previous frame's fit.
+        #[arg(long)]
+        warm_start: bool,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn annotate(command: AnnotateCommand) -> Result<()> {
+    match command {
+        AnnotateCommand::Bench { frames, seed, noise_px, outliers, with_object, kernel, warm_start, json } => {
+            if !(0.0..=1.0).contains(&outliers) {
+                anyhow::bail!("--outliers {outliers}: a share between 0 and 1");
+            }
+            let opts = FitBenchOptions {
+                frames,
+                seed,
+                noise_px,
+                outlier_share: outliers,
+                with_object,
+                kernel,
+                warm_start,
+                ..FitBenchOptions::default()
+            };
+            let r = fit_benchmark(&opts);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "{} rig frames (3 views, {}), keypoints σ {noise_px} px with {:.0} % outliers, kernel {}: {} fitted, {} failed",
+                    r.frames,
+                    r.views,
+                    100.0 * outliers,
+                    r.kernel,
+                    r.fitted,
+                    r.failed
+                );
+                println!(
+                    "3-D joint error: median {:.2} mm, p95 {:.2} mm, mean {:.2} mm; reprojection median {:.2} px",
+                    r.joint_error_median_mm, r.joint_error_p95_mm, r.joint_error_mean_mm, r.reprojection_median_px
+                );
+                println!(
+                    "worst joint-limit excess {:.3}°; fit time p50 {:.2} ms per frame (one thread)",
+                    r.worst_limit_excess_deg, r.fit_ms_p50
+                );
+            }
+        }
+    }
+    Ok(())
+}
