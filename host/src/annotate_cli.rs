@@ -30,10 +30,44 @@ pub enum AnnotateCommand {
         #[arg(long)]
         json: bool,
     },
+    /// γ (a person's bone scales) from a rendered spread-hand capture of a hand with known
+    /// scales, against the truth.
+    BenchGamma {
+        #[arg(long, default_value_t = 10)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The true scales, thumb first.
+        #[arg(long, value_delimiter = ',', default_value = "1.06,0.93,1.04,0.97,1.09")]
+        gamma: Vec<f64>,
+    },
 }
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::BenchGamma { frames, seed, gamma } => {
+            let truth: [f64; 5] = gamma
+                .as_slice()
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("--gamma: five scales, thumb first (got {})", gamma.len()))?;
+            let views = egograsp_host::annotate::bench::spread_hand_frames(truth, frames, seed, 1280, 720);
+            let t0 = std::time::Instant::now();
+            let (got, poses, median) = egograsp_host::annotate::gamma::fit_gamma(
+                &egograsp_host::hand::HandGeometry::default(),
+                &views,
+                [1.0; 5],
+                &egograsp_host::annotate::fit::FitOptions::default(),
+                4,
+            )?;
+            let secs = t0.elapsed().as_secs_f64();
+            let errors: Vec<String> =
+                got.iter().zip(truth).map(|(g, t)| format!("{:+.2} %", 100.0 * (g / t - 1.0))).collect();
+            println!("{frames} spread-hand frames (3 views, σ 2 px, 15 % outliers), {} fitted", poses.len());
+            println!(
+                "γ {got:.4?} against {truth:?}: {}; median reprojection {median:.2} px; {secs:.2} s",
+                errors.join(", ")
+            );
+        }
         AnnotateCommand::Bench { frames, seed, noise_px, outliers, with_object, kernel, warm_start, json } => {
             if !(0.0..=1.0).contains(&outliers) {
                 anyhow::bail!("--outliers {outliers}: a share between 0 and 1");

@@ -97,6 +97,55 @@ fn simulated_view(
     FitView { camera: *cam, keypoints_px, confidence, in_mask }
 }
 
+/// A spread-hand capture of a person with bone scales `gamma`: `frames` rig frames of
+/// `seed` (their cameras and hand placement), the fingers spread and nearly straight, the
+/// keypoints every joint's projection with σ 2 px noise and 15 % outliers.
+pub fn spread_hand_frames(gamma: [f64; 5], frames: usize, seed: u64, width: u32, height: u32) -> Vec<Vec<FitView>> {
+    let geometry = HandGeometry::default();
+    (0..frames)
+        .map(|i| {
+            let f = sequences::rig_frame(seed, i, width, height);
+            let mut rng = Rng::derive(seed ^ 0x6A4A, i as u64);
+            let mut params = f.moment.params;
+            params.gamma = gamma;
+            // Abduction spreads the fingers apart; a little flexion as a relaxed hand has.
+            let spread = [0.35, 0.25, 0.0, -0.2, -0.35];
+            for finger in 0..5 {
+                params.theta[4 * finger] = rng.range(0.0, 0.2);
+                params.theta[4 * finger + 1] = spread[finger] + rng.range(-0.05, 0.05);
+                params.theta[4 * finger + 2] = rng.range(0.0, 0.2);
+                params.theta[4 * finger + 3] = rng.range(0.0, 0.15);
+            }
+            let joints = crate::hand::forward(&geometry, &params);
+            f.cameras
+                .iter()
+                .map(|(_, cam)| {
+                    let mut view = FitView {
+                        camera: *cam,
+                        keypoints_px: [DVec2::splat(f64::NAN); NUM_JOINTS],
+                        confidence: [0.0; NUM_JOINTS],
+                        in_mask: [true; NUM_JOINTS],
+                    };
+                    for j in 0..NUM_JOINTS {
+                        let Some(t) = cam.project(joints[j]) else { continue };
+                        if t.x < 0.0 || t.y < 0.0 || t.x > f64::from(width) || t.y > f64::from(height) {
+                            continue;
+                        }
+                        let mut p = t + DVec2::new(rng.normal(), rng.normal()) * 2.0;
+                        if rng.f64() < 0.15 {
+                            let a = rng.range(0.0, std::f64::consts::TAU);
+                            p = t + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
+                        }
+                        view.keypoints_px[j] = p;
+                        view.confidence[j] = 1.0;
+                    }
+                    view
+                })
+                .collect()
+        })
+        .collect()
+}
+
 fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
