@@ -30,6 +30,18 @@ pub enum AnnotateCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Pair QA on rendered pairs: the stillness score of still pairs and of pairs whose hand
+    /// moved between the two sets, and how many the threshold accepts.
+    BenchPairs {
+        #[arg(long, default_value_t = 200)]
+        pairs: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 256)]
+        size: u32,
+        #[arg(long, default_value_t = 5.0)]
+        moved_mm: f64,
+    },
     /// γ (a person's bone scales) from a rendered spread-hand capture of a hand with known
     /// scales, against the truth.
     BenchGamma {
@@ -45,6 +57,27 @@ pub enum AnnotateCommand {
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::BenchPairs { pairs, seed, size, moved_mm } => {
+            use egograsp_host::annotate::pairs::{MAX_CHANGED_SHARE, pair_benchmark};
+            let (still, moved) = pair_benchmark(pairs, seed, size, moved_mm);
+            let summary = |name: &str, v: &[egograsp_host::annotate::pairs::PairScore]| {
+                let mut s: Vec<f64> = v.iter().map(|p| p.changed_share).collect();
+                s.sort_by(f64::total_cmp);
+                let q = |p: f64| s.get(((s.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(f64::NAN);
+                println!(
+                    "{name:<28} {:>4} pairs: accepted {:>4}, rejected {:>4}; changed share min {:.4} median {:.4} max {:.4}",
+                    v.len(),
+                    v.iter().filter(|p| p.accepted).count(),
+                    v.iter().filter(|p| !p.accepted).count(),
+                    q(0.0),
+                    q(0.5),
+                    q(1.0)
+                );
+            };
+            println!("pairs at {size}x{size}, threshold {MAX_CHANGED_SHARE}");
+            summary("still", &still);
+            summary(&format!("hand moved {moved_mm} mm"), &moved);
+        }
         AnnotateCommand::BenchGamma { frames, seed, gamma } => {
             let truth: [f64; 5] = gamma
                 .as_slice()

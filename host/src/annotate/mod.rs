@@ -4,3 +4,4 @@
 pub mod bench;
 pub mod fit;
 pub mod gamma;
+pub mod pairs;
