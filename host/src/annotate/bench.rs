@@ -110,9 +110,9 @@ pub fn spread_hand_frames(gamma: [f64; 5], frames: usize, seed: u64, width: u32,
             params.gamma = gamma;
             // Abduction spreads the fingers apart; a little flexion as a relaxed hand has.
             let spread = [0.35, 0.25, 0.0, -0.2, -0.35];
-            for finger in 0..5 {
+            for (finger, abduction) in spread.iter().enumerate() {
                 params.theta[4 * finger] = rng.range(0.0, 0.2);
-                params.theta[4 * finger + 1] = spread[finger] + rng.range(-0.05, 0.05);
+                params.theta[4 * finger + 1] = abduction + rng.range(-0.05, 0.05);
                 params.theta[4 * finger + 2] = rng.range(0.0, 0.2);
                 params.theta[4 * finger + 3] = rng.range(0.0, 0.15);
             }
@@ -126,8 +126,8 @@ pub fn spread_hand_frames(gamma: [f64; 5], frames: usize, seed: u64, width: u32,
                         confidence: [0.0; NUM_JOINTS],
                         in_mask: [true; NUM_JOINTS],
                     };
-                    for j in 0..NUM_JOINTS {
-                        let Some(t) = cam.project(joints[j]) else { continue };
+                    for (j, joint) in joints.iter().enumerate() {
+                        let Some(t) = cam.project(*joint) else { continue };
                         if t.x < 0.0 || t.y < 0.0 || t.x > f64::from(width) || t.y > f64::from(height) {
                             continue;
                         }

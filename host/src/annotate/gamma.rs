@@ -81,12 +81,11 @@ pub fn fit_gamma(
         for (f, views) in sub.iter().enumerate() {
             let joints = hand::forward(geometry, &held[f]);
             for (v, view) in views.iter().enumerate() {
-                for j in 0..NUM_JOINTS {
+                for (j, joint) in joints.iter().enumerate() {
                     if !(view.confidence[j] > 0.0 && view.keypoints_px[j].is_finite()) {
                         continue;
                     }
-                    let e =
-                        view.camera.project(joints[j]).map_or(f64::INFINITY, |q| (q - view.keypoints_px[j]).length());
+                    let e = view.camera.project(*joint).map_or(f64::INFINITY, |q| (q - view.keypoints_px[j]).length());
                     // The per-frame fit's kernel, as a fixed weight: far keypoints are outliers.
                     let c = opts.scale_px;
                     let w = if e <= c {
