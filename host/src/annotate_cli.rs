@@ -1,12 +1,57 @@
-//! The annotation commands: `annotate bench` (the multi-view fitter on synthetic sessions).
+//! The annotation commands: `annotate fit` (a session's frames from keypoint files and
+//! rig.json), `annotate synth-keypoints` (keypoint files from a synthetic session's truth),
+//! and the benchmarks.
 
-use anyhow::Result;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
 use clap::Subcommand;
+use egograsp::skeleton::NUM_JOINTS;
 use egograsp_host::annotate::bench::{FitBenchOptions, fit_benchmark};
 use egograsp_host::annotate::fit::Kernel;
+use egograsp_host::annotate::fit::{FitOptions, FitView, fit_frame};
+use egograsp_host::calib::rig::{RigFile, from_record};
+use egograsp_host::camera::Camera;
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
 
 #[derive(Subcommand)]
 pub enum AnnotateCommand {
+    /// Fit the hand model to every frame of a rig session: cameras from rig.json (`calib rig`),
+    /// 2-D keypoints from KEYPOINTS/NNNNNN_CAMERA.json; writes OUT/annotations/NNNNNN.json,
+    /// queues frames over --max-error-px in OUT/relabel.json. A rerun skips frames already
+    /// annotated.
+    Fit {
+        #[arg(long)]
+        rig: PathBuf,
+        #[arg(long)]
+        keypoints: PathBuf,
+        /// The person's bone scales (gamma.json); the base hand without it.
+        #[arg(long)]
+        gamma: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames whose median reprojection error is over this go to the relabel queue.
+        #[arg(long, default_value_t = 6.0)]
+        max_error_px: f64,
+        /// Do not start a frame from the previous frame's fit.
+        #[arg(long)]
+        no_warm_start: bool,
+    },
+    /// Keypoint files (NNNNNN_CAMERA.json) from a synthetic session's ground truth, as a
+    /// detector would give them: σ noise, a share of outliers, missing out of view.
+    SynthKeypoints {
+        session: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 2.0)]
+        noise_px: f64,
+        #[arg(long, default_value_t = 0.15)]
+        outliers: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// The hand-model fitter on rendered rig frames (three calibrated views, simulated
     /// keypoints with σ noise and outliers): 3-D joint error against the truth, joint limits,
     /// time per frame on one thread.
@@ -55,8 +100,230 @@ pub enum AnnotateCommand {
     },
 }
 
+/// A keypoint file: one view's 21 keypoints (null where missing) and confidences.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeypointFile {
+    pub keypoints_px: Vec<Option<[f64; 2]>>,
+    #[serde(default)]
+    pub confidence: Option<Vec<f64>>,
+    /// Whether each keypoint lies inside the view's hand mask (all inside when absent).
+    #[serde(default)]
+    pub in_mask: Option<Vec<bool>>,
+}
+
+/// One frame's annotation (OUT/annotations/NNNNNN.json), in the rig's reference frame.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Annotation {
+    pub index: usize,
+    pub theta: Vec<f64>,
+    pub gamma: Vec<f64>,
+    /// Axis-angle (rad) and translation (mm): hand frame to the reference camera's frame.
+    pub phi: Vec<f64>,
+    pub joints_3d_mm: Vec<[f64; 3]>,
+    /// The fitted joints reprojected into every view: the 2-D labels.
+    pub joints_2d_px: BTreeMap<String, Vec<[f64; 2]>>,
+    pub median_error_px: f64,
+    pub keypoints: usize,
+    pub inliers: usize,
+}
+
+fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    };
+    let k: KeypointFile =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a keypoint file", path.display()))?;
+    if k.keypoints_px.len() != NUM_JOINTS {
+        anyhow::bail!(
+            "{}: field `keypoints_px`: {} entries, {NUM_JOINTS} expected",
+            path.display(),
+            k.keypoints_px.len()
+        );
+    }
+    if k.confidence.as_ref().is_some_and(|c| c.len() != NUM_JOINTS) {
+        anyhow::bail!("{}: field `confidence`: {NUM_JOINTS} values expected", path.display());
+    }
+    if k.in_mask.as_ref().is_some_and(|c| c.len() != NUM_JOINTS) {
+        anyhow::bail!("{}: field `in_mask`: {NUM_JOINTS} values expected", path.display());
+    }
+    Ok(Some(k))
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp-write");
+    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+fn fit_session(
+    rig_path: &Path,
+    keypoints: &Path,
+    gamma_path: Option<&Path>,
+    out: &Path,
+    max_error_px: f64,
+    warm_start: bool,
+) -> Result<()> {
+    let text = std::fs::read_to_string(rig_path).with_context(|| format!("{}: cannot read", rig_path.display()))?;
+    let rig: RigFile =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", rig_path.display()))?;
+    let gamma = match gamma_path {
+        Some(p) => {
+            let t = std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
+            let h: egograsp_host::annotate::gamma::PersonHand =
+                serde_json::from_str(&t).with_context(|| format!("{}: not a gamma file", p.display()))?;
+            h.gamma
+        }
+        None => [1.0; 5],
+    };
+    let mut intrinsics = BTreeMap::new();
+    for (name, cam) in &rig.cameras {
+        let k = cam.intrinsics.to_intrinsics(rig_path).with_context(|| format!("camera `{name}`"))?;
+        intrinsics.insert(name.clone(), k);
+    }
+    let dir = out.join("annotations");
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let geometry = egograsp_host::hand::HandGeometry::default();
+    let opts = FitOptions::default();
+    let (mut done, mut skipped, mut failed) = (0usize, 0usize, 0usize);
+    let mut relabel: Vec<serde_json::Value> = Vec::new();
+    let mut previous = None;
+    for frame in &rig.frames {
+        let path = dir.join(format!("{:06}.json", frame.index));
+        if path.exists() {
+            // Resume: a frame annotated by an earlier run is kept as it is.
+            skipped += 1;
+            previous = None;
+            continue;
+        }
+        let mut views = Vec::new();
+        let mut names = Vec::new();
+        for (name, view) in &frame.views {
+            let Some(cam_from_ref) = view.camera_from_reference.as_ref().map(from_record) else { continue };
+            let kp_path = keypoints.join(format!("{:06}_{name}.json", frame.index));
+            let Some(kp) = read_keypoints(&kp_path)? else { continue };
+            let camera = Camera::new(intrinsics[name], cam_from_ref.rotation, cam_from_ref.translation_mm);
+            let keypoints_px: [DVec2; NUM_JOINTS] =
+                std::array::from_fn(|j| kp.keypoints_px[j].map_or(DVec2::splat(f64::NAN), |p| DVec2::new(p[0], p[1])));
+            let confidence: [f64; NUM_JOINTS] = std::array::from_fn(|j| {
+                let c = kp.confidence.as_ref().map_or(1.0, |c| c[j]);
+                if c.is_finite() { c } else { 0.0 }
+            });
+            let in_mask: [bool; NUM_JOINTS] = std::array::from_fn(|j| kp.in_mask.as_ref().is_none_or(|m| m[j]));
+            views.push(FitView { camera, keypoints_px, confidence, in_mask });
+            names.push(name.clone());
+        }
+        match fit_frame(&geometry, gamma, &views, if warm_start { previous.as_ref() } else { None }, &opts) {
+            Ok(fit) => {
+                let joints_2d_px = views
+                    .iter()
+                    .zip(&names)
+                    .map(|(v, n)| {
+                        let px = fit
+                            .joints_mm
+                            .iter()
+                            .map(|j| v.camera.project(*j).map_or([f64::NAN; 2], |p| [p.x, p.y]))
+                            .map(|p| if p[0].is_finite() && p[1].is_finite() { p } else { [-1.0, -1.0] })
+                            .collect();
+                        (n.clone(), px)
+                    })
+                    .collect();
+                let a = Annotation {
+                    index: frame.index,
+                    theta: fit.params.theta.to_vec(),
+                    gamma: gamma.to_vec(),
+                    phi: fit.params.phi.to_vec(),
+                    joints_3d_mm: fit.joints_mm.iter().map(|j| j.to_array()).collect(),
+                    joints_2d_px,
+                    median_error_px: fit.median_error_px,
+                    keypoints: fit.keypoints,
+                    inliers: fit.inliers,
+                };
+                if !(fit.median_error_px <= max_error_px) {
+                    relabel.push(serde_json::json!({"index": frame.index, "median_error_px": fit.median_error_px}));
+                }
+                write_atomic(&path, &serde_json::to_string_pretty(&a)?)?;
+                done += 1;
+                previous = Some(fit.params);
+            }
+            Err(e) => {
+                relabel.push(serde_json::json!({"index": frame.index, "error": e.to_string()}));
+                failed += 1;
+                previous = None;
+            }
+        }
+    }
+    // The queue of this run, merged with an earlier run's for the frames it skipped.
+    let queue_path = out.join("relabel.json");
+    let mut queue: Vec<serde_json::Value> =
+        std::fs::read_to_string(&queue_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    queue.retain(|q| !relabel.iter().any(|r| r["index"] == q["index"]));
+    queue.extend(relabel);
+    queue.sort_by_key(|q| q["index"].as_u64());
+    write_atomic(&queue_path, &serde_json::to_string_pretty(&queue)?)?;
+    println!(
+        "{} frames: {done} annotated, {skipped} already annotated (kept), {failed} failed; {} in the relabel queue ({})",
+        rig.frames.len(),
+        queue.len(),
+        queue_path.display()
+    );
+    Ok(())
+}
+
+/// Keypoint files from a synthetic session's ground truth (frames/*.json `joints_2d_px` and
+/// `visibility` per view).
+fn synth_keypoints(session: &Path, out: &Path, noise: f64, outliers: f64, seed: u64) -> Result<()> {
+    let ds = egograsp_host::dataset::egosiam::read(session)?;
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let mut written = 0;
+    for frame in &ds.frames {
+        let mut rng = egograsp_host::rng::Rng::derive(seed, frame.index as u64);
+        for (name, view) in &frame.views {
+            use egograsp_host::synth::scene::Visibility;
+            let (w, h) = (f64::from(view.camera.intrinsics.width), f64::from(view.camera.intrinsics.height));
+            let mut kp = Vec::with_capacity(NUM_JOINTS);
+            let mut conf = Vec::with_capacity(NUM_JOINTS);
+            let mut mask = Vec::with_capacity(NUM_JOINTS);
+            for j in 0..NUM_JOINTS {
+                let t = DVec2::new(view.joints_2d_px[j][0], view.joints_2d_px[j][1]);
+                let vis = view.visibility[j];
+                if vis == Visibility::OutOfView || !t.is_finite() || t.x < 0.0 || t.y < 0.0 || t.x > w || t.y > h {
+                    kp.push(None);
+                    conf.push(0.0);
+                    mask.push(false);
+                    continue;
+                }
+                let hidden = vis == Visibility::OccludedByObject;
+                let sigma = if hidden { 3.0 * noise } else { noise };
+                let mut p = t + DVec2::new(rng.normal(), rng.normal()) * sigma;
+                if rng.f64() < outliers {
+                    let a = rng.range(0.0, std::f64::consts::TAU);
+                    p = t + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
+                }
+                kp.push(Some([p.x, p.y]));
+                conf.push(if hidden { 0.5 } else { 1.0 });
+                mask.push(!hidden);
+            }
+            let file = KeypointFile { keypoints_px: kp, confidence: Some(conf), in_mask: Some(mask) };
+            write_atomic(&out.join(format!("{:06}_{name}.json", frame.index)), &serde_json::to_string(&file)?)?;
+            written += 1;
+        }
+    }
+    println!("{}: {written} keypoint files", out.display());
+    Ok(())
+}
+
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::Fit { rig, keypoints, gamma, out, max_error_px, no_warm_start } => {
+            fit_session(&rig, &keypoints, gamma.as_deref(), &out, max_error_px, !no_warm_start)?;
+        }
+        AnnotateCommand::SynthKeypoints { session, out, noise_px, outliers, seed } => {
+            synth_keypoints(&session, &out, noise_px, outliers, seed)?;
+        }
         AnnotateCommand::BenchPairs { pairs, seed, size, moved_mm } => {
             use egograsp_host::annotate::pairs::{MAX_CHANGED_SHARE, pair_benchmark};
             let (still, moved) = pair_benchmark(pairs, seed, size, moved_mm);

@@ -1,6 +1,8 @@
-//! Calibration from ArUco targets: detection, marker and cube pose on the synthetic rig (the
-//! issue's figures, held as regression bounds), detection through photographic degradations
-//! (perspective, lighting gradient, blur, noise, JPEG), and the commands' output and errors.
+//! Calibration from ArUco targets and annotation of calibrated sessions: detection, marker
+//! and cube pose on the synthetic rig (the issue's figures, held as regression bounds),
+//! detection through photographic degradations (perspective, lighting gradient, blur, noise,
+//! JPEG), intrinsics and rig sessions on disk, printable targets, the hand-model fit of a
+//! calibrated session, and the commands' output and errors.
 
 use std::path::Path;
 use std::process::Command;
@@ -405,4 +407,87 @@ fn targets_print_to_scale() {
     ]);
     assert_ne!(rc, 0);
     assert!(err.contains("`first_id`") || err.contains("do not fit"), "{err}");
+}
+
+/// The annotation path on a calibrated session: `synth --scene rig`, `calib rig`, keypoint
+/// files from the truth with σ 2 px and 15 % outliers (`annotate synth-keypoints`), then
+/// `annotate fit`: the 3-D joints in the reference camera's frame within issue 17's bounds
+/// (median 4 mm, p95 10 mm); a rerun resumes (keeps every frame); a malformed keypoint file
+/// stops the run naming the file and the field.
+#[test]
+fn annotation_of_a_calibrated_session_recovers_the_hand() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let session = d.join("session");
+    let opts = egograsp_host::synth::run::SynthOptions {
+        scene: egograsp_host::synth::run::SceneKind::Rig,
+        count: 6,
+        out: session.clone(),
+        seed: 5,
+        width: 960,
+        height: 540,
+        backgrounds: Vec::new(),
+        style: Default::default(),
+        assets: Default::default(),
+    };
+    egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
+    let frame = |i: usize| -> egograsp_host::dataset::egosiam::FrameRecord {
+        serde_json::from_str(&std::fs::read_to_string(session.join(format!("frames/{i:06}.json"))).unwrap()).unwrap()
+    };
+    let mut args: Vec<String> = vec!["calib".into(), "rig".into(), session.display().to_string()];
+    for name in ["ego", "left", "right"] {
+        let p = d.join(format!("K_{name}.json"));
+        write_k(&p, &frame(0).views[name].camera.intrinsics);
+        args.extend(["--intrinsics".into(), format!("{name}={}", p.display())]);
+    }
+    let rig = d.join("rig.json");
+    args.extend(["--out".into(), rig.display().to_string()]);
+    let (rc, out, err) = host(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(rc, 0, "{out}{err}");
+    let (kp, ann) = (d.join("kp"), d.join("ann"));
+    let (rc, _, err) = host(&["annotate", "synth-keypoints", session.to_str().unwrap(), "--out", kp.to_str().unwrap()]);
+    assert_eq!(rc, 0, "{err}");
+    let fit_args = [
+        "annotate",
+        "fit",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--out",
+        ann.to_str().unwrap(),
+    ];
+    let (rc, out, err) = host(&fit_args);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("6 annotated"), "{out}");
+    let mut errors = Vec::new();
+    for i in 0..6 {
+        let a: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(ann.join(format!("annotations/{i:06}.json"))).unwrap())
+                .unwrap();
+        let rec = frame(i);
+        // Truth in the reference (left) camera's frame: its camera-frame joints.
+        let truth: Vec<DVec3> = rec.views["left"].joints_3d_mm.iter().map(|p| DVec3::from_array(*p)).collect();
+        for (j, t) in truth.iter().enumerate() {
+            let got: [f64; 3] = serde_json::from_value(a["joints_3d_mm"][j].clone()).unwrap();
+            errors.push((DVec3::from_array(got) - *t).length());
+        }
+        assert_eq!(a["joints_2d_px"]["ego"].as_array().unwrap().len(), 21);
+    }
+    errors.sort_by(f64::total_cmp);
+    let (median, p95) = (errors[errors.len() / 2], errors[(errors.len() as f64 * 0.95) as usize]);
+    eprintln!("annotation 3-D error: median {median:.2} mm, p95 {p95:.2} mm");
+    assert!(median < 4.0 && p95 < 10.0, "median {median} p95 {p95}");
+    // A rerun keeps what is there.
+    let before = std::fs::read_to_string(ann.join("annotations/000003.json")).unwrap();
+    let (rc, out, _) = host(&fit_args);
+    assert_eq!(rc, 0);
+    assert!(out.contains("0 annotated, 6 already annotated"), "{out}");
+    assert_eq!(std::fs::read_to_string(ann.join("annotations/000003.json")).unwrap(), before);
+    // A broken keypoint file: named, with the field.
+    std::fs::remove_file(ann.join("annotations/000002.json")).unwrap();
+    std::fs::write(kp.join("000002_left.json"), r#"{"keypoints_px": [[1.0, 2.0]]}"#).unwrap();
+    let (rc, _, err) = host(&fit_args);
+    assert_ne!(rc, 0);
+    assert!(err.contains("000002_left.json") && err.contains("`keypoints_px`"), "{err}");
 }
