@@ -242,7 +242,7 @@ fn fit_session(
                     keypoints: fit.keypoints,
                     inliers: fit.inliers,
                 };
-                if !(fit.median_error_px <= max_error_px) {
+                if fit.median_error_px.is_nan() || fit.median_error_px > max_error_px {
                     relabel.push(serde_json::json!({"index": frame.index, "median_error_px": fit.median_error_px}));
                 }
                 write_atomic(&path, &serde_json::to_string_pretty(&a)?)?;
