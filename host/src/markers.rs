@@ -110,25 +110,36 @@ pub fn detect(
     found
 }
 
-fn integral_image(gray: &GrayImage) -> Vec<u64> {
+/// Summed-area table in u32 with wrapping adds: any window sum (at most 255 x the window's
+/// area) is far below 2³², so differences of wrapped entries are exact, and the table is half
+/// the memory traffic of u64.
+fn integral_image(gray: &GrayImage) -> Vec<u32> {
     let (w, h) = (gray.width() as usize, gray.height() as usize);
-    let mut s = vec![0u64; (w + 1) * (h + 1)];
+    let mut s = vec![0u32; (w + 1) * (h + 1)];
+    let px = gray.as_raw();
     for y in 0..h {
-        let mut row = 0u64;
+        let mut row = 0u32;
+        let (above, below) = s.split_at_mut((y + 1) * (w + 1));
+        let above = &above[y * (w + 1)..];
+        let below = &mut below[..w + 1];
         for x in 0..w {
-            row += u64::from(gray.as_raw()[y * w + x]);
-            s[(y + 1) * (w + 1) + x + 1] = s[y * (w + 1) + x + 1] + row;
+            row = row.wrapping_add(u32::from(px[y * w + x]));
+            below[x + 1] = above[x + 1].wrapping_add(row);
         }
     }
     s
 }
 
 /// Dark where the pixel is below its local mean minus `offset`, compared in integers
-/// (v + offset) · area < sum, with the offset in sixteenths of a grey level.
-fn threshold(gray: &GrayImage, integral: &[u64], radius: usize, offset: f32) -> Vec<bool> {
+/// (v + offset) · area < sum, with the offset in sixteenths of a grey level. Interior pixels
+/// (the whole window inside the image) take a loop without clamping.
+fn threshold(gray: &GrayImage, integral: &[u32], radius: usize, offset: f32) -> Vec<bool> {
     let (w, h) = (gray.width() as usize, gray.height() as usize);
     let mut dark = vec![false; w * h];
     let off16 = (offset.max(0.0) * 16.0).round() as u64;
+    // The products below fit in u32 for windows up to 2r + 1 = 255 (255 · 16 · area).
+    let side = 2 * radius + 1;
+    let fits = (side * side) as u64 * (255 * 16 + off16) < u64::from(u32::MAX);
     let px = gray.as_raw();
     let stride = w + 1;
     for y in 0..h {
@@ -136,11 +147,44 @@ fn threshold(gray: &GrayImage, integral: &[u64], radius: usize, offset: f32) -> 
         let (r0, r1) = (y0 * stride, y1 * stride);
         let row = &px[y * w..(y + 1) * w];
         let out = &mut dark[y * w..(y + 1) * w];
-        for x in 0..w {
+        let sum_at = |x0: usize, x1: usize| -> u32 {
+            integral[r1 + x1]
+                .wrapping_add(integral[r0 + x0])
+                .wrapping_sub(integral[r0 + x1])
+                .wrapping_sub(integral[r1 + x0])
+        };
+        let clamped = |x: usize| -> bool {
             let (x0, x1) = (x.saturating_sub(radius), (x + radius + 1).min(w));
-            let sum = integral[r1 + x1] + integral[r0 + x0] - integral[r0 + x1] - integral[r1 + x0];
+            let sum = u64::from(sum_at(x0, x1));
             let area = ((y1 - y0) * (x1 - x0)) as u64;
-            out[x] = (u64::from(row[x]) * 16 + off16) * area < sum * 16;
+            (u64::from(row[x]) * 16 + off16) * area < sum * 16
+        };
+        if !fits || w <= 2 * radius + 1 {
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = clamped(x);
+            }
+            continue;
+        }
+        let (lo, hi) = (radius, w - radius - 1);
+        for x in (0..lo).chain(hi + 1..w) {
+            out[x] = clamped(x);
+        }
+        let area = ((y1 - y0) * side) as u32;
+        let off = off16 as u32;
+        let top = &integral[r0..r0 + stride];
+        let bottom = &integral[r1..r1 + stride];
+        // Zipped slices: no bounds checks in the loop, so it vectorises.
+        let n = hi - lo + 1;
+        let (x0, x1) = (lo - radius, lo + radius + 1);
+        let windows = bottom[x1..x1 + n]
+            .iter()
+            .zip(&top[x0..x0 + n])
+            .zip(&top[x1..x1 + n])
+            .zip(&bottom[x0..x0 + n])
+            .zip(&row[lo..lo + n]);
+        for (o, ((((&br, &tl), &tr), &bl), &v)) in out[lo..lo + n].iter_mut().zip(windows) {
+            let sum = br.wrapping_add(tl).wrapping_sub(tr).wrapping_sub(bl);
+            *o = (u32::from(v) * 16 + off) * area < sum.wrapping_mul(16);
         }
     }
     dark
@@ -149,45 +193,44 @@ fn threshold(gray: &GrayImage, integral: &[u64], radius: usize, offset: f32) -> 
 /// Quads (four corners around, image order with positive shoelace area, i.e. clockwise on
 /// screen) bounding the dark components that could be markers.
 fn candidate_quads(dark: &[bool], w: usize, h: usize, min_side: f64) -> Vec<[DVec2; 4]> {
-    let mut label = vec![u32::MAX; w * h];
+    let mut seen = vec![false; w * h];
     let mut quads = Vec::new();
-    let mut stack = Vec::new();
+    // Pixel coordinates ride on the stack: no division per pixel to recover them.
+    let mut stack: Vec<(u32, u32)> = Vec::new();
     let mut boundary = Vec::new();
-    let mut next = 0u32;
     for start in 0..w * h {
-        if !dark[start] || label[start] != u32::MAX {
+        if !dark[start] || seen[start] {
             continue;
         }
-        let id = next;
-        next += 1;
-        label[start] = id;
-        stack.push(start);
+        seen[start] = true;
+        stack.push(((start % w) as u32, (start / w) as u32));
         boundary.clear();
         let (mut touches_edge, mut count) = (false, 0usize);
         let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (usize::MAX, 0, usize::MAX, 0);
-        while let Some(k) = stack.pop() {
+        while let Some((x, y)) = stack.pop() {
+            let (x, y) = (x as usize, y as usize);
             count += 1;
-            let (x, y) = (k % w, k / w);
             x_lo = x_lo.min(x);
             x_hi = x_hi.max(x);
             y_lo = y_lo.min(y);
             y_hi = y_hi.max(y);
-            if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
-                touches_edge = true;
-            }
-            let mut on_boundary = false;
-            for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                    on_boundary = true;
+            let k = y * w + x;
+            let mut on_boundary = x == 0 || y == 0 || x + 1 == w || y + 1 == h;
+            touches_edge |= on_boundary;
+            for (ok, n, nx, ny) in [
+                (x > 0, k.wrapping_sub(1), x.wrapping_sub(1), y),
+                (x + 1 < w, k + 1, x + 1, y),
+                (y > 0, k.wrapping_sub(w), x, y.wrapping_sub(1)),
+                (y + 1 < h, k + w, x, y + 1),
+            ] {
+                if !ok {
                     continue;
                 }
-                let n = ny as usize * w + nx as usize;
                 if !dark[n] {
                     on_boundary = true;
-                } else if label[n] == u32::MAX {
-                    label[n] = id;
-                    stack.push(n);
+                } else if !seen[n] {
+                    seen[n] = true;
+                    stack.push((nx as u32, ny as u32));
                 }
             }
             if on_boundary {
