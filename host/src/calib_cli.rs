@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use egograsp_host::aruco::{ArucoCube, DictionaryName};
 use egograsp_host::calib::cube::{CubeParams, cube_pose};
-use egograsp_host::calib::intrinsics::{self, DistortionModel, IntrinsicsCalibration, IntrinsicsOptions, ViewInput};
+use egograsp_host::calib::intrinsics::{self, DistortionModel, IntrinsicsCalibration, IntrinsicsOptions};
 use egograsp_host::calib::pose::{MarkerPose, marker_poses};
 use egograsp_host::calib::rig::{RigCamera, RigFrameInput, RigOptions, solve_rig};
 use egograsp_host::calib::synthetic::{self, TargetSpec};
@@ -633,9 +633,8 @@ pub fn calib(command: CalibCommand) -> Result<()> {
     match command {
         CalibCommand::Intrinsics { images, target, out, opencv_yaml: yaml, model, json } => {
             let (_, target) = read_target(&target)?;
-            let dict = target.dictionary.dictionary();
             let mut size: Option<(u32, u32, &Path)> = None;
-            let mut views = Vec::with_capacity(images.len());
+            let mut grays = Vec::with_capacity(images.len());
             for path in &images {
                 let rgb = read_image(path)?;
                 let (w, h) = rgb.dimensions();
@@ -648,14 +647,9 @@ pub fn calib(command: CalibCommand) -> Result<()> {
                     ),
                     Some(_) => {}
                 }
-                let found = detect(&gray(&rgb), &dict, None, &DetectorParams::default());
-                views.push(ViewInput {
-                    name: path.display().to_string(),
-                    correspondences: target.correspondences(&found),
-                });
+                grays.push((path.display().to_string(), gray(&rgb)));
             }
-            let Some((w, h, _)) = size else { anyhow::bail!("no images") };
-            let cal = intrinsics::calibrate(w, h, &target, &views, &IntrinsicsOptions { model, ..Default::default() })
+            let cal = intrinsics::calibrate_images(&grays, &target, &IntrinsicsOptions { model, ..Default::default() })
                 .context("calibration failed")?;
             write_file(&out, &serde_json::to_string_pretty(&IntrinsicsFile::from_intrinsics(&cal.intrinsics))?)?;
             if let Some(y) = &yaml {

@@ -199,20 +199,14 @@ pub fn intrinsics_benchmark(
         .map(|(i, pose)| render_view(spec, &truth, pose, seed.wrapping_add(i as u64 * 7919), 2.0))
         .collect();
     let target = spec.target();
-    let dict = target.dictionary.dictionary();
     let t0 = std::time::Instant::now();
-    let inputs: Vec<ViewInput> = images
+    let grays: Vec<(String, image::GrayImage)> = images
         .iter()
         .enumerate()
-        .map(|(i, img)| {
-            let gray = image::DynamicImage::ImageRgb8(img.clone()).to_luma8();
-            let found = detect(&gray, &dict, None, &DetectorParams::default());
-            ViewInput { name: format!("view{i:02}"), correspondences: target.correspondences(&found) }
-        })
+        .map(|(i, img)| (format!("view{i:02}"), image::DynamicImage::ImageRgb8(img.clone()).to_luma8()))
         .collect();
-    let markers_detected = inputs.iter().map(|v| v.correspondences.ids.len()).sum();
-    let cal =
-        intrinsics::calibrate(width, height, &target, &inputs, &IntrinsicsOptions { model, ..Default::default() })?;
+    let cal = intrinsics::calibrate_images(&grays, &target, &IntrinsicsOptions { model, ..Default::default() })?;
+    let markers_detected = cal.views.iter().map(|v| v.markers).sum();
     let secs = t0.elapsed().as_secs_f64();
     let k = cal.intrinsics;
     let (ray_mean, ray_max) = intrinsics::ray_error_px(&k, &truth);
