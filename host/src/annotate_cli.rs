@@ -32,6 +32,10 @@ pub enum AnnotateCommand {
         gamma: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+        /// The session folder (frames/NNNNNN.json naming each view's image): with it, every
+        /// frame queued for relabelling gets OUT/relabel/NNNNNN_CAMERA.png overlays.
+        #[arg(long)]
+        session: Option<PathBuf>,
         /// Frames whose median reprojection error is over this go to the relabel queue.
         #[arg(long, default_value_t = 6.0)]
         max_error_px: f64,
@@ -164,6 +168,7 @@ fn fit_session(
     keypoints: &Path,
     gamma_path: Option<&Path>,
     out: &Path,
+    session: Option<&Path>,
     max_error_px: f64,
     warm_start: bool,
 ) -> Result<()> {
@@ -243,7 +248,15 @@ fn fit_session(
                     inliers: fit.inliers,
                 };
                 if fit.median_error_px.is_nan() || fit.median_error_px > max_error_px {
-                    relabel.push(serde_json::json!({"index": frame.index, "median_error_px": fit.median_error_px}));
+                    let mut overlays = Vec::new();
+                    if let Some(session) = session {
+                        overlays = write_overlays(session, out, frame.index, &views, &names, &fit.joints_mm)?;
+                    }
+                    relabel.push(serde_json::json!({
+                        "index": frame.index,
+                        "median_error_px": fit.median_error_px,
+                        "overlays": overlays,
+                    }));
                 }
                 write_atomic(&path, &serde_json::to_string_pretty(&a)?)?;
                 done += 1;
@@ -271,6 +284,49 @@ fn fit_session(
         queue_path.display()
     );
     Ok(())
+}
+
+/// Overlays of one queued frame's views (OUT/relabel/NNNNNN_CAMERA.png); the session's frame
+/// file names the images. Returns the paths written.
+fn write_overlays(
+    session: &Path,
+    out: &Path,
+    index: usize,
+    views: &[FitView],
+    names: &[String],
+    joints_mm: &[glam::DVec3; NUM_JOINTS],
+) -> Result<Vec<String>> {
+    let frame_path = session.join(format!("frames/{index:06}.json"));
+    let text =
+        std::fs::read_to_string(&frame_path).with_context(|| format!("{}: cannot read", frame_path.display()))?;
+    let frame: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", frame_path.display()))?;
+    let dir = out.join("relabel");
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut written = Vec::new();
+    for (view, name) in views.iter().zip(names) {
+        let Some(rgb) = frame["views"][name]["rgb"].as_str() else { continue };
+        let img_path = session.join(rgb);
+        let mut img = match image::open(&img_path) {
+            Ok(i) => i.to_rgb8(),
+            Err(e) => {
+                log::warn!("{}: no overlay: {e}", img_path.display());
+                continue;
+            }
+        };
+        let fitted: [DVec2; NUM_JOINTS] =
+            std::array::from_fn(|j| view.camera.project(joints_mm[j]).unwrap_or(DVec2::splat(f64::NAN)));
+        egograsp_host::annotate::overlay::draw_fit(
+            &mut img,
+            &view.keypoints_px,
+            &fitted,
+            &format!("{index:06} {name}"),
+        );
+        let p = dir.join(format!("{index:06}_{name}.png"));
+        img.save(&p).with_context(|| format!("{}: cannot write", p.display()))?;
+        written.push(p.display().to_string());
+    }
+    Ok(written)
 }
 
 /// Keypoint files from a synthetic session's ground truth (frames/*.json `joints_2d_px` and
@@ -318,8 +374,8 @@ fn synth_keypoints(session: &Path, out: &Path, noise: f64, outliers: f64, seed: 
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
-        AnnotateCommand::Fit { rig, keypoints, gamma, out, max_error_px, no_warm_start } => {
-            fit_session(&rig, &keypoints, gamma.as_deref(), &out, max_error_px, !no_warm_start)?;
+        AnnotateCommand::Fit { rig, keypoints, gamma, out, session, max_error_px, no_warm_start } => {
+            fit_session(&rig, &keypoints, gamma.as_deref(), &out, session.as_deref(), max_error_px, !no_warm_start)?;
         }
         AnnotateCommand::SynthKeypoints { session, out, noise_px, outliers, seed } => {
             synth_keypoints(&session, &out, noise_px, outliers, seed)?;

@@ -484,6 +484,31 @@ fn annotation_of_a_calibrated_session_recovers_the_hand() {
     assert_eq!(rc, 0);
     assert!(out.contains("0 annotated, 6 already annotated"), "{out}");
     assert_eq!(std::fs::read_to_string(ann.join("annotations/000003.json")).unwrap(), before);
+    // A strict threshold queues frames, with overlays for a person to check.
+    let ann2 = d.join("ann2");
+    let (rc, _, err) = host(&[
+        "annotate",
+        "fit",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--out",
+        ann2.to_str().unwrap(),
+        "--session",
+        session.to_str().unwrap(),
+        "--max-error-px",
+        "0.5",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let queue: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(ann2.join("relabel.json")).unwrap()).unwrap();
+    assert_eq!(queue.len(), 6);
+    for q in &queue {
+        let overlays = q["overlays"].as_array().unwrap();
+        assert_eq!(overlays.len(), 3, "{q}");
+        assert!(image::open(overlays[0].as_str().unwrap()).is_ok());
+    }
     // A broken keypoint file: named, with the field.
     std::fs::remove_file(ann.join("annotations/000002.json")).unwrap();
     std::fs::write(kp.join("000002_left.json"), r#"{"keypoints_px": [[1.0, 2.0]]}"#).unwrap();

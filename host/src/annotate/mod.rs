@@ -4,4 +4,5 @@
 pub mod bench;
 pub mod fit;
 pub mod gamma;
+pub mod overlay;
 pub mod pairs;
