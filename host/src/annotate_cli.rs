@@ -43,6 +43,19 @@ pub enum AnnotateCommand {
         #[arg(long)]
         no_warm_start: bool,
     },
+    /// Keypoint files (NNNNNN_CAMERA.json) from a keypoint model run on every view of a
+    /// session, with the device's own code (`egograsp::pipeline::detect_still`: the hand
+    /// searched over the device's windows, then refined on the best one).
+    Keypoints {
+        session: PathBuf,
+        #[arg(long, default_value = "models/edge-int8.onnx")]
+        model: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Left hands (the crops are mirrored into the model's right-hand frame).
+        #[arg(long)]
+        left: bool,
+    },
     /// Keypoint files (NNNNNN_CAMERA.json) from a synthetic session's ground truth, as a
     /// detector would give them: σ noise, a share of outliers, missing out of view.
     SynthKeypoints {
@@ -372,8 +385,131 @@ fn synth_keypoints(session: &Path, out: &Path, noise: f64, outliers: f64, seed: 
     Ok(())
 }
 
+/// The session's frames: (index, camera → image path) from frames/*.json's `views.*.rgb`.
+fn session_views(session: &Path) -> Result<Vec<(usize, BTreeMap<String, PathBuf>)>> {
+    let dir = session.join("frames");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("{}: not a session folder (no frames/)", session.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    let mut out = Vec::new();
+    for f in files {
+        let text = std::fs::read_to_string(&f).with_context(|| format!("{}: cannot read", f.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", f.display()))?;
+        let index =
+            v["index"].as_u64().ok_or_else(|| anyhow::anyhow!("{}: field `index`: missing", f.display()))? as usize;
+        let mut views = BTreeMap::new();
+        for (name, view) in
+            v["views"].as_object().ok_or_else(|| anyhow::anyhow!("{}: field `views`: missing", f.display()))?
+        {
+            let rgb = view["rgb"]
+                .as_str()
+                .ok_or_else(|| anyhow::anyhow!("{}: field `views.{name}.rgb`: missing", f.display()))?;
+            views.insert(name.clone(), session.join(rgb));
+        }
+        out.push((index, views));
+    }
+    Ok(out)
+}
+
+/// The hand in a still view of any camera: the device's windows are sized for the head-worn
+/// camera, where the hand is large; a rig's external cameras see it at a tenth of the frame.
+/// So every square of 0.6, 0.35 and 0.22 of the short side, at half-side strides, is tried
+/// besides the device's own windows (`detect_still`); the most confident is refined twice
+/// around its keypoints.
+fn search_hand(
+    est: &mut egograsp::estimate::KeypointEstimator,
+    view: egograsp::preprocess::RgbView<'_>,
+    mirror: bool,
+    scratch: &mut egograsp::estimate::HandEstimate,
+    out: &mut egograsp::estimate::HandEstimate,
+) -> Result<()> {
+    use egograsp::pipeline::Square;
+    let mut best_c = egograsp::pipeline::detect_still(est, view, mirror, scratch, out)?;
+    let mut best = *out;
+    let (w, h) = (view.width as f32, view.height as f32);
+    let short = w.min(h);
+    let size = est.input_size();
+    for scale in [0.6f32, 0.35, 0.22] {
+        let side = short * scale;
+        let step = 0.5 * side;
+        let mut cy = 0.5 * side;
+        while cy <= h - 0.5 * side + 1.0 {
+            let mut cx = 0.5 * side;
+            while cx <= w - 0.5 * side + 1.0 {
+                est.estimate(view, &Square { cx, cy, side }.crop(size, mirror), scratch)?;
+                let c = scratch.mean_confidence();
+                if c > best_c {
+                    best_c = c;
+                    best = *scratch;
+                }
+                cx += step;
+            }
+            cy += step;
+        }
+    }
+    for _ in 0..2 {
+        let roi = Square::around(&best, size as f32 * 0.5);
+        est.estimate(view, &roi.crop(size, mirror), scratch)?;
+        if scratch.mean_confidence() >= 0.8 * best_c {
+            best = *scratch;
+            best_c = best_c.max(scratch.mean_confidence());
+        }
+    }
+    *out = best;
+    Ok(())
+}
+
+fn model_keypoints(session: &Path, model: &Path, out: &Path, left: bool) -> Result<()> {
+    use egograsp::estimate::{HandEstimate, KeypointEstimator};
+    use egograsp::model::LoadedModel;
+    let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let (mut scratch, mut found) = (HandEstimate::default(), HandEstimate::default());
+    let (mut written, mut skipped) = (0usize, 0usize);
+    let t0 = std::time::Instant::now();
+    for (index, views) in session_views(session)? {
+        for (name, path) in &views {
+            // An unreadable image is counted and skipped: its view is then missing.
+            let rgb = match image::open(path) {
+                Ok(i) => i.to_rgb8(),
+                Err(e) => {
+                    log::warn!("{}: skipped: {e}", path.display());
+                    skipped += 1;
+                    continue;
+                }
+            };
+            let (w, h) = rgb.dimensions();
+            let view = egograsp::preprocess::RgbView { data: rgb.as_raw(), width: w as usize, height: h as usize };
+            search_hand(&mut est, view, left, &mut scratch, &mut found)?;
+            let file = KeypointFile {
+                keypoints_px: found
+                    .keypoints
+                    .iter()
+                    .map(|k| Some([f64::from(k.xy_px[0]), f64::from(k.xy_px[1])]))
+                    .collect(),
+                confidence: Some(found.keypoints.iter().map(|k| f64::from(k.confidence).clamp(0.0, 1.0)).collect()),
+                in_mask: None,
+            };
+            write_atomic(&out.join(format!("{index:06}_{name}.json")), &serde_json::to_string(&file)?)?;
+            written += 1;
+        }
+    }
+    println!(
+        "{}: {written} keypoint files from {} ({skipped} images unreadable), {:.1} s",
+        out.display(),
+        model.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::Keypoints { session, model, out, left } => model_keypoints(&session, &model, &out, left)?,
         AnnotateCommand::Fit { rig, keypoints, gamma, out, session, max_error_px, no_warm_start } => {
             fit_session(&rig, &keypoints, gamma.as_deref(), &out, session.as_deref(), max_error_px, !no_warm_start)?;
         }
