@@ -55,6 +55,12 @@ pub enum AnnotateCommand {
         /// Left hands (the crops are mirrored into the model's right-hand frame).
         #[arg(long)]
         left: bool,
+        /// Only the first N frames (a quick look before a long run).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Only these cameras (default: all).
+        #[arg(long, value_delimiter = ',')]
+        cameras: Vec<String>,
     },
     /// Keypoint files (NNNNNN_CAMERA.json) from a synthetic session's ground truth, as a
     /// detector would give them: σ noise, a share of outliers, missing out of view.
@@ -463,7 +469,14 @@ fn search_hand(
     Ok(())
 }
 
-fn model_keypoints(session: &Path, model: &Path, out: &Path, left: bool) -> Result<()> {
+fn model_keypoints(
+    session: &Path,
+    model: &Path,
+    out: &Path,
+    left: bool,
+    limit: usize,
+    cameras: &[String],
+) -> Result<()> {
     use egograsp::estimate::{HandEstimate, KeypointEstimator};
     use egograsp::model::LoadedModel;
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
@@ -471,8 +484,11 @@ fn model_keypoints(session: &Path, model: &Path, out: &Path, left: bool) -> Resu
     let (mut scratch, mut found) = (HandEstimate::default(), HandEstimate::default());
     let (mut written, mut skipped) = (0usize, 0usize);
     let t0 = std::time::Instant::now();
-    for (index, views) in session_views(session)? {
+    for (index, views) in session_views(session)?.into_iter().take(limit) {
         for (name, path) in &views {
+            if !cameras.is_empty() && !cameras.contains(name) {
+                continue;
+            }
             // An unreadable image is counted and skipped: its view is then missing.
             let rgb = match image::open(path) {
                 Ok(i) => i.to_rgb8(),
@@ -509,7 +525,9 @@ fn model_keypoints(session: &Path, model: &Path, out: &Path, left: bool) -> Resu
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
-        AnnotateCommand::Keypoints { session, model, out, left } => model_keypoints(&session, &model, &out, left)?,
+        AnnotateCommand::Keypoints { session, model, out, left, limit, cameras } => {
+            model_keypoints(&session, &model, &out, left, limit.unwrap_or(usize::MAX), &cameras)?
+        }
         AnnotateCommand::Fit { rig, keypoints, gamma, out, session, max_error_px, no_warm_start } => {
             fit_session(&rig, &keypoints, gamma.as_deref(), &out, session.as_deref(), max_error_px, !no_warm_start)?;
         }
