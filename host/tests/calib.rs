@@ -509,6 +509,45 @@ fn annotation_of_a_calibrated_session_recovers_the_hand() {
         assert_eq!(overlays.len(), 3, "{q}");
         assert!(image::open(overlays[0].as_str().unwrap()).is_ok());
     }
+    // Keypoints from the shipped model through the device's estimator (one view: the window
+    // search takes seconds a view in the dev profile): a file with 21 keypoints and
+    // confidences in [0, 1], which `annotate fit` takes; every frame then has fewer than two
+    // views and is failed with the reason, not fatal.
+    let (kpm, annm) = (d.join("kpm"), d.join("annm"));
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/edge-real-int8.onnx");
+    let (rc, out, err) = host(&[
+        "annotate",
+        "keypoints",
+        session.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        kpm.to_str().unwrap(),
+        "--limit",
+        "1",
+        "--cameras",
+        "ego",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains(": 1 keypoint files"), "{out}");
+    let k: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(kpm.join("000000_ego.json")).unwrap()).unwrap();
+    assert_eq!(k["keypoints_px"].as_array().unwrap().len(), 21);
+    assert!(k["confidence"].as_array().unwrap().iter().all(|c| (0.0..=1.0).contains(&c.as_f64().unwrap())));
+    let (rc, out, err) = host(&[
+        "annotate",
+        "fit",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kpm.to_str().unwrap(),
+        "--out",
+        annm.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("0 annotated") && out.contains("6 failed"), "{out}");
+    let queue = std::fs::read_to_string(annm.join("relabel.json")).unwrap();
+    assert!(queue.contains("two or more are needed"), "{queue}");
     // A broken keypoint file: named, with the field.
     std::fs::remove_file(ann.join("annotations/000002.json")).unwrap();
     std::fs::write(kp.join("000002_left.json"), r#"{"keypoints_px": [[1.0, 2.0]]}"#).unwrap();
