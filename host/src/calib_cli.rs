@@ -833,7 +833,7 @@ fn calib_bench(what: CalibBench) -> Result<()> {
                     r.frames, size.0, size.1, r.intrinsics, r.frames_with_cube
                 );
                 println!(
-                    "right from left, consensus refined (cube poses held): {:.3} mm, {:.4}°",
+                    "right from left, consensus (mean of agreeing frames): {:.3} mm, {:.4}°",
                     r.joint_translation_error_mm, r.joint_rotation_error_deg
                 );
                 println!(

@@ -330,9 +330,8 @@ fn rig_session_on_disk_gives_the_fixed_cameras_extrinsics() {
         let (dt, dr) = ((got.translation_mm - truth.translation_mm).length(), got.angle_to(&truth).to_degrees());
         eprintln!("{extra:?}: right from left off by {dt:.3} mm {dr:.4} deg; {:?}", rig.bundle_adjustment);
         // Six frames at 960x540: bundle adjustment within the 1 mm and 0.1 degrees
-        // (measured 0.61 mm 0.065 degrees); the consensus with the reference's cube poses held
-        // carries their errors over its 900 mm lever arm (measured 10.3 mm 0.99 degrees).
-        let (max_mm, max_deg) = if extra.is_none() { (1.0, 0.1) } else { (20.0, 2.0) };
+        // (measured 0.61 mm 0.065 degrees), the consensus alone measured 0.93 mm 0.089 degrees.
+        let (max_mm, max_deg) = if extra.is_none() { (1.0, 0.1) } else { (1.5, 0.15) };
         assert!(dt < max_mm && dr < max_deg, "{extra:?}: {dt} mm {dr} deg");
         assert_eq!(rig.bundle_adjustment.enabled, extra.is_none());
         // The moving camera relative to the reference, per frame.

@@ -7,7 +7,6 @@ use glam::{DMat3, DVec3};
 use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 
 use super::cube::{CubeParams, CubePose, cube_pose};
-use super::lm::{self, LmOptions, Problem};
 use super::pose::{self, Rigid, orthonormalise, rotation_from_vector};
 use super::target::{Correspondences, Target};
 use crate::aruco::ArucoCube;
@@ -78,8 +77,8 @@ pub struct BundleReport {
 #[derive(Debug, Clone)]
 pub struct RigSolution {
     pub reference: usize,
-    /// camera_from_reference of each fixed camera, before bundle adjustment (the robust
-    /// average refined over all frames with the reference's cube poses held).
+    /// camera_from_reference of each fixed camera, before bundle adjustment: the chordal mean
+    /// of the per-frame relative poses that agree (the paper's per-frame solve, fused).
     pub fixed_joint: Vec<Option<Rigid>>,
     /// The same after bundle adjustment (equal to `fixed_joint` when it is off).
     pub fixed: Vec<Option<Rigid>>,
@@ -160,8 +159,7 @@ pub fn solve_rig(
     if !out_frames.iter().any(|f| pose_of(f, reference).is_some()) {
         return Err(RigError::ReferenceBlind(ref_name));
     }
-    // 2. Fixed cameras: consensus of the per-frame relative poses, then refined over all
-    // frames with the reference's cube poses held.
+    // 2. Fixed cameras: consensus of the per-frame relative poses over all frames.
     let mut fixed_joint: Vec<Option<Rigid>> = vec![None; cameras.len()];
     let mut consensus_frames = vec![0; cameras.len()];
     fixed_joint[reference] = Some(Rigid::IDENTITY);
@@ -197,16 +195,12 @@ pub fn solve_rig(
                 rel.len()
             ));
         }
-        let average = mean_rigid(&members.iter().map(|m| m.1).collect::<Vec<_>>());
-        // Refine on the reprojection error in camera c over the consensus frames.
-        let obs: Vec<(Rigid, &Correspondences)> = members
-            .iter()
-            .filter_map(|(i, _)| {
-                let f = &out_frames[*i];
-                Some((pose_of(f, reference)?, &f.views[c].as_ref()?.correspondences))
-            })
-            .collect();
-        fixed_joint[c] = Some(refine_extrinsic(&cam.intrinsics, &average, &obs));
+        // The chordal mean of the agreeing frames. Refining it on this camera's corners with the
+        // reference's cube poses held was tried and is worse (`calib bench rig --frames 50`:
+        // 1.014 mm 0.117 degrees on seed 1, 0.447 mm 0.070 on seed 2, against 0.249 mm 0.027
+        // and 0.194 mm 0.038 for the mean): it hands the reference's per-frame rotation errors
+        // to this camera over the lever arm, where the mean averages both cameras' errors.
+        fixed_joint[c] = Some(mean_rigid(&members.iter().map(|m| m.1).collect::<Vec<_>>()));
     }
     // 3. Bundle adjustment: fixed cameras and every frame's cube pose together.
     let mut fixed = fixed_joint.clone();
@@ -268,61 +262,6 @@ pub fn solve_rig(
         }
     }
     Ok(RigSolution { reference, fixed_joint, fixed, consensus_frames, frames: out_frames, bundle, warnings })
-}
-
-/// camera_from_reference refined on its camera's corners, the cube poses held.
-struct Extrinsic<'a> {
-    k: &'a Intrinsics,
-    start: DMat3,
-    obs: &'a [(Rigid, &'a Correspondences)],
-    total: usize,
-}
-
-impl Extrinsic<'_> {
-    fn pose(&self, p: &DVector<f64>) -> Rigid {
-        Rigid {
-            rotation: rotation_from_vector(DVec3::new(p[0], p[1], p[2])) * self.start,
-            translation_mm: DVec3::new(p[3], p[4], p[5]),
-        }
-    }
-}
-
-impl Problem for Extrinsic<'_> {
-    fn residual_count(&self) -> usize {
-        self.total
-    }
-    fn residuals(&self, p: &DVector<f64>, out: &mut DVector<f64>) -> bool {
-        let cam_from_ref = self.pose(p);
-        let mut o = 0;
-        for (ref_from_cube, c) in self.obs {
-            let cam_from_cube = cam_from_ref.compose(ref_from_cube);
-            for (x, u) in c.object_mm.iter().zip(&c.image_px) {
-                let Some(q) = pose::project(self.k, cam_from_cube.apply(*x)) else { return false };
-                out[o] = q.x - u.x;
-                out[o + 1] = q.y - u.y;
-                o += 2;
-            }
-        }
-        true
-    }
-}
-
-fn refine_extrinsic(k: &Intrinsics, start: &Rigid, obs: &[(Rigid, &Correspondences)]) -> Rigid {
-    let total = 2 * obs.iter().map(|o| o.1.object_mm.len()).sum::<usize>();
-    if total < 12 {
-        return *start;
-    }
-    let problem = Extrinsic { k, start: start.rotation, obs, total };
-    let t = start.translation_mm;
-    let mut p = DVector::from_vec(vec![0.0, 0.0, 0.0, t.x, t.y, t.z]);
-    match lm::solve(&problem, &mut p, &LmOptions { max_iterations: 100, ..LmOptions::default() }) {
-        Some(_) => {
-            let mut pose = problem.pose(&p);
-            pose.rotation = orthonormalise(&pose.rotation);
-            if pose.is_finite() { pose } else { *start }
-        }
-        None => *start,
-    }
 }
 
 /// The bundle: fixed cameras other than the reference (camera_from_reference) and every
@@ -783,8 +722,8 @@ mod tests {
             let got = sol.fixed[1].unwrap();
             let dt = (got.translation_mm - truth.translation_mm).length();
             let dr = got.angle_to(&truth).to_degrees();
-            // Measured: 0.44 mm 0.048 degrees held, 0.12 mm 0.013 degrees bundle-adjusted.
-            let (max_mm, max_deg) = if bundle_adjust { (0.25, 0.025) } else { (0.8, 0.08) };
+            // Measured: 0.31 mm 0.031 degrees by consensus, 0.12 mm 0.013 degrees bundle-adjusted.
+            let (max_mm, max_deg) = if bundle_adjust { (0.25, 0.025) } else { (0.6, 0.06) };
             assert!(dt < max_mm && dr < max_deg, "bundle {bundle_adjust}: {dt} mm {dr} deg");
             assert!(sol.bundle.rms_after_px <= sol.bundle.rms_before_px + 1e-9);
             eprintln!("bundle {bundle_adjust}: {dt:.4} mm {dr:.5} deg {:?}", sol.bundle);
