@@ -538,7 +538,7 @@ pub struct RigFileCamera {
     /// Fixed cameras: camera_from_reference for the whole session (bundle-adjusted when on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_from_reference: Option<RigidRecord>,
-    /// The same before bundle adjustment (consensus refined with the cube poses held).
+    /// The same before bundle adjustment (the consensus of the per-frame relative poses).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_from_reference_joint: Option<RigidRecord>,
     /// Frames in which this camera found the cube.
