@@ -176,12 +176,6 @@ fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
     Ok(Some(k))
 }
 
-fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp-write");
-    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
-}
-
 fn fit_session(
     rig_path: &Path,
     keypoints: &Path,
@@ -277,7 +271,7 @@ fn fit_session(
                         "overlays": overlays,
                     }));
                 }
-                write_atomic(&path, &serde_json::to_string_pretty(&a)?)?;
+                crate::calib_cli::write_file(&path, &serde_json::to_string_pretty(&a)?)?;
                 done += 1;
                 previous = Some(fit.params);
             }
@@ -295,7 +289,7 @@ fn fit_session(
     queue.retain(|q| !relabel.iter().any(|r| r["index"] == q["index"]));
     queue.extend(relabel);
     queue.sort_by_key(|q| q["index"].as_u64());
-    write_atomic(&queue_path, &serde_json::to_string_pretty(&queue)?)?;
+    crate::calib_cli::write_file(&queue_path, &serde_json::to_string_pretty(&queue)?)?;
     println!(
         "{} frames: {done} annotated, {skipped} already annotated (kept), {failed} failed; {} in the relabel queue ({})",
         rig.frames.len(),
@@ -372,53 +366,21 @@ fn synth_keypoints(session: &Path, out: &Path, noise: f64, outliers: f64, seed: 
                     continue;
                 }
                 let hidden = vis == Visibility::OccludedByObject;
-                let sigma = if hidden { 3.0 * noise } else { noise };
-                let mut p = t + DVec2::new(rng.normal(), rng.normal()) * sigma;
-                if rng.f64() < outliers {
-                    let a = rng.range(0.0, std::f64::consts::TAU);
-                    p = t + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
-                }
+                let (p, c) = egograsp_host::annotate::bench::simulated_keypoint(t, hidden, noise, outliers, &mut rng);
                 kp.push(Some([p.x, p.y]));
-                conf.push(if hidden { 0.5 } else { 1.0 });
+                conf.push(c);
                 mask.push(!hidden);
             }
             let file = KeypointFile { keypoints_px: kp, confidence: Some(conf), in_mask: Some(mask) };
-            write_atomic(&out.join(format!("{:06}_{name}.json", frame.index)), &serde_json::to_string(&file)?)?;
+            crate::calib_cli::write_file(
+                &out.join(format!("{:06}_{name}.json", frame.index)),
+                &serde_json::to_string(&file)?,
+            )?;
             written += 1;
         }
     }
     println!("{}: {written} keypoint files", out.display());
     Ok(())
-}
-
-/// The session's frames: (index, camera → image path) from frames/*.json's `views.*.rgb`.
-fn session_views(session: &Path) -> Result<Vec<(usize, BTreeMap<String, PathBuf>)>> {
-    let dir = session.join("frames");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("{}: not a session folder (no frames/)", session.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    let mut out = Vec::new();
-    for f in files {
-        let text = std::fs::read_to_string(&f).with_context(|| format!("{}: cannot read", f.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", f.display()))?;
-        let index =
-            v["index"].as_u64().ok_or_else(|| anyhow::anyhow!("{}: field `index`: missing", f.display()))? as usize;
-        let mut views = BTreeMap::new();
-        for (name, view) in
-            v["views"].as_object().ok_or_else(|| anyhow::anyhow!("{}: field `views`: missing", f.display()))?
-        {
-            let rgb = view["rgb"]
-                .as_str()
-                .ok_or_else(|| anyhow::anyhow!("{}: field `views.{name}.rgb`: missing", f.display()))?;
-            views.insert(name.clone(), session.join(rgb));
-        }
-        out.push((index, views));
-    }
-    Ok(out)
 }
 
 /// The hand in a still view of any camera: the device's windows are sized for the head-worn
@@ -484,7 +446,7 @@ fn model_keypoints(
     let (mut scratch, mut found) = (HandEstimate::default(), HandEstimate::default());
     let (mut written, mut skipped) = (0usize, 0usize);
     let t0 = std::time::Instant::now();
-    for (index, views) in session_views(session)?.into_iter().take(limit) {
+    for (index, views) in crate::calib_cli::read_session(session)?.into_iter().take(limit) {
         for (name, path) in &views {
             if !cameras.is_empty() && !cameras.contains(name) {
                 continue;
@@ -510,7 +472,7 @@ fn model_keypoints(
                 confidence: Some(found.keypoints.iter().map(|k| f64::from(k.confidence).clamp(0.0, 1.0)).collect()),
                 in_mask: None,
             };
-            write_atomic(&out.join(format!("{index:06}_{name}.json")), &serde_json::to_string(&file)?)?;
+            crate::calib_cli::write_file(&out.join(format!("{index:06}_{name}.json")), &serde_json::to_string(&file)?)?;
             written += 1;
         }
     }

@@ -474,7 +474,7 @@ fn read_board(path: &Path) -> Result<Board> {
 
 /// Writes through a temporary file and a rename, so an existing file is never left half
 /// written.
-fn write_file(path: &Path, text: &str) -> Result<()> {
+pub(crate) fn write_file(path: &Path, text: &str) -> Result<()> {
     let tmp = path.with_extension("tmp-write");
     std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", path.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
@@ -594,7 +594,7 @@ fn camera_intrinsics(pairs: &[String]) -> Result<BTreeMap<String, Intrinsics>> {
 
 /// The session's frames: (index, camera → image path), from frames/*.json's `views.*.rgb`
 /// (other fields, ground truth included, are not read).
-fn read_session(dir: &Path) -> Result<Vec<(usize, BTreeMap<String, PathBuf>)>> {
+pub(crate) fn read_session(dir: &Path) -> Result<Vec<(usize, BTreeMap<String, PathBuf>)>> {
     let frames_dir = dir.join("frames");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&frames_dir)
         .with_context(|| format!("{}: not a session folder (no frames/)", dir.display()))?
@@ -782,12 +782,11 @@ fn calib_bench(what: CalibBench) -> Result<()> {
                 ),
             };
             let (w, h) = size;
-            let (report, cal) = synthetic::intrinsics_benchmark(&spec, name, views, seed, w, h, model)?;
+            let (report, cal, images) = synthetic::intrinsics_benchmark(&spec, name, views, seed, w, h, model)?;
             if let Some(dir) = write_views {
                 std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
                 let truth = synthetic::bench_camera(w, h, model);
-                for (i, pose) in synthetic::sample_poses(&spec, &truth, views, seed).iter().enumerate() {
-                    let img = synthetic::render_view(&spec, &truth, pose, seed.wrapping_add(i as u64 * 7919), 2.0);
+                for (i, img) in images.iter().enumerate() {
                     let p = dir.join(format!("view{i:02}.png"));
                     img.save(&p).with_context(|| format!("{}: cannot write", p.display()))?;
                 }

@@ -122,17 +122,7 @@ fn commands_print_detections_poses_and_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     // A rig view and its camera.
-    let opts = egograsp_host::synth::run::SynthOptions {
-        scene: egograsp_host::synth::run::SceneKind::Rig,
-        count: 1,
-        out: d.join("rig"),
-        seed: 4,
-        width: 1280,
-        height: 720,
-        backgrounds: Vec::new(),
-        style: Default::default(),
-        assets: Default::default(),
-    };
+    let opts = egograsp_host::synth::run::SynthOptions::rig(d.join("rig"), 4, 1, 1280, 720);
     egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
     let view = d.join("rig/frames/000000_left.png");
     let frame: serde_json::Value =
@@ -289,17 +279,7 @@ fn rig_session_on_disk_gives_the_fixed_cameras_extrinsics() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let session = d.join("session");
-    let opts = egograsp_host::synth::run::SynthOptions {
-        scene: egograsp_host::synth::run::SceneKind::Rig,
-        count: 6,
-        out: session.clone(),
-        seed: 11,
-        width: 960,
-        height: 540,
-        backgrounds: Vec::new(),
-        style: Default::default(),
-        assets: Default::default(),
-    };
+    let opts = egograsp_host::synth::run::SynthOptions::rig(session.clone(), 11, 6, 960, 540);
     egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
     let frame = |i: usize| -> egograsp_host::dataset::egosiam::FrameRecord {
         serde_json::from_str(&std::fs::read_to_string(session.join(format!("frames/{i:06}.json"))).unwrap()).unwrap()
@@ -418,17 +398,7 @@ fn annotation_of_a_calibrated_session_recovers_the_hand() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let session = d.join("session");
-    let opts = egograsp_host::synth::run::SynthOptions {
-        scene: egograsp_host::synth::run::SceneKind::Rig,
-        count: 6,
-        out: session.clone(),
-        seed: 5,
-        width: 960,
-        height: 540,
-        backgrounds: Vec::new(),
-        style: Default::default(),
-        assets: Default::default(),
-    };
+    let opts = egograsp_host::synth::run::SynthOptions::rig(session.clone(), 5, 6, 960, 540);
     egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
     let frame = |i: usize| -> egograsp_host::dataset::egosiam::FrameRecord {
         serde_json::from_str(&std::fs::read_to_string(session.join(format!("frames/{i:06}.json"))).unwrap()).unwrap()

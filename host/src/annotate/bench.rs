@@ -63,6 +63,19 @@ pub struct FitBenchReport {
     pub fit_ms_p50: f64,
 }
 
+/// One simulated detection of a joint whose true projection is `truth`: σ `noise` pixels
+/// (3σ and confidence 0.5 where the object hides it), then with probability `outlier_share`
+/// moved 20-150 px in a random direction. Returns the keypoint and its confidence.
+pub fn simulated_keypoint(truth: DVec2, hidden: bool, noise: f64, outlier_share: f64, rng: &mut Rng) -> (DVec2, f64) {
+    let (sigma, conf) = if hidden { (3.0 * noise, 0.5) } else { (noise, 1.0) };
+    let mut p = truth + DVec2::new(rng.normal(), rng.normal()) * sigma;
+    if rng.f64() < outlier_share {
+        let a = rng.range(0.0, std::f64::consts::TAU);
+        p = truth + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
+    }
+    (p, conf)
+}
+
 /// How a detector's keypoints are simulated for one view: visible joints at σ `noise`,
 /// joints hidden by the object at 3σ and confidence 0.5 (a detector guesses there), joints
 /// out of view missing; then `outlier_share` of them moved 20-150 px in a random direction.
@@ -80,16 +93,10 @@ fn simulated_view(
     let mut in_mask = [false; NUM_JOINTS];
     for j in 0..NUM_JOINTS {
         let Some(truth) = cam.project(joints[j]) else { continue };
-        let (sigma, conf) = match vis[j] {
-            Visibility::OutOfView => continue,
-            Visibility::OccludedByObject => (3.0 * noise, 0.5),
-            _ => (noise, 1.0),
-        };
-        let mut p = truth + DVec2::new(rng.normal(), rng.normal()) * sigma;
-        if rng.f64() < outlier_share {
-            let a = rng.range(0.0, std::f64::consts::TAU);
-            p = truth + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
+        if vis[j] == Visibility::OutOfView {
+            continue;
         }
+        let (p, conf) = simulated_keypoint(truth, vis[j] == Visibility::OccludedByObject, noise, outlier_share, rng);
         keypoints_px[j] = p;
         confidence[j] = conf;
         in_mask[j] = vis[j] != Visibility::OccludedByObject;
@@ -131,11 +138,7 @@ pub fn spread_hand_frames(gamma: [f64; 5], frames: usize, seed: u64, width: u32,
                         if t.x < 0.0 || t.y < 0.0 || t.x > f64::from(width) || t.y > f64::from(height) {
                             continue;
                         }
-                        let mut p = t + DVec2::new(rng.normal(), rng.normal()) * 2.0;
-                        if rng.f64() < 0.15 {
-                            let a = rng.range(0.0, std::f64::consts::TAU);
-                            p = t + DVec2::new(a.cos(), a.sin()) * rng.range(20.0, 150.0);
-                        }
+                        let (p, _) = simulated_keypoint(t, false, 2.0, 0.15, &mut rng);
                         view.keypoints_px[j] = p;
                         view.confidence[j] = 1.0;
                     }

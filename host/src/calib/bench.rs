@@ -63,17 +63,7 @@ pub fn rig_benchmark(
 ) -> RigBenchReport {
     let cube = Arc::new(sequences::rig_cube());
     let dict = cube.dictionary.dictionary();
-    let opts = SynthOptions {
-        scene: SceneKind::Rig,
-        count: frames,
-        out: "unused".into(),
-        seed,
-        width,
-        height,
-        backgrounds: Vec::new(),
-        style: Default::default(),
-        assets: Default::default(),
-    };
+    let opts = SynthOptions::rig("unused".into(), seed, frames, width, height);
     let mut report = RigBenchReport { frames, ..RigBenchReport::default() };
     let (mut corner_errors, mut t_err, mut r_err, mut t_detect, mut t_both) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());

@@ -507,11 +507,6 @@ impl<'a> Bundle<'a> {
     }
 }
 
-/// The pixel error of a pose on a view's corners (px RMS).
-pub fn view_rms(k: &Intrinsics, camera_from_cube: &Rigid, c: &Correspondences) -> f64 {
-    pose::reprojection_rms(k, camera_from_cube, &c.object_mm, &c.image_px)
-}
-
 /// `rig.json`: what `calib rig` writes and annotation reads (docs/calibration.md).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -181,7 +181,8 @@ pub struct IntrinsicsBenchReport {
     pub detect_and_solve_secs: f64,
 }
 
-/// Renders `views` views of `spec` through `bench_camera`, detects, calibrates and compares.
+/// Renders `views` views of `spec` through `bench_camera`, detects, calibrates and compares;
+/// the rendered views come back too (for `--write-views`).
 pub fn intrinsics_benchmark(
     spec: &TargetSpec,
     name: &str,
@@ -190,7 +191,7 @@ pub fn intrinsics_benchmark(
     width: u32,
     height: u32,
     model: DistortionModel,
-) -> Result<(IntrinsicsBenchReport, IntrinsicsCalibration), IntrinsicsError> {
+) -> Result<(IntrinsicsBenchReport, IntrinsicsCalibration, Vec<RgbImage>), IntrinsicsError> {
     let truth = bench_camera(width, height, model);
     let poses = sample_poses(spec, &truth, views, seed);
     let images: Vec<RgbImage> = poses
@@ -230,7 +231,7 @@ pub fn intrinsics_benchmark(
         warnings: cal.warnings.clone(),
         detect_and_solve_secs: secs,
     };
-    Ok((report, cal))
+    Ok((report, cal, images))
 }
 
 /// What `calib bench rig` measured: fixed-camera extrinsics against the truth with and
@@ -266,21 +267,11 @@ pub fn rig_session_benchmark(
     self_calibrate: bool,
 ) -> Result<RigSessionReport, String> {
     use super::rig::{RigCamera, RigFrameInput, RigOptions, solve_rig};
-    use crate::synth::run::{SceneKind, SynthOptions, render_frame};
+    use crate::synth::run::{SynthOptions, render_frame};
     use crate::synth::sequences;
     let cube = sequences::rig_cube();
     let dict = cube.dictionary.dictionary();
-    let opts = SynthOptions {
-        scene: SceneKind::Rig,
-        count: frames,
-        out: "unused".into(),
-        seed,
-        width,
-        height,
-        backgrounds: Vec::new(),
-        style: Default::default(),
-        assets: Default::default(),
-    };
+    let opts = SynthOptions::rig("unused".into(), seed, frames, width, height);
     // Detections per frame and camera (ego, left, right), and the truth.
     let rendered: Vec<(Vec<Vec<crate::markers::Detection>>, Vec<Camera>)> = (0..frames)
         .into_par_iter()

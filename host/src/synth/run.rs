@@ -53,6 +53,24 @@ pub struct SynthOptions {
     pub assets: Arc<crate::synth::look::Assets>,
 }
 
+impl SynthOptions {
+    /// A rig session of `count` frames at `width x height` (procedural backdrops, the classic
+    /// look), for benchmarks and tests that render it in memory or into `out`.
+    pub fn rig(out: PathBuf, seed: u64, count: usize, width: u32, height: u32) -> Self {
+        SynthOptions {
+            scene: SceneKind::Rig,
+            count,
+            out,
+            seed,
+            width,
+            height,
+            backgrounds: Vec::new(),
+            style: Default::default(),
+            assets: Default::default(),
+        }
+    }
+}
+
 /// Frame `index`'s backdrop image, drawn from its own random stream so that a run with
 /// `--backgrounds` has the same poses, objects and lights as one without.
 fn backdrop(opts: &SynthOptions, index: usize) -> Option<crate::render::Background> {
