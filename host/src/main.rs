@@ -145,6 +145,46 @@ enum Command {
         /// cpu (Flex backend) or gpu (CUDA GPU 0; needs a build with `--features gpu`).
         #[arg(long, value_enum, default_value = "cpu")]
         device: egograsp_host::train::Compute,
+        /// Datasets on disk to train on: SPEC[,SPEC...], SPEC = egosiam:DIR | ganerated:DIR |
+        /// freihand:DIR, with an optional weight (SPEC@0.3). Ego-Siam pairs train in pairs;
+        /// sets without pairs in single mode within the same run; left hands are mirrored.
+        #[arg(long)]
+        data: Option<String>,
+        /// With --data: the share of pair slots rendered synthetic (0 to 1).
+        #[arg(long, default_value_t = 0.0)]
+        synthetic_share: f64,
+        /// With --data: the share of each dataset's sequences held out for validation
+        /// (default 0.1, or 0 with --val-data; 0 and no --val-data: synthetic validation pairs).
+        #[arg(long)]
+        val_share: Option<f64>,
+        /// Validation-only datasets (same SPEC form); refused if they share an image with the
+        /// training data.
+        #[arg(long)]
+        val_data: Option<String>,
+    },
+    /// Loader benchmark: samples per second of the data pipeline (decode, crop, augment) with
+    /// 1 and 2 workers, beside the training step's rate on the same batches.
+    DataBench {
+        /// The datasets, as `train --data`.
+        #[arg(long)]
+        data: String,
+        #[arg(long, default_value = "edge")]
+        config: String,
+        #[arg(long, default_value_t = 8)]
+        pairs_per_step: usize,
+        /// Batches timed per worker count (after two of warm-up).
+        #[arg(long, default_value_t = 40)]
+        steps: usize,
+        /// Training steps timed (median reported).
+        #[arg(long, default_value_t = 10)]
+        train_steps: usize,
+        #[arg(long, default_value = "1,2")]
+        workers: String,
+        /// Folder of background images for green-screen keying.
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
     },
     /// The paper's ablation: modes pairs, random-pairs and single at one equal budget; writes
     /// OUT/ablation.png (validation PCK against steps) and OUT/ablation.json.
@@ -501,9 +541,19 @@ fn run(cli: Cli) -> Result<()> {
             out,
             init,
             device,
+            data,
+            synthetic_share,
+            val_share,
+            val_data,
         } => {
             use egograsp_host::train::{self, LogLine, TrainConfig, model::NetConfig};
             train::set_compute(device)?;
+            if !(0.0..=1.0).contains(&synthetic_share) {
+                anyhow::bail!("--synthetic-share must be between 0 and 1, not {synthetic_share}");
+            }
+            if data.is_none() && (val_data.is_some() || val_share.is_some() || synthetic_share > 0.0) {
+                anyhow::bail!("--val-data, --val-share and --synthetic-share need --data");
+            }
             let net = NetConfig::named(&config)
                 .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
             let mut cfg = TrainConfig::new(net, mode, steps, seed);
@@ -517,6 +567,40 @@ fn run(cli: Cli) -> Result<()> {
             cfg.workers = workers;
             cfg.init_from = init;
             cfg.style = style;
+            // Datasets are read, hashed and split before anything is written into `out`.
+            let train_data = match &data {
+                Some(spec) => {
+                    use egograsp_host::train::data::{DataSpec, TrainData};
+                    let specs = DataSpec::parse_list(spec)?;
+                    if specs.is_empty() {
+                        anyhow::bail!("--data names no dataset");
+                    }
+                    let val_specs = val_data.as_deref().map(DataSpec::parse_list).transpose()?.unwrap_or_default();
+                    let share = val_share.unwrap_or(if val_specs.is_empty() { 0.1 } else { 0.0 });
+                    eprintln!("reading and hashing {} dataset(s)", specs.len() + val_specs.len());
+                    let d = TrainData::open(&specs, &val_specs, share, seed)?;
+                    for r in d.records().iter().chain(&d.validation_records()) {
+                        eprintln!(
+                            "{}:{}: {} images in {} items, split by {} ({} of {} groups held out: {} items), sha256 {}",
+                            r.kind,
+                            r.path.display(),
+                            r.images,
+                            r.items,
+                            r.split.by,
+                            r.split.validation_groups,
+                            r.split.groups,
+                            r.split.validation_items,
+                            &r.content_sha256[..16]
+                        );
+                    }
+                    cfg.data = d.records();
+                    cfg.val_data = d.validation_records();
+                    cfg.synthetic_share = synthetic_share;
+                    cfg.val_share = share;
+                    Some(std::sync::Arc::new(d))
+                }
+                None => None,
+            };
             let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
@@ -538,7 +622,7 @@ fn run(cli: Cli) -> Result<()> {
                 indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} eta {eta}")
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
-            let summary = train::train(&out, &cfg, &aug, None, |step, line| {
+            let summary = train::train_with(&out, &cfg, &aug, train_data, None, |step, line| {
                 bar.set_position(step as u64);
                 match line {
                     LogLine::Train { loss, images_per_sec, .. } => {
@@ -551,11 +635,61 @@ fn run(cli: Cli) -> Result<()> {
                 }
             })?;
             bar.finish_and_clear();
+            if summary.failed_draws > 0 {
+                eprintln!(
+                    "{} draws failed to decode and were drawn again; {} files: {}",
+                    summary.failed_draws,
+                    summary.bad_files.len(),
+                    summary.bad_files.iter().map(|(p, _)| p.display().to_string()).collect::<Vec<_>>().join(", ")
+                );
+            }
             if let Some(v) = summary.validations.last() {
                 println!(
                     "step {}: val PCK@5px {:.3} with object, {:.3} without; 3-D {:.1} mm",
                     v.step, v.pck5_with_object, v.pck5_without_object, v.mean_mm_with_object
                 );
+            }
+        }
+        Command::DataBench { data, config, pairs_per_step, steps, train_steps, workers, backgrounds, json } => {
+            use egograsp_host::train::{self, TrainConfig, data::DataSpec, data::TrainData, model::NetConfig};
+            let net = NetConfig::named(&config)
+                .ok_or_else(|| anyhow::anyhow!("--config `{config}` is not one of {}", NetConfig::NAMES.join(", ")))?;
+            let workers: Vec<usize> = workers
+                .split(',')
+                .map(|w| w.trim().parse::<usize>().ok().filter(|&w| w > 0))
+                .collect::<Option<_>>()
+                .ok_or_else(|| anyhow::anyhow!("--workers `{workers}` is not a list of counts above 0, e.g. 1,2"))?;
+            let specs = DataSpec::parse_list(&data)?;
+            let d = std::sync::Arc::new(TrainData::open(&specs, &[], 0.0, 1)?);
+            let mut cfg = TrainConfig::new(net, train::Mode::Pairs, steps, 1);
+            cfg.pairs_per_step = pairs_per_step;
+            cfg.data = d.records();
+            let aug = train::augment_for(&cfg, backgrounds_arg(backgrounds.as_deref())?);
+            let r = train::data::bench(&cfg, &aug, &d, &workers, steps, train_steps)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                for (w, rate) in &r.loader {
+                    println!("loader, {w} worker(s): {rate:.1} samples/s");
+                }
+                println!(
+                    "training step ({config}, {} samples, this machine's CPU): {:.1} samples/s ({:.0} ms median)",
+                    r.samples_per_step,
+                    r.train_samples_per_sec,
+                    r.train_step_secs_median * 1e3
+                );
+                let best = r.loader.iter().map(|x| x.1).fold(0.0, f64::max);
+                println!(
+                    "{}",
+                    if best >= r.train_samples_per_sec {
+                        "the training step limits this run"
+                    } else {
+                        "the loader limits this run: add workers"
+                    }
+                );
+            }
+            if d.failed_draws() > 0 {
+                eprintln!("{} draws failed to decode and were skipped", d.failed_draws());
             }
         }
         Command::Ablation { config, steps, val_every, val_pairs, target_pck, seed, out, device } => {

@@ -78,6 +78,7 @@ pub fn read(dir: &Path) -> Result<Vec<LabelledImage>, DatasetError> {
             })?;
             let mut l = LabelledImage::unlabelled(image, true);
             l.with_object = Some(true);
+            l.sequence = seq.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
             for (t, &joint) in FINGERTIPS.iter().enumerate() {
                 let d = [v[3 * t] as f64, v[3 * t + 1] as f64, v[3 * t + 2] as f64];
                 if d.iter().all(|c| c.abs() < 1e-6) {

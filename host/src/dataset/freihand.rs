@@ -70,6 +70,8 @@ pub fn read(dir: &Path) -> Result<Vec<LabelledImage>, DatasetError> {
             any = true;
             let k = &ks[s];
             let mut l = LabelledImage::unlabelled(path, false);
+            // The release re-composites each sample on several backgrounds: one recording.
+            l.sequence = format!("sample {s}");
             for (j, p) in xyz[s].iter().enumerate() {
                 let mm = p.map(|v| v * 1000.0);
                 l.joints_3d_mm[j] = mm.map(|v| v as f32);

@@ -72,5 +72,7 @@ fn read_one(seq: &Path, stem: &str, image: &Path, with_object: bool) -> Result<L
     l.labelled_2d = [true; NUM_JOINTS];
     l.labelled_3d = [true; NUM_JOINTS];
     l.with_object = Some(with_object);
+    let seq_name = seq.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    l.sequence = format!("{}/{seq_name}", if with_object { "withObject" } else { "noObject" });
     Ok(l)
 }

@@ -27,12 +27,18 @@ pub struct LabelledImage {
     pub with_object: Option<bool>,
     /// The grasp label in Feix's taxonomy, where the dataset has one inside it.
     pub feix: Option<Feix>,
+    /// The recording this image belongs to (a sequence, a subject, or one FreiHAND sample
+    /// with its re-composited versions): training splits by it, never by frame.
+    pub sequence: String,
 }
 
 impl LabelledImage {
     /// An image with no joint labelled.
     pub fn unlabelled(image: PathBuf, left_hand: bool) -> Self {
+        let sequence =
+            image.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
         LabelledImage {
+            sequence,
             image,
             joints_2d_px: [[0.0; 2]; NUM_JOINTS],
             labelled_2d: [false; NUM_JOINTS],

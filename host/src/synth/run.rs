@@ -147,10 +147,11 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
         views.push(("without_object", scene::render_view(&renderer, &moment.scene(false), &moment.joints_mm)));
     }
     for (_, v) in &mut views {
+        // Both images of a pair degrade from the same generator state, as in training, so that
+        // a dataset on disk holds exactly the pairs `train` renders on the fly.
         match &moment.realism {
-            // Both images of a pair develop from the same generator state, as in training.
             Some(real) => crate::synth::look::develop(&mut v.render.rgb, &real.camera, &mut rng.clone()),
-            None => scene::degrade(&mut v.render.rgb, noise, blur, &mut rng),
+            None => scene::degrade(&mut v.render.rgb, noise, blur, &mut rng.clone()),
         }
     }
     FrameOut { moment, views, cube_from_world: None }

@@ -592,6 +592,9 @@ fn lineage(cfg: &super::TrainConfig) -> String {
             style_note(base.style),
             base.learning_rate
         ));
+        if !base.data.is_empty() {
+            out.push_str(&format!(", on {}", super::data::describe(&base)));
+        }
         match base.init_from {
             Some(next) => {
                 out.push_str(&format!(", fine-tuned from {}", next.display()));
@@ -778,7 +781,12 @@ pub fn export_checkpoint(
         let provenance = Provenance {
             command: command.into(),
             data: format!(
-                "synthetic pairs (egograsp-host synth rig), seed {}, {} steps x {} images, mode {}, augment {}{}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                "{}, seed {}, {} steps x {} images, mode {}, augment {}{}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                if cfg.data.is_empty() {
+                    "synthetic pairs (egograsp-host synth rig)".to_string()
+                } else {
+                    super::data::describe(&cfg)
+                },
                 cfg.seed,
                 state.as_ref().map(|s| s.step).unwrap_or(0),
                 2 * cfg.pairs_per_step,

@@ -2,6 +2,7 @@
 //! checkpoints with resume, a metrics log and plots.
 
 pub mod ablation;
+pub mod data;
 pub mod export;
 pub mod grasp;
 pub mod import;
@@ -78,6 +79,23 @@ pub struct TrainConfig {
     /// The synthetic images' look; checkpoints from before the styles are classic.
     #[serde(default, skip_serializing_if = "is_classic")]
     pub style: sample::Style,
+    /// Datasets on disk that training draws from (`--data`), with their content hashes and
+    /// splits; empty: synthetic pairs only.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub data: Vec<data::SourceRecord>,
+    /// Validation-only datasets (`--val-data`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub val_data: Vec<data::SourceRecord>,
+    /// With `data`: the share of pair slots rendered synthetic (0 to 1).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub synthetic_share: f64,
+    /// With `data`: the share of each dataset's groups (sequences) held out for validation.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub val_share: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn is_classic(s: &sample::Style) -> bool {
@@ -105,6 +123,10 @@ impl TrainConfig {
             workers: 1,
             init_from: None,
             style: sample::Style::Classic,
+            data: Vec::new(),
+            val_data: Vec::new(),
+            synthetic_share: 0.0,
+            val_share: 0.0,
         }
     }
 
@@ -134,6 +156,8 @@ pub enum TrainError {
     Backend(String),
     #[error(transparent)]
     Import(#[from] import::ImportError),
+    #[error(transparent)]
+    Dataset(#[from] data::DataError),
 }
 
 /// Where training runs: the Flex CPU backend (default) or, in a build with the `gpu`
@@ -210,6 +234,40 @@ impl Batch {
 /// so a resumed run sees the very same data.
 pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample> {
     let mut rng = Rng::derive(cfg.seed ^ 0x7EA1, step as u64);
+    let mut out = Vec::with_capacity(2 * cfg.pairs_per_step);
+    for k in 0..cfg.pairs_per_step as u64 {
+        synthetic_slot(cfg, aug, step, k, &mut rng, &mut out);
+    }
+    out
+}
+
+/// `step_samples` of a run that also draws from datasets on disk: each pair slot is
+/// synthetic with probability `cfg.synthetic_share`, else an item of `data`. The random
+/// draws are those of the synthetic path, so one Ego-Siam folder of `synth` frames trains
+/// exactly as `--train-pairs` of the same frames rendered on the fly.
+pub fn step_samples_with(
+    cfg: &TrainConfig,
+    aug: &Augment,
+    data: Option<&data::TrainData>,
+    step: usize,
+) -> Result<Vec<Sample>, TrainError> {
+    let Some(data) = data.filter(|d| !d.sources.is_empty()) else { return Ok(step_samples(cfg, aug, step)) };
+    let mut rng = Rng::derive(cfg.seed ^ 0x7EA1, step as u64);
+    let mut out = Vec::with_capacity(2 * cfg.pairs_per_step);
+    let share = cfg.synthetic_share;
+    for k in 0..cfg.pairs_per_step as u64 {
+        let synthetic = share >= 1.0 || (share > 0.0 && rng.f64() < share);
+        if synthetic {
+            synthetic_slot(cfg, aug, step, k, &mut rng, &mut out);
+        } else {
+            data.slot_samples(cfg.mode, aug, cfg.net.input_size as u32, k, &mut rng, &mut out)?;
+        }
+    }
+    Ok(out)
+}
+
+/// The synthetic images of pair slot `k` of step `step`.
+fn synthetic_slot(cfg: &TrainConfig, aug: &Augment, step: usize, k: u64, rng: &mut Rng, out: &mut Vec<Sample>) {
     let pick = |rng: &mut Rng, k: u64| -> u64 {
         if cfg.train_pairs == 0 {
             (step as u64) * cfg.pairs_per_step as u64 * 2 + k
@@ -218,64 +276,67 @@ pub fn step_samples(cfg: &TrainConfig, aug: &Augment, step: usize) -> Vec<Sample
         }
     };
     let size = cfg.net.input_size as u32;
-    let mut out = Vec::with_capacity(2 * cfg.pairs_per_step);
-    for k in 0..cfg.pairs_per_step as u64 {
-        match cfg.mode {
-            Mode::Pairs => {
-                let (w, wo) =
-                    sample::synthetic_pair_styled(cfg.seed, pick(&mut rng, k), cfg.render_size, cfg.style, &aug.assets);
-                // One warp for both images of a pair: they differ only by the object.
-                let mut r1 = Rng::derive(rng.next_u64(), k);
-                let mut r2 = r1.clone();
-                out.push(sample::make_sample(&w, aug, size, &mut r1));
-                out.push(sample::make_sample(&wo, aug, size, &mut r2));
-            }
-            Mode::RandomPairs => {
-                let view = |index: u64, object: bool| {
-                    sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets)
-                };
-                let w = view(pick(&mut rng, 2 * k), true);
-                let wo = view(pick(&mut rng, 2 * k + 1), false);
+    match cfg.mode {
+        Mode::Pairs => {
+            let (w, wo) = sample::synthetic_pair_styled(cfg.seed, pick(rng, k), cfg.render_size, cfg.style, &aug.assets);
+            // One warp for both images of a pair: they differ only by the object.
+            let mut r1 = Rng::derive(rng.next_u64(), k);
+            let mut r2 = r1.clone();
+            out.push(sample::make_sample(&w, aug, size, &mut r1));
+            out.push(sample::make_sample(&wo, aug, size, &mut r2));
+        }
+        Mode::RandomPairs => {
+            let view = |index: u64, object: bool| {
+                sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets)
+            };
+            let w = view(pick(rng, 2 * k), true);
+            let wo = view(pick(rng, 2 * k + 1), false);
+            let mut r = Rng::derive(rng.next_u64(), k);
+            out.push(sample::make_sample(&w, aug, size, &mut r));
+            out.push(sample::make_sample(&wo, aug, size, &mut r));
+        }
+        Mode::Single => {
+            for h in 0..2 {
+                let index = pick(rng, 2 * k + h);
+                let object = rng.f64() < 0.5;
+                let a = sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets);
                 let mut r = Rng::derive(rng.next_u64(), k);
-                out.push(sample::make_sample(&w, aug, size, &mut r));
-                out.push(sample::make_sample(&wo, aug, size, &mut r));
-            }
-            Mode::Single => {
-                for h in 0..2 {
-                    let index = pick(&mut rng, 2 * k + h);
-                    let object = rng.f64() < 0.5;
-                    let a =
-                        sample::synthetic_view_styled(cfg.seed, index, cfg.render_size, object, cfg.style, &aug.assets);
-                    let mut r = Rng::derive(rng.next_u64(), k);
-                    out.push(sample::make_sample(&a, aug, size, &mut r));
-                }
+                out.push(sample::make_sample(&a, aug, size, &mut r));
             }
         }
     }
-    out
 }
 
 /// Worker threads that prepare the batches of steps `start..` in order, each at most a few
 /// steps ahead (bounded channels).
 pub struct Loader {
-    receivers: Vec<Receiver<(usize, Batch)>>,
+    receivers: Vec<Receiver<(usize, Result<Batch, String>)>>,
     next: usize,
     _handles: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl Loader {
     pub fn start(cfg: &TrainConfig, aug: &Augment, start: usize) -> Loader {
+        Loader::start_with(cfg, aug, None, start)
+    }
+
+    /// A loader that also draws from datasets on disk (decoding, cropping and augmenting in
+    /// the workers). A step whose data cannot be read ends the run with the reason.
+    pub fn start_with(cfg: &TrainConfig, aug: &Augment, data: Option<Arc<data::TrainData>>, start: usize) -> Loader {
         let workers = cfg.workers.max(1);
         let mut receivers = Vec::new();
         let mut handles = Vec::new();
         for w in 0..workers {
-            let (tx, rx): (SyncSender<(usize, Batch)>, _) = sync_channel(2);
-            let (cfg, aug) = (cfg.clone(), aug.clone());
+            let (tx, rx): (SyncSender<(usize, Result<Batch, String>)>, _) = sync_channel(2);
+            let (cfg, aug, data) = (cfg.clone(), aug.clone(), data.clone());
             handles.push(std::thread::spawn(move || {
                 let mut step = start + w;
                 while step < cfg.steps {
-                    let batch = Batch::from_samples(&step_samples(&cfg, &aug, step));
-                    if tx.send((step, batch)).is_err() {
+                    let batch = step_samples_with(&cfg, &aug, data.as_deref(), step)
+                        .map(|s| Batch::from_samples(&s))
+                        .map_err(|e| e.to_string());
+                    let failed = batch.is_err();
+                    if tx.send((step, batch)).is_err() || failed {
                         return;
                     }
                     step += workers;
@@ -289,6 +350,7 @@ impl Loader {
     pub fn next_batch(&mut self) -> Result<Batch, TrainError> {
         let rx = &self.receivers[self.next % self.receivers.len()];
         let (step, batch) = rx.recv().map_err(|e| TrainError::Data(e.to_string()))?;
+        let batch = batch.map_err(TrainError::Data)?;
         if step != self.next {
             return Err(TrainError::Data(format!("got step {step}, expected {}", self.next)));
         }
@@ -350,7 +412,14 @@ pub struct Validation {
     pub pck5_without_object: f32,
     pub auc_with_object: f32,
     pub auc_without_object: f32,
+    /// NaN (`null` in the log) where the with-object images have no 3-D labels.
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_mm_with_object: f32,
+}
+
+/// JSON has no NaN: serde_json writes it as `null`, read back here as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+    Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NAN))
 }
 
 /// The validation set: pairs rendered with a seed of their own, no augmentation.
@@ -421,10 +490,28 @@ pub fn score(samples: &[&Sample], heatmaps: &[f32], pose: &[f32], hs: usize) -> 
 }
 
 pub fn validate(net: &HandNet, set: &[(Sample, Sample)], step: usize, device: &Device) -> Validation {
-    let hs = set.first().map(|(s, _)| ((s.heatmaps.len() / NUM_JOINTS) as f64).sqrt().round() as usize).unwrap_or(32);
+    let with: Vec<&Sample> = set.iter().map(|(w, _)| w).collect();
+    let without: Vec<&Sample> = set.iter().map(|(_, wo)| wo).collect();
+    validate_lists(net, &with, &without, step, device)
+}
+
+/// Validation figures on with-object and without-object images that need not be pairs
+/// (a dataset's held-out sequences); an empty list scores 0 (NaN mm).
+pub fn validate_lists(
+    net: &HandNet,
+    with_object: &[&Sample],
+    without_object: &[&Sample],
+    step: usize,
+    device: &Device,
+) -> Validation {
+    let hs = with_object
+        .iter()
+        .chain(without_object)
+        .next()
+        .map(|s| ((s.heatmaps.len() / NUM_JOINTS) as f64).sqrt().round() as usize)
+        .unwrap_or(32);
     let mut figures = Vec::new();
-    for with_object in [true, false] {
-        let chosen: Vec<&Sample> = set.iter().map(|(w, wo)| if with_object { w } else { wo }).collect();
+    for chosen in [with_object, without_object] {
         let mut hm = Vec::new();
         let mut pose = Vec::new();
         for chunk in chosen.chunks(16) {
@@ -433,7 +520,7 @@ pub fn validate(net: &HandNet, set: &[(Sample, Sample)], step: usize, device: &D
             hm.extend(h);
             pose.extend(p);
         }
-        figures.push(score(&chosen, &hm, &pose, hs));
+        figures.push(score(chosen, &hm, &pose, hs));
     }
     let range = ThresholdRange { lo: 0.0, hi: 15.0, steps: 31 };
     let auc = |e: &ErrorSet| e.curve(range).map(|c| c.auc).unwrap_or(0.0);
@@ -546,6 +633,10 @@ pub enum LogLine {
 pub struct RunSummary {
     pub validations: Vec<Validation>,
     pub final_step: usize,
+    /// Draws of dataset items whose images did not decode (counted, skipped, drawn again).
+    pub failed_draws: usize,
+    /// The files behind them, each with its error.
+    pub bad_files: Vec<(PathBuf, String)>,
 }
 
 /// Trains into `dir` (checkpoint, `metrics.jsonl`, plots); resumes from the checkpoint there
@@ -556,6 +647,20 @@ pub fn train(
     dir: &Path,
     cfg: &TrainConfig,
     aug: &Augment,
+    stop_after: Option<usize>,
+    progress: impl FnMut(usize, &LogLine),
+) -> Result<RunSummary, TrainError> {
+    train_with(dir, cfg, aug, None, stop_after, progress)
+}
+
+/// `train` drawing from datasets on disk as well (`cfg.data` must describe `data`, as
+/// `TrainData::records` gives it). Validation uses the data's held-out sequences where there
+/// are any, else the synthetic validation pairs; the split is written to `split.json`.
+pub fn train_with(
+    dir: &Path,
+    cfg: &TrainConfig,
+    aug: &Augment,
+    data: Option<Arc<data::TrainData>>,
     stop_after: Option<usize>,
     mut progress: impl FnMut(usize, &LogLine),
 ) -> Result<RunSummary, TrainError> {
@@ -595,7 +700,17 @@ pub fn train(
         };
         (net, TrainState { step: 0, images_seen: 0 })
     };
-    let val_set = validation_set(cfg);
+    let (val_with, val_without) = match data.as_deref() {
+        Some(d) if !d.validation_items().is_empty() => {
+            let path = dir.join("split.json");
+            let text = serde_json::to_string_pretty(&d.split_listing()).unwrap_or_default();
+            std::fs::write(&path, text + "\n").map_err(io(&path))?;
+            d.validation_samples(cfg.net.input_size as u32, cfg.val_pairs)
+        }
+        _ => validation_set(cfg).into_iter().unzip(),
+    };
+    let val_refs: (Vec<&Sample>, Vec<&Sample>) = (val_with.iter().collect(), val_without.iter().collect());
+    let validate_now = |net: &HandNet, step: usize| validate_lists(net, &val_refs.0, &val_refs.1, step, &device.clone().inner());
     let log_path = dir.join("metrics.jsonl");
     let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
     // Lines logged after the checkpoint by an interrupted run are dropped: the resumed run
@@ -608,13 +723,13 @@ pub fn train(
         writeln!(file, "{text}").map_err(io(&log_path))
     };
     if state.step == 0 {
-        let v = validate(&net.valid(), &val_set, 0, &device.clone().inner());
+        let v = validate_now(&net.valid(), 0);
         let line = LogLine::Val(v);
         emit(&line, &mut log_file)?;
         progress(0, &line);
         validations.push(v);
     }
-    let mut loader = Loader::start(cfg, aug, state.step);
+    let mut loader = Loader::start_with(cfg, aug, data.clone(), state.step);
     let mut t_last = Instant::now();
     while state.step < cfg.steps {
         let batch = loader.next_batch()?;
@@ -638,7 +753,7 @@ pub fn train(
         emit(&line, &mut log_file)?;
         progress(state.step, &line);
         if state.step % cfg.val_every == 0 || state.step == cfg.steps {
-            let v = validate(&net.valid(), &val_set, state.step, &device.clone().inner());
+            let v = validate_now(&net.valid(), state.step);
             let line = LogLine::Val(v);
             emit(&line, &mut log_file)?;
             progress(state.step, &line);
@@ -653,7 +768,12 @@ pub fn train(
             break;
         }
     }
-    Ok(RunSummary { validations, final_step: state.step })
+    Ok(RunSummary {
+        validations,
+        final_step: state.step,
+        failed_draws: data.as_deref().map(|d| d.failed_draws()).unwrap_or(0),
+        bad_files: data.as_deref().map(|d| d.bad_files()).unwrap_or_default(),
+    })
 }
 
 /// Keeps the lines of the metrics log up to `step`.

@@ -402,8 +402,10 @@ fn background_patch(aug: &Augment, w: u32, h: u32, rng: &mut Rng) -> RgbImage {
 /// re-texturing, occluders, contrast and brightness.
 pub fn augment_appearance(a: &mut Annotated, aug: &Augment, rng: &mut Rng) {
     let (w, h) = a.rgb.dimensions();
-    // Keying: every green pixel that is not hand or object shows the new background.
-    if rng.f64() < aug.keying_probability {
+    // Keying: every green pixel that is not hand or object shows the new background. Only
+    // where the image has a hand mask (the rig's renders, captures on the green screen): a
+    // photograph without one may have green that is not a screen.
+    if rng.f64() < aug.keying_probability && a.hand_mask.is_some() {
         let bg = background_patch(aug, w, h, rng);
         for (x, y, p) in a.rgb.enumerate_pixels_mut() {
             let on_hand = a.hand_mask.as_ref().is_some_and(|m| m.get_pixel(x, y)[0] > 0);
