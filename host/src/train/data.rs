@@ -50,9 +50,9 @@ pub struct DataSpec {
 impl DataSpec {
     pub fn parse(text: &str) -> Result<DataSpec, DataError> {
         let bad = |message: String| DataError::Spec { spec: text.to_string(), message };
-        let (kind, rest) = text
-            .split_once(':')
-            .ok_or_else(|| bad("is not KIND:DIR (e.g. egosiam:data/session1, ganerated:GANeratedHands_Release)".into()))?;
+        let (kind, rest) = text.split_once(':').ok_or_else(|| {
+            bad("is not KIND:DIR (e.g. egosiam:data/session1, ganerated:GANeratedHands_Release)".into())
+        })?;
         let names = TRAINING_KINDS.map(|k| k.name()).join(", ");
         let kind = match Kind::parse(kind) {
             Some(k) if TRAINING_KINDS.contains(&k) => k,
@@ -264,7 +264,12 @@ fn public_items(images: Vec<LabelledImage>) -> Vec<Item> {
     images
         .into_iter()
         .map(|l| Item {
-            images: vec![ImageFiles { rgb: l.image.clone(), hand_mask: None, object_mask: None, with_object: l.with_object }],
+            images: vec![ImageFiles {
+                rgb: l.image.clone(),
+                hand_mask: None,
+                object_mask: None,
+                with_object: l.with_object,
+            }],
             labels: Labels {
                 joints_2d_px: l.joints_2d_px,
                 labelled_2d: l.labelled_2d,
@@ -326,7 +331,11 @@ fn egosiam_items(dir: &Path) -> Result<(Vec<Item>, &'static str), DataError> {
                         "without_object" => Some(false),
                         _ => None,
                     };
-                    items.push(Item { images: vec![files(v, with_object)], labels: labels_of(v), group: group.clone() });
+                    items.push(Item {
+                        images: vec![files(v, with_object)],
+                        labels: labels_of(v),
+                        group: group.clone(),
+                    });
                 }
             }
         }
@@ -483,7 +492,11 @@ impl TrainData {
                     if let Some(t) = same.iter().find(|t| dv.is_some() && digest(t) == dv) {
                         return Err(DataError::Overlap {
                             path: src.spec.path.clone(),
-                            message: format!("{} has the same bytes as training image {}", v.rgb.display(), t.display()),
+                            message: format!(
+                                "{} has the same bytes as training image {}",
+                                v.rgb.display(),
+                                t.display()
+                            ),
                         });
                     }
                 }
@@ -624,9 +637,8 @@ impl TrainData {
                 out.push(sample::make_sample(without, aug, input_size, &mut r));
             }
             (_, pair) => {
-                let pick = |rng: &mut Rng, is_pair: bool| -> usize {
-                    if is_pair { usize::from(rng.f64() >= 0.5) } else { 0 }
-                };
+                let pick =
+                    |rng: &mut Rng, is_pair: bool| -> usize { if is_pair { usize::from(rng.f64() >= 0.5) } else { 0 } };
                 let first = pick(rng, pair);
                 let mut r = Rng::derive(rng.next_u64(), k);
                 out.push(sample::make_sample(&images[first], aug, input_size, &mut r));

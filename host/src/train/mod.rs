@@ -278,7 +278,8 @@ fn synthetic_slot(cfg: &TrainConfig, aug: &Augment, step: usize, k: u64, rng: &m
     let size = cfg.net.input_size as u32;
     match cfg.mode {
         Mode::Pairs => {
-            let (w, wo) = sample::synthetic_pair_styled(cfg.seed, pick(rng, k), cfg.render_size, cfg.style, &aug.assets);
+            let (w, wo) =
+                sample::synthetic_pair_styled(cfg.seed, pick(rng, k), cfg.render_size, cfg.style, &aug.assets);
             // One warp for both images of a pair: they differ only by the object.
             let mut r1 = Rng::derive(rng.next_u64(), k);
             let mut r2 = r1.clone();
@@ -710,7 +711,8 @@ pub fn train_with(
         _ => validation_set(cfg).into_iter().unzip(),
     };
     let val_refs: (Vec<&Sample>, Vec<&Sample>) = (val_with.iter().collect(), val_without.iter().collect());
-    let validate_now = |net: &HandNet, step: usize| validate_lists(net, &val_refs.0, &val_refs.1, step, &device.clone().inner());
+    let validate_now =
+        |net: &HandNet, step: usize| validate_lists(net, &val_refs.0, &val_refs.1, step, &device.clone().inner());
     let log_path = dir.join("metrics.jsonl");
     let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
     // Lines logged after the checkpoint by an interrupted run are dropped: the resumed run
