@@ -492,7 +492,10 @@ fn run(cli: Cli) -> Result<()> {
             // [visible, behind the object, behind the hand, all] over every view, then per view.
             let mut counts: std::collections::BTreeMap<String, [usize; 4]> = Default::default();
             for f in &ds.frames {
-                per_class[usize::from(f.feix) - 1] += 1;
+                // 0: a frame without a grasp label (an annotated capture).
+                if let Some(c) = usize::from(f.feix).checked_sub(1).and_then(|i| per_class.get_mut(i)) {
+                    *c += 1;
+                }
                 for (name, v) in &f.views {
                     for vis in &v.visibility {
                         for key in ["", name.as_str()] {

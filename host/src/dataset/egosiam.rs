@@ -42,9 +42,13 @@ pub struct HandRecord {
 #[serde(deny_unknown_fields)]
 pub struct ViewRecord {
     pub rgb: String,
+    /// Empty (or absent) where the view has none, as in annotated captures.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub hand_mask: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub object_mask: String,
-    /// 16-bit PNG, millimetres, 0 where nothing was hit.
+    /// 16-bit PNG, millimetres, 0 where nothing was hit; empty where there is none.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub depth: String,
     pub camera: Camera,
     pub joints_2d_px: Vec<[f64; 2]>,
@@ -59,6 +63,7 @@ pub struct ViewRecord {
 pub struct FrameRecord {
     pub version: u32,
     pub index: usize,
+    /// Feix 1–33; 0 where the frame has no grasp label (an annotated capture).
     pub feix: u8,
     pub feix_name: String,
     pub cutkosky: u8,
@@ -196,8 +201,8 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
         if frame.index != index {
             return Err(bad("index".into(), format!("is {}, expected {index}", frame.index)));
         }
-        if egograsp::taxonomy::Feix::new(frame.feix).is_err() {
-            return Err(bad("feix".into(), format!("{} is not a Feix type (1..=33)", frame.feix)));
+        if frame.feix != 0 && egograsp::taxonomy::Feix::new(frame.feix).is_err() {
+            return Err(bad("feix".into(), format!("{} is not a Feix type (1..=33, or 0: no label)", frame.feix)));
         }
         if !frame.views.contains_key(&frame.ground_truth) {
             return Err(bad(
@@ -216,7 +221,7 @@ pub fn read(dir: &Path) -> Result<Dataset, DatasetError> {
                 }
             }
             for rel in [&v.rgb, &v.hand_mask, &v.object_mask, &v.depth] {
-                if !dir.join(rel).is_file() {
+                if (rel == &v.rgb || !rel.is_empty()) && !dir.join(rel).is_file() {
                     return Err(bad(format!("views.{name}"), format!("names `{rel}`, which does not exist")));
                 }
             }

@@ -308,10 +308,11 @@ fn egosiam_items(dir: &Path) -> Result<(Vec<Item>, &'static str), DataError> {
             left_hand: false,
             feix: Feix::new(f.feix).ok(),
         };
+        let optional = |rel: &str| (!rel.is_empty()).then(|| dir.join(rel));
         let files = |v: &egosiam::ViewRecord, with_object: Option<bool>| ImageFiles {
             rgb: dir.join(&v.rgb),
-            hand_mask: Some(dir.join(&v.hand_mask)),
-            object_mask: Some(dir.join(&v.object_mask)),
+            hand_mask: optional(&v.hand_mask),
+            object_mask: optional(&v.object_mask),
             with_object,
         };
         match (f.views.get("with_object"), f.views.get("without_object")) {

@@ -730,6 +730,11 @@ pub fn train_with(
         emit(&line, &mut log_file)?;
         progress(0, &line);
         validations.push(v);
+        if cfg.steps == 0 {
+            // A run of no steps keeps its starting weights as the checkpoint: `--init` read
+            // back, to validate or export exactly what fine-tuning starts from.
+            save_checkpoint(dir, cfg, &net, &optim, &state)?;
+        }
     }
     let mut loader = Loader::start_with(cfg, aug, data.clone(), state.step);
     let mut t_last = Instant::now();
