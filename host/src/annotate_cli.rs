@@ -62,6 +62,53 @@ pub enum AnnotateCommand {
         #[arg(long, value_delimiter = ',')]
         cameras: Vec<String>,
     },
+    /// The bootstrap rounds: keypoints from MODEL on every view, the hand-model fit, the fitted
+    /// joints reprojected into every view as an Ego-Siam training set, fine-tuning on it
+    /// (`train --data egosiam:`), export, and again with the new model. Writes
+    /// OUT/round-R/{keypoints,fit,dataset,train,model-*.onnx} and OUT/rounds.json with the
+    /// detector's error per round (against the truth of a synthetic session). Resumes.
+    Rounds {
+        session: PathBuf,
+        #[arg(long)]
+        rig: PathBuf,
+        #[arg(long, default_value = "models/edge-int8.onnx")]
+        model: PathBuf,
+        /// The f32 ONNX to fine-tune from in round 0 (default: MODEL's -f32 sibling).
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// Round 0's keypoints from these files (NNNNNN_CAMERA.json) instead of MODEL.
+        #[arg(long)]
+        keypoints: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Fine-tuning rounds; the detector is measured after each and before the first.
+        #[arg(long, default_value_t = 2)]
+        rounds: usize,
+        /// Training steps per round.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        #[arg(long, default_value_t = 3e-4)]
+        lr: f64,
+        #[arg(long, default_value = "edge")]
+        config: String,
+        #[arg(long, default_value_t = 8)]
+        pairs_per_step: usize,
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        #[arg(long, default_value_t = 6.0)]
+        max_error_px: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Left hands (mirrored crops).
+        #[arg(long)]
+        left: bool,
+        /// Background photographs for the augmentation's occluders and colour (no keying:
+        /// captures have no masks).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Keypoint files (NNNNNN_CAMERA.json) from a synthetic session's ground truth, as a
     /// detector would give them: σ noise, a share of outliers, missing out of view.
     SynthKeypoints {
@@ -152,7 +199,7 @@ pub struct Annotation {
     pub inliers: usize,
 }
 
-fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
+pub(crate) fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -176,7 +223,7 @@ fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
     Ok(Some(k))
 }
 
-fn fit_session(
+pub(crate) fn fit_session(
     rig_path: &Path,
     keypoints: &Path,
     gamma_path: Option<&Path>,
@@ -184,7 +231,7 @@ fn fit_session(
     session: Option<&Path>,
     max_error_px: f64,
     warm_start: bool,
-) -> Result<()> {
+) -> Result<String> {
     let text = std::fs::read_to_string(rig_path).with_context(|| format!("{}: cannot read", rig_path.display()))?;
     let rig: RigFile =
         serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", rig_path.display()))?;
@@ -290,13 +337,12 @@ fn fit_session(
     queue.extend(relabel);
     queue.sort_by_key(|q| q["index"].as_u64());
     crate::calib_cli::write_file(&queue_path, &serde_json::to_string_pretty(&queue)?)?;
-    println!(
+    Ok(format!(
         "{} frames: {done} annotated, {skipped} already annotated (kept), {failed} failed; {} in the relabel queue ({})",
         rig.frames.len(),
         queue.len(),
         queue_path.display()
-    );
-    Ok(())
+    ))
 }
 
 /// Overlays of one queued frame's views (OUT/relabel/NNNNNN_CAMERA.png); the session's frame
@@ -431,14 +477,14 @@ fn search_hand(
     Ok(())
 }
 
-fn model_keypoints(
+pub(crate) fn model_keypoints(
     session: &Path,
     model: &Path,
     out: &Path,
     left: bool,
     limit: usize,
     cameras: &[String],
-) -> Result<()> {
+) -> Result<String> {
     use egograsp::estimate::{HandEstimate, KeypointEstimator};
     use egograsp::model::LoadedModel;
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
@@ -476,22 +522,90 @@ fn model_keypoints(
             written += 1;
         }
     }
-    println!(
+    Ok(format!(
         "{}: {written} keypoint files from {} ({skipped} images unreadable), {:.1} s",
         out.display(),
         model.display(),
         t0.elapsed().as_secs_f64()
-    );
-    Ok(())
+    ))
 }
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::Rounds {
+            session,
+            rig,
+            model,
+            init,
+            keypoints,
+            out,
+            rounds,
+            steps,
+            lr,
+            config,
+            pairs_per_step,
+            workers,
+            max_error_px,
+            seed,
+            left,
+            backgrounds,
+            json,
+        } => {
+            let o = crate::annotate_rounds::RoundsOptions {
+                session,
+                rig,
+                model,
+                keypoints,
+                init,
+                out,
+                rounds,
+                steps,
+                learning_rate: lr,
+                config,
+                workers,
+                pairs_per_step,
+                max_error_px,
+                seed,
+                left,
+                backgrounds,
+            };
+            let reports = crate::annotate_rounds::run_rounds(&o)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&reports)?);
+            } else {
+                println!(
+                    "{:<6} {:>14} {:>12} {:>10} {:>8} {:>14} {:>12}",
+                    "round", "detector px", "within 10px", "annotated", "queued", "reproj px", "3-D mm"
+                );
+                for r in &reports {
+                    let d = r.detector.as_ref();
+                    println!(
+                        "{:<6} {:>14} {:>12} {:>10} {:>8} {:>14.1} {:>12}",
+                        r.round,
+                        d.map_or("-".into(), |d| format!("{:.1}", d.median_px)),
+                        d.map_or("-".into(), |d| format!("{:.0} %", 100.0 * d.within_10px)),
+                        r.annotated,
+                        r.queued,
+                        r.median_reprojection_px,
+                        r.fit_median_mm.map_or("-".into(), |m| format!("{m:.1}"))
+                    );
+                }
+            }
+        }
         AnnotateCommand::Keypoints { session, model, out, left, limit, cameras } => {
-            model_keypoints(&session, &model, &out, left, limit.unwrap_or(usize::MAX), &cameras)?
+            println!("{}", model_keypoints(&session, &model, &out, left, limit.unwrap_or(usize::MAX), &cameras)?);
         }
         AnnotateCommand::Fit { rig, keypoints, gamma, out, session, max_error_px, no_warm_start } => {
-            fit_session(&rig, &keypoints, gamma.as_deref(), &out, session.as_deref(), max_error_px, !no_warm_start)?;
+            let summary = fit_session(
+                &rig,
+                &keypoints,
+                gamma.as_deref(),
+                &out,
+                session.as_deref(),
+                max_error_px,
+                !no_warm_start,
+            )?;
+            println!("{summary}");
         }
         AnnotateCommand::SynthKeypoints { session, out, noise_px, outliers, seed } => {
             synth_keypoints(&session, &out, noise_px, outliers, seed)?;

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 mod annotate_cli;
+mod annotate_rounds;
 mod calib_cli;
 
 use anyhow::Result;

@@ -426,7 +426,8 @@ fn open_source(spec: &DataSpec, validation_share: f64, seed: u64) -> Result<Sour
     let (validation, train): (Vec<Item>, Vec<Item>) = items.into_iter().partition(|i| held.contains(&i.group));
     let record = SourceRecord {
         kind: spec.kind.name().into(),
-        path: spec.path.clone(),
+        // Absolute, so that a card says which folder wherever it is read.
+        path: std::fs::canonicalize(&spec.path).unwrap_or_else(|_| spec.path.clone()),
         weight: spec.weight,
         images,
         items: n_items,

@@ -1,0 +1,142 @@
+//! `annotate rounds` end to end on a small calibrated synthetic session: round 0 from keypoint
+//! files, the fit written as an Ego-Siam set that `dataset check` accepts and whose labels are
+//! the fit's reprojections, fine-tuning from an exported model, round 1 through the new model,
+//! and a rerun that resumes without training again.
+
+use std::process::Command;
+
+use egograsp_host::camera::Camera;
+use egograsp_host::dataset::egosiam;
+use egograsp_host::train::model::NetConfig;
+use egograsp_host::train::{self, Mode, TrainConfig, sample::Augment};
+use glam::DVec3;
+
+fn host(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+#[test]
+fn bootstrap_rounds_fit_write_train_and_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let session = d.join("session");
+    egograsp_host::synth::run::synth(
+        &egograsp_host::synth::run::SynthOptions::rig(session.clone(), 5, 4, 960, 540),
+        &|| {},
+    )
+    .unwrap();
+    let frame0: egosiam::FrameRecord =
+        serde_json::from_str(&std::fs::read_to_string(session.join("frames/000000.json")).unwrap()).unwrap();
+    let mut args: Vec<String> = vec!["calib".into(), "rig".into(), session.display().to_string()];
+    for name in ["ego", "left", "right"] {
+        let p = d.join(format!("K_{name}.json"));
+        let file = egograsp_host::calib::IntrinsicsFile::from_intrinsics(&frame0.views[name].camera.intrinsics);
+        std::fs::write(&p, serde_json::to_string(&file).unwrap()).unwrap();
+        args.extend(["--intrinsics".into(), format!("{name}={}", p.display())]);
+    }
+    let rig = d.join("rig.json");
+    args.extend(["--out".into(), rig.display().to_string()]);
+    let (rc, out, err) = host(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(rc, 0, "{out}{err}");
+    let kp = d.join("kp");
+    let (rc, _, err) = host(&["annotate", "synth-keypoints", session.to_str().unwrap(), "--out", kp.to_str().unwrap()]);
+    assert_eq!(rc, 0, "{err}");
+
+    // A tiny network's starting weights, exported as a shipped model would be.
+    let ck = d.join("tiny-ck");
+    let mut cfg = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 0, 3);
+    cfg.val_pairs = 4;
+    train::train(&ck, &cfg, &Augment::none(), None, |_, _| {}).unwrap();
+    train::export::export_checkpoint(&ck, &d.join("tiny"), 8, 0, "test").unwrap();
+
+    let out_dir = d.join("rounds");
+    let tiny_model = d.join("tiny-int8.onnx");
+    let rounds_args = [
+        "annotate",
+        "rounds",
+        session.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--model",
+        tiny_model.to_str().unwrap(),
+        "--config",
+        "tiny",
+        "--rounds",
+        "1",
+        "--steps",
+        "3",
+        "--pairs-per-step",
+        "2",
+        "--workers",
+        "1",
+        "--max-error-px",
+        "1000",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--json",
+    ];
+    let (rc, out, err) = host(&rounds_args);
+    assert_eq!(rc, 0, "{out}{err}");
+    let reports: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let r0 = &reports[0];
+    assert_eq!(reports.as_array().unwrap().len(), 2);
+    // Round 0's keypoints are the simulated detector (σ 2 px, 15 % outliers): its median
+    // error is a few pixels, and the fit lands within the annotation bounds.
+    let det0 = r0["detector"]["median_px"].as_f64().unwrap();
+    assert!((0.5..5.0).contains(&det0), "round 0 detector median {det0} px");
+    assert_eq!(r0["annotated"], 4);
+    let fit0 = r0["fit_median_mm"].as_f64().unwrap();
+    assert!(fit0 < 4.0, "round 0 fit median {fit0} mm");
+    assert_eq!(r0["training_views"], 12);
+    // Round 1 ran the fine-tuned model on every view (its error is whatever three steps of a
+    // tiny network give: reported, not bounded).
+    assert!(r0["next_model"].as_str().unwrap().ends_with("round-0/model-int8.onnx"));
+    assert!(reports[1]["detector"]["joints"].as_u64().unwrap() > 0);
+    let kp1 = std::fs::read_dir(out_dir.join("round-1/keypoints")).unwrap().count();
+    assert_eq!(kp1, 12 + 1, "12 keypoint files and the done marker");
+
+    // The round's training set: `dataset check` accepts it, and every view's labels are the
+    // fit reprojected (3-D in that camera's frame projects onto its 2-D labels).
+    let ds = out_dir.join("round-0/dataset");
+    let (rc, out, err) = host(&["dataset", "check", ds.to_str().unwrap()]);
+    assert_eq!(rc, 0, "{out}{err}");
+    let data = egosiam::read(&ds).unwrap();
+    assert_eq!(data.info.scene, "annotated");
+    assert_eq!(data.frames.len(), 4);
+    for f in &data.frames {
+        let a: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out_dir.join(format!("round-0/fit/annotations/{:06}.json", f.index))).unwrap(),
+        )
+        .unwrap();
+        for (name, v) in &f.views {
+            assert!(v.hand_mask.is_empty() && v.depth.is_empty());
+            let cam: &Camera = &v.camera;
+            for j in 0..21 {
+                let p = cam.project_camera(DVec3::from_array(v.joints_3d_mm[j])).unwrap();
+                let l = v.joints_2d_px[j];
+                assert!((p.x - l[0]).abs() < 1e-6 && (p.y - l[1]).abs() < 1e-6, "{name} joint {j}");
+                assert_eq!(a["joints_2d_px"][name][j][0].as_f64().unwrap(), l[0]);
+            }
+        }
+    }
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("round-0/model-int8.json")).unwrap()).unwrap();
+    let data_note = card["provenance"]["data"].as_str().unwrap();
+    assert!(data_note.contains("egosiam:") && data_note.contains("round-0/dataset"), "{data_note}");
+    assert!(data_note.contains("fine-tuned") && data_note.contains("tiny-f32.onnx"), "{data_note}");
+
+    // A rerun resumes: nothing is trained or exported again, the figures are the same.
+    let model_bytes = std::fs::read(out_dir.join("round-0/model-int8.onnx")).unwrap();
+    let (rc, out2, err) = host(&rounds_args);
+    assert_eq!(rc, 0, "{err}");
+    assert_eq!(std::fs::read(out_dir.join("round-0/model-int8.onnx")).unwrap(), model_bytes);
+    let again: serde_json::Value = serde_json::from_str(&out2).unwrap();
+    assert_eq!(again, reports);
+}
