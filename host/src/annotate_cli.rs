@@ -61,6 +61,10 @@ pub enum AnnotateCommand {
         /// Only these cameras (default: all).
         #[arg(long, value_delimiter = ',')]
         cameras: Vec<String>,
+        /// The session's rig.json: the head-worn camera's view is searched in full, the others
+        /// along its ray through the hand (faster, and not fooled by clutter elsewhere).
+        #[arg(long)]
+        rig: Option<PathBuf>,
     },
     /// The bootstrap rounds: keypoints from MODEL on every view, the hand-model fit, the fitted
     /// joints reprojected into every view as an Ego-Siam training set, fine-tuning on it
@@ -76,7 +80,8 @@ pub enum AnnotateCommand {
         /// The f32 ONNX to fine-tune from in round 0 (default: MODEL's -f32 sibling).
         #[arg(long)]
         init: Option<PathBuf>,
-        /// Round 0's keypoints from these files (NNNNNN_CAMERA.json) instead of MODEL.
+        /// Round 0 fits these keypoint files (NNNNNN_CAMERA.json) instead of MODEL's (which is
+        /// still run and measured).
         #[arg(long)]
         keypoints: Option<PathBuf>,
         #[arg(long)]
@@ -484,16 +489,24 @@ pub(crate) fn model_keypoints(
     left: bool,
     limit: usize,
     cameras: &[String],
+    rig: Option<&Path>,
 ) -> Result<String> {
     use egograsp::estimate::{HandEstimate, KeypointEstimator};
     use egograsp::model::LoadedModel;
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let (mut scratch, mut found) = (HandEstimate::default(), HandEstimate::default());
-    let (mut written, mut skipped) = (0usize, 0usize);
+    let (mut written, mut skipped, mut guided) = (0usize, 0usize, 0usize);
     let t0 = std::time::Instant::now();
+    let geometry = rig.map(RigCameras::read).transpose()?;
     for (index, views) in crate::calib_cli::read_session(session)?.into_iter().take(limit) {
-        for (name, path) in &views {
+        // The anchor (the head-worn camera, where the hand is large) first: the other views
+        // are then searched along its ray through the hand.
+        let mut order: Vec<(&String, &PathBuf)> = views.iter().collect();
+        let anchor_name = geometry.as_ref().map(|g| g.anchor.clone());
+        order.sort_by_key(|(n, _)| Some((*n).clone()) != anchor_name);
+        let mut anchor: Option<(Camera, HandEstimate)> = None;
+        for (name, path) in order {
             if !cameras.is_empty() && !cameras.contains(name) {
                 continue;
             }
@@ -508,7 +521,20 @@ pub(crate) fn model_keypoints(
             };
             let (w, h) = rgb.dimensions();
             let view = egograsp::preprocess::RgbView { data: rgb.as_raw(), width: w as usize, height: h as usize };
-            search_hand(&mut est, view, left, &mut scratch, &mut found)?;
+            let camera = geometry.as_ref().and_then(|g| g.camera(index, name));
+            match (&anchor, camera) {
+                (Some((anchor_cam, anchor_est)), Some(cam)) if Some(name) != anchor_name.as_ref() => {
+                    guided_search(&mut est, view, left, anchor_cam, anchor_est, &cam, &mut scratch, &mut found)?;
+                    guided += 1;
+                }
+                _ => search_hand(&mut est, view, left, &mut scratch, &mut found)?,
+            }
+            if Some(name) == anchor_name.as_ref()
+                && let Some(cam) = camera
+                && found.mean_confidence() >= GUIDE_MIN_CONFIDENCE
+            {
+                anchor = Some((cam, found));
+            }
             let file = KeypointFile {
                 keypoints_px: found
                     .keypoints
@@ -523,11 +549,129 @@ pub(crate) fn model_keypoints(
         }
     }
     Ok(format!(
-        "{}: {written} keypoint files from {} ({skipped} images unreadable), {:.1} s",
+        "{}: {written} keypoint files from {} ({guided} searched along the head-worn camera's ray; {skipped} images unreadable), {:.1} s",
         out.display(),
         model.display(),
         t0.elapsed().as_secs_f64()
     ))
+}
+
+/// The anchor view's hand must be at least this confident to guide the other views' search.
+const GUIDE_MIN_CONFIDENCE: f32 = 0.2;
+
+/// Each frame's cameras from rig.json (the reference camera's frame as the world), and the
+/// anchor: the moving (head-worn) camera, else the reference.
+struct RigCameras {
+    anchor: String,
+    cameras: BTreeMap<usize, BTreeMap<String, Camera>>,
+}
+
+impl RigCameras {
+    fn read(path: &Path) -> Result<RigCameras> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let rig: RigFile =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", path.display()))?;
+        let mut intrinsics = BTreeMap::new();
+        for (name, cam) in &rig.cameras {
+            intrinsics
+                .insert(name.clone(), cam.intrinsics.to_intrinsics(path).with_context(|| format!("camera `{name}`"))?);
+        }
+        let anchor =
+            rig.cameras.iter().find(|(_, c)| !c.fixed).map(|(n, _)| n.clone()).unwrap_or(rig.reference.clone());
+        let cameras = rig
+            .frames
+            .iter()
+            .map(|f| {
+                let cams = f
+                    .views
+                    .iter()
+                    .filter_map(|(n, v)| {
+                        let r = from_record(v.camera_from_reference.as_ref()?);
+                        Some((n.clone(), Camera::new(*intrinsics.get(n)?, r.rotation, r.translation_mm)))
+                    })
+                    .collect();
+                (f.index, cams)
+            })
+            .collect();
+        Ok(RigCameras { anchor, cameras })
+    }
+
+    fn camera(&self, index: usize, name: &str) -> Option<Camera> {
+        self.cameras.get(&index)?.get(name).copied()
+    }
+}
+
+/// The hand in a view of a calibrated rig, searched along the anchor view's ray through the
+/// hand's centre: at each depth from 150 to 1200 mm the point projects into this view, where
+/// a hand (230 mm with the crop margin) spans `fx · 230 / z` pixels; squares of 0.75, 1 and
+/// 1.35 of that are tried wherever the projection has moved a fifth of a side, the most
+/// confident is refined twice around its keypoints. A few dozen crops instead of the full
+/// search's hundreds, and none where the hand cannot be.
+#[allow(clippy::too_many_arguments)]
+fn guided_search(
+    est: &mut egograsp::estimate::KeypointEstimator,
+    view: egograsp::preprocess::RgbView<'_>,
+    mirror: bool,
+    anchor_cam: &Camera,
+    anchor_est: &egograsp::estimate::HandEstimate,
+    cam: &Camera,
+    scratch: &mut egograsp::estimate::HandEstimate,
+    out: &mut egograsp::estimate::HandEstimate,
+) -> Result<()> {
+    use egograsp::pipeline::Square;
+    let n = anchor_est.keypoints.len().max(1) as f64;
+    let centre = anchor_est
+        .keypoints
+        .iter()
+        .fold(DVec2::ZERO, |a, k| a + DVec2::new(f64::from(k.xy_px[0]), f64::from(k.xy_px[1])))
+        / n;
+    let ray = anchor_cam.ray_camera(centre);
+    let (r, t) = (anchor_cam.rotation(), anchor_cam.translation_mm());
+    let (w, h) = (view.width as f64, view.height as f64);
+    let size = est.input_size();
+    let mut best_c = f32::MIN;
+    let mut best = egograsp::estimate::HandEstimate::default();
+    let mut last: Option<(DVec2, f64)> = None;
+    let mut depth = 150.0;
+    while depth <= 1200.0 {
+        let world = r.transpose() * (ray * depth - t);
+        depth *= 1.04;
+        let p = cam.to_camera(world);
+        if p.z < 50.0 {
+            continue;
+        }
+        let Some(px) = cam.project_camera(p) else { continue };
+        let side = (cam.intrinsics.fx * 230.0 / p.z).clamp(32.0, w.min(h));
+        if px.x < -0.5 * side || px.y < -0.5 * side || px.x > w + 0.5 * side || px.y > h + 0.5 * side {
+            continue;
+        }
+        if last.is_some_and(|(q, s)| (q - px).length() < 0.2 * s && (side / s - 1.0).abs() < 0.15) {
+            continue;
+        }
+        last = Some((px, side));
+        for scale in [0.75, 1.0, 1.35] {
+            let sq = Square { cx: px.x as f32, cy: px.y as f32, side: (side * scale) as f32 };
+            est.estimate(view, &sq.crop(size, mirror), scratch)?;
+            if scratch.mean_confidence() > best_c {
+                best_c = scratch.mean_confidence();
+                best = *scratch;
+            }
+        }
+    }
+    if best_c == f32::MIN {
+        // The ray never reaches this view: search it all.
+        return search_hand(est, view, mirror, scratch, out);
+    }
+    for _ in 0..2 {
+        let roi = Square::around(&best, size as f32 * 0.5);
+        est.estimate(view, &roi.crop(size, mirror), scratch)?;
+        if scratch.mean_confidence() >= 0.8 * best_c {
+            best = *scratch;
+            best_c = best_c.max(scratch.mean_confidence());
+        }
+    }
+    *out = best;
+    Ok(())
 }
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
@@ -592,8 +736,10 @@ pub fn annotate(command: AnnotateCommand) -> Result<()> {
                 }
             }
         }
-        AnnotateCommand::Keypoints { session, model, out, left, limit, cameras } => {
-            println!("{}", model_keypoints(&session, &model, &out, left, limit.unwrap_or(usize::MAX), &cameras)?);
+        AnnotateCommand::Keypoints { session, model, out, left, limit, cameras, rig } => {
+            let summary =
+                model_keypoints(&session, &model, &out, left, limit.unwrap_or(usize::MAX), &cameras, rig.as_deref())?;
+            println!("{summary}");
         }
         AnnotateCommand::Fit { rig, keypoints, gamma, out, session, max_error_px, no_warm_start } => {
             let summary = fit_session(

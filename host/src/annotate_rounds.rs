@@ -57,8 +57,12 @@ pub struct DetectorError {
 pub struct RoundReport {
     pub round: usize,
     pub model: PathBuf,
-    /// Against the session's truth, where the session has it (synthetic sessions).
+    /// The model's keypoints against the session's truth, where the session has it
+    /// (synthetic sessions).
     pub detector: Option<DetectorError>,
+    /// The keypoints the fit used (the model's, or round 0's files) and their error.
+    pub keypoints: PathBuf,
+    pub fitted_keypoints: Option<DetectorError>,
     pub frames: usize,
     pub annotated: usize,
     pub queued: usize,
@@ -318,17 +322,28 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
     let mut reports = Vec::new();
     for round in 0..=o.rounds {
         let dir = o.out.join(format!("round-{round}"));
-        let given = if round == 0 { o.keypoints.clone() } else { None };
-        let kp = given.clone().unwrap_or_else(|| dir.join("keypoints"));
-        let done = kp.join(".done");
-        if given.is_none() && !done.is_file() {
+        // The model runs on every view in every round (its error is the round's detector
+        // figure); round 0 may fit keypoint files given instead of the model's.
+        let model_kp = dir.join("keypoints");
+        let done = model_kp.join(".done");
+        let kp = if round == 0 { o.keypoints.clone() } else { None }.unwrap_or_else(|| model_kp.clone());
+        if !done.is_file() {
             eprintln!(
                 "round {round}: {}",
-                crate::annotate_cli::model_keypoints(&o.session, &model, &kp, o.left, usize::MAX, &[])?
+                crate::annotate_cli::model_keypoints(
+                    &o.session,
+                    &model,
+                    &model_kp,
+                    o.left,
+                    usize::MAX,
+                    &[],
+                    Some(&o.rig)
+                )?
             );
             std::fs::write(&done, model.display().to_string()).with_context(|| format!("{}", done.display()))?;
         }
-        let detector = detector_error(&truth, &kp);
+        let detector = detector_error(&truth, &model_kp);
+        let fitted_keypoints = detector_error(&truth, &kp);
         let fit = dir.join("fit");
         let summary =
             crate::annotate_cli::fit_session(&o.rig, &kp, None, &fit, Some(&o.session), o.max_error_px, true)?;
@@ -339,8 +354,10 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
         let fit_err = fit_error(&truth, &rig.reference, &fit)?;
         let mut report = RoundReport {
             round,
-            model: given.unwrap_or_else(|| model.clone()),
+            model: model.clone(),
             detector,
+            keypoints: kp.clone(),
+            fitted_keypoints,
             frames: rig.frames.len(),
             annotated: annotations.len(),
             queued: queue.len(),

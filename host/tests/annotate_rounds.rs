@@ -89,7 +89,7 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     assert_eq!(reports.as_array().unwrap().len(), 2);
     // Round 0's keypoints are the simulated detector (σ 2 px, 15 % outliers): its median
     // error is a few pixels, and the fit lands within the annotation bounds.
-    let det0 = r0["detector"]["median_px"].as_f64().unwrap();
+    let det0 = r0["fitted_keypoints"]["median_px"].as_f64().unwrap();
     assert!((0.5..5.0).contains(&det0), "round 0 detector median {det0} px");
     assert_eq!(r0["annotated"], 4);
     let fit0 = r0["fit_median_mm"].as_f64().unwrap();
@@ -99,8 +99,11 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     // tiny network give: reported, not bounded).
     assert!(r0["next_model"].as_str().unwrap().ends_with("round-0/model-int8.onnx"));
     assert!(reports[1]["detector"]["joints"].as_u64().unwrap() > 0);
-    let kp1 = std::fs::read_dir(out_dir.join("round-1/keypoints")).unwrap().count();
-    assert_eq!(kp1, 12 + 1, "12 keypoint files and the done marker");
+    for round in 0..2 {
+        let n = std::fs::read_dir(out_dir.join(format!("round-{round}/keypoints"))).unwrap().count();
+        assert_eq!(n, 12 + 1, "round {round}: 12 keypoint files of the model and the done marker");
+        assert!(reports[round]["detector"]["median_px"].as_f64().unwrap() > 0.0);
+    }
 
     // The round's training set: `dataset check` accepts it, and every view's labels are the
     // fit reprojected (3-D in that camera's frame projects onto its 2-D labels).
