@@ -66,6 +66,19 @@ pub enum AnnotateCommand {
         #[arg(long)]
         rig: Option<PathBuf>,
     },
+    /// An Ego-Siam training set from a fit (`annotate fit --out FIT`): every view of every
+    /// frame outside the relabel queue, labelled with the fitted joints reprojected (2-D) and
+    /// in its camera's frame (3-D). A captured session's pairs (`capture pairs`) become pairs:
+    /// the with-object image carries the labels fitted on the no-object set.
+    Dataset {
+        session: PathBuf,
+        #[arg(long)]
+        rig: PathBuf,
+        #[arg(long)]
+        fit: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The bootstrap rounds: keypoints from MODEL on every view, the hand-model fit, the fitted
     /// joints reprojected into every view as an Ego-Siam training set, fine-tuning on it
     /// (`train --data egosiam:`), export, and again with the new model. Writes
@@ -161,6 +174,10 @@ pub enum AnnotateCommand {
         size: u32,
         #[arg(long, default_value_t = 5.0)]
         moved_mm: f64,
+        /// On a green screen, with the masks keyed from the images as `capture pairs` has
+        /// them, instead of the renderer's masks.
+        #[arg(long)]
+        keyed: bool,
     },
     /// γ (a person's bone scales) from a rendered spread-hand capture of a hand with known
     /// scales, against the truth.
@@ -676,6 +693,10 @@ fn guided_search(
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::Dataset { session, rig, fit, out } => {
+            let views = crate::annotate_rounds::write_annotated_dataset(&session, &rig, &fit, &out)?;
+            println!("{}: {views} labelled views", out.display());
+        }
         AnnotateCommand::Rounds {
             session,
             rig,
@@ -718,16 +739,29 @@ pub fn annotate(command: AnnotateCommand) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&reports)?);
             } else {
                 println!(
-                    "{:<6} {:>14} {:>12} {:>10} {:>8} {:>14} {:>12}",
-                    "round", "detector px", "within 10px", "annotated", "queued", "reproj px", "3-D mm"
+                    "{:<6} {:>12} {:>12} {:>30} {:>13} {:>10} {:>7} {:>10} {:>8}",
+                    "round",
+                    "detector px",
+                    "within 10px",
+                    "per camera px",
+                    "fitted kp px",
+                    "annotated",
+                    "queued",
+                    "reproj px",
+                    "3-D mm"
                 );
                 for r in &reports {
                     let d = r.detector.as_ref();
+                    let per = d.map_or("-".into(), |d| {
+                        d.per_camera_median_px.iter().map(|(k, v)| format!("{k} {v:.1}")).collect::<Vec<_>>().join(", ")
+                    });
                     println!(
-                        "{:<6} {:>14} {:>12} {:>10} {:>8} {:>14.1} {:>12}",
+                        "{:<6} {:>12} {:>12} {:>30} {:>13} {:>10} {:>7} {:>10.1} {:>8}",
                         r.round,
                         d.map_or("-".into(), |d| format!("{:.1}", d.median_px)),
                         d.map_or("-".into(), |d| format!("{:.0} %", 100.0 * d.within_10px)),
+                        per,
+                        r.fitted_keypoints.as_ref().map_or("-".into(), |d| format!("{:.1}", d.median_px)),
                         r.annotated,
                         r.queued,
                         r.median_reprojection_px,
@@ -756,9 +790,9 @@ pub fn annotate(command: AnnotateCommand) -> Result<()> {
         AnnotateCommand::SynthKeypoints { session, out, noise_px, outliers, seed } => {
             synth_keypoints(&session, &out, noise_px, outliers, seed)?;
         }
-        AnnotateCommand::BenchPairs { pairs, seed, size, moved_mm } => {
-            use egograsp_host::annotate::pairs::{MAX_CHANGED_SHARE, pair_benchmark};
-            let (still, moved) = pair_benchmark(pairs, seed, size, moved_mm);
+        AnnotateCommand::BenchPairs { pairs, seed, size, moved_mm, keyed } => {
+            use egograsp_host::annotate::pairs::{MAX_CHANGED_SHARE, pair_benchmark_with};
+            let (still, moved) = pair_benchmark_with(pairs, seed, size, moved_mm, keyed);
             let summary = |name: &str, v: &[egograsp_host::annotate::pairs::PairScore]| {
                 let mut s: Vec<f64> = v.iter().map(|p| p.changed_share).collect();
                 s.sort_by(f64::total_cmp);

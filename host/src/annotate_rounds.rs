@@ -139,6 +139,32 @@ fn detector_error(truth: &BTreeMap<usize, FrameRecord>, keypoints: &Path) -> Opt
     })
 }
 
+/// The with-object images of a captured session (`capture pairs`: a frame file's
+/// `with_object` names one per camera), by frame index and camera.
+fn session_pairs(session: &Path) -> BTreeMap<usize, BTreeMap<String, PathBuf>> {
+    let Ok(rd) = std::fs::read_dir(session.join("frames")) else { return BTreeMap::new() };
+    let mut out = BTreeMap::new();
+    for e in rd.flatten().filter(|e| e.path().extension().is_some_and(|x| x == "json")) {
+        let Ok(v) = std::fs::read_to_string(e.path()).map(|t| serde_json::from_str::<serde_json::Value>(&t)) else {
+            continue;
+        };
+        let Ok(v) = v else { continue };
+        let (Some(index), Some(with)) = (v["index"].as_u64(), v["with_object"].as_object()) else { continue };
+        let cams: BTreeMap<String, PathBuf> =
+            with.iter().filter_map(|(k, p)| Some((k.clone(), session.join(p.as_str()?)))).collect();
+        out.insert(index as usize, cams);
+    }
+    out
+}
+
+fn link_or_copy(src: &Path, dst: &Path) -> Result<()> {
+    let _ = std::fs::remove_file(dst);
+    if std::fs::hard_link(src, dst).is_err() {
+        std::fs::copy(src, dst).with_context(|| format!("{}: cannot copy to {}", src.display(), dst.display()))?;
+    }
+    Ok(())
+}
+
 fn read_rig(path: &Path) -> Result<RigFile> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", path.display()))
@@ -178,6 +204,7 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
     let images: BTreeMap<usize, BTreeMap<String, PathBuf>> =
         crate::calib_cli::read_session(session)?.into_iter().collect();
     let truth = session_truth(session);
+    let pair_images = session_pairs(session);
     let annotations = read_annotations(fit)?;
     let skip = queued(fit);
     let writer = egosiam::Writer::create(out)?;
@@ -194,6 +221,7 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
         }
         let joints_ref: Vec<DVec3> = a.joints_3d_mm.iter().map(|p| DVec3::from_array(*p)).collect();
         let mut views = BTreeMap::new();
+        let mut pairs: Vec<BTreeMap<String, ViewRecord>> = Vec::new();
         for (name, labels) in &a.joints_2d_px {
             let (Some(view), Some(src)) = (frame.views.get(name), images.get(&frame.index).and_then(|v| v.get(name)))
             else {
@@ -202,13 +230,8 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
             let Some(cam_from_ref) = view.camera_from_reference.as_ref().map(from_record) else { continue };
             let camera = Camera::new(intrinsics[name], cam_from_ref.rotation, cam_from_ref.translation_mm);
             let ext = src.extension().and_then(|e| e.to_str()).unwrap_or("png");
-            let rel = format!("frames/{count:06}_{name}.{ext}");
-            let dst = out.join(&rel);
-            let _ = std::fs::remove_file(&dst);
-            if std::fs::hard_link(src, &dst).is_err() {
-                std::fs::copy(src, &dst)
-                    .with_context(|| format!("{}: cannot copy to {}", src.display(), dst.display()))?;
-            }
+            let rel = format!("frames/{:06}_{name}.{ext}", frame.index);
+            link_or_copy(src, &out.join(&rel))?;
             let (w, h) = (camera.intrinsics.width as f64, camera.intrinsics.height as f64);
             size = (camera.intrinsics.width, camera.intrinsics.height);
             let joints_3d_mm: Vec<[f64; 3]> = joints_ref.iter().map(|p| camera.to_camera(*p).to_array()).collect();
@@ -220,44 +243,64 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
                     if inside { Visibility::Visible } else { Visibility::OutOfView }
                 })
                 .collect();
-            views.insert(
-                name.clone(),
-                ViewRecord {
-                    rgb: rel,
-                    hand_mask: String::new(),
-                    object_mask: String::new(),
-                    depth: String::new(),
-                    camera,
-                    joints_2d_px: labels.clone(),
-                    joints_3d_mm,
-                    visibility,
-                },
-            );
+            let record = ViewRecord {
+                rgb: rel,
+                hand_mask: String::new(),
+                object_mask: String::new(),
+                depth: String::new(),
+                camera,
+                joints_2d_px: labels.clone(),
+                joints_3d_mm,
+                visibility,
+            };
             views_written += 1;
-        }
-        if views.is_empty() {
-            continue;
+            match pair_images.get(&frame.index).and_then(|m| m.get(name)) {
+                // A captured pair: the with-object image carries the labels fitted on the
+                // no-object set (the paper's pairs).
+                Some(with_src) => {
+                    let ext = with_src.extension().and_then(|e| e.to_str()).unwrap_or("png");
+                    let rel = format!("frames/{:06}_{name}_obj.{ext}", frame.index);
+                    link_or_copy(with_src, &out.join(&rel))?;
+                    let with = ViewRecord { rgb: rel, ..record.clone() };
+                    pairs.push(BTreeMap::from([
+                        ("with_object".to_string(), with),
+                        ("without_object".to_string(), record),
+                    ]));
+                    views_written += 1;
+                }
+                None => {
+                    views.insert(name.clone(), record);
+                }
+            }
         }
         // The grasp label where the session has one (a synthetic session), else 0.
         let feix = truth.get(&frame.index).map_or(0, |f| f.feix);
         let f = egograsp::taxonomy::Feix::new(feix).ok();
-        writer.write_frame(&FrameRecord {
-            version: egosiam::FORMAT_VERSION,
-            index: count,
-            feix,
-            feix_name: f.map(|f| f.name().to_string()).unwrap_or_default(),
-            cutkosky: f.map_or(0, |f| f.cutkosky().number()),
-            hand: HandRecord { theta: a.theta.clone(), gamma: a.gamma.clone(), phi: a.phi.clone() },
-            ground_truth: if views.contains_key(&rig.reference) {
+        let mut frames: Vec<(String, BTreeMap<String, ViewRecord>)> = Vec::new();
+        if !views.is_empty() {
+            let gt = if views.contains_key(&rig.reference) {
                 rig.reference.clone()
             } else {
                 views.keys().next().cloned().unwrap_or_default()
-            },
-            views,
-            cube_from_world: None,
-            time_s: None,
-        })?;
-        count += 1;
+            };
+            frames.push((gt, views));
+        }
+        frames.extend(pairs.drain(..).map(|p| ("without_object".to_string(), p)));
+        for (ground_truth, views) in frames {
+            writer.write_frame(&FrameRecord {
+                version: egosiam::FORMAT_VERSION,
+                index: count,
+                feix,
+                feix_name: f.map(|f| f.name().to_string()).unwrap_or_default(),
+                cutkosky: f.map_or(0, |f| f.cutkosky().number()),
+                hand: HandRecord { theta: a.theta.clone(), gamma: a.gamma.clone(), phi: a.phi.clone() },
+                ground_truth,
+                views,
+                cube_from_world: None,
+                time_s: None,
+            })?;
+            count += 1;
+        }
     }
     if count == 0 {
         anyhow::bail!("{}: no annotated frame outside the relabel queue to write", fit.display());
@@ -370,10 +413,15 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
         };
         if round < o.rounds {
             let ds = dir.join("dataset");
-            report.training_views = write_annotated_dataset(&o.session, &o.rig, &fit, &ds)?;
-            report.dataset = Some(ds.clone());
             let prefix = dir.join("model");
             let int8 = dir.join("model-int8.onnx");
+            // A round whose model is exported keeps its dataset as it is (a resumed run).
+            report.training_views = if int8.is_file() {
+                egosiam::read(&ds)?.frames.iter().map(|f| f.views.len()).sum()
+            } else {
+                write_annotated_dataset(&o.session, &o.rig, &fit, &ds)?
+            };
+            report.dataset = Some(ds.clone());
             if !int8.is_file() {
                 let data =
                     TrainData::open(&[DataSpec::parse(&format!("egosiam:{}", ds.display()))?], &[], 0.0, o.seed)?;

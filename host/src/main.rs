@@ -5,6 +5,7 @@ use std::path::PathBuf;
 mod annotate_cli;
 mod annotate_rounds;
 mod calib_cli;
+mod capture_cli;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -30,6 +31,12 @@ enum Command {
     Cube {
         #[command(subcommand)]
         command: calib_cli::CubeCommand,
+    },
+    /// Recording the paper's pairs from V4L2 cameras or image folders, with the onion-skin
+    /// aid and the stillness check.
+    Capture {
+        #[command(subcommand)]
+        command: capture_cli::CaptureCommand,
     },
     /// 3-D annotation by fitting the hand model to keypoints from calibrated views.
     Annotate {
@@ -403,6 +410,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Cube { command } => calib_cli::cube(command)?,
         Command::Board { command } => calib_cli::board(command)?,
         Command::Annotate { command } => annotate_cli::annotate(command)?,
+        Command::Capture { command } => capture_cli::capture(command)?,
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),

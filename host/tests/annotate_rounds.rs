@@ -142,4 +142,40 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     assert_eq!(std::fs::read(out_dir.join("round-0/model-int8.onnx")).unwrap(), model_bytes);
     let again: serde_json::Value = serde_json::from_str(&out2).unwrap();
     assert_eq!(again, reports);
+    // A captured session's pairs (`capture pairs` names a with-object image per camera)
+    // become Ego-Siam pairs that share the no-object fit's labels, and train as pairs.
+    for i in 0..4 {
+        let p = session.join(format!("frames/{i:06}.json"));
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        v["with_object"] = serde_json::json!({ "ego": format!("frames/{i:06}_left.png") });
+        std::fs::write(&p, v.to_string()).unwrap();
+    }
+    let pairs_ds = d.join("pairs-ds");
+    let (rc, out, err) = host(&[
+        "annotate",
+        "dataset",
+        session.to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+        "--fit",
+        out_dir.join("round-0/fit").to_str().unwrap(),
+        "--out",
+        pairs_ds.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("16 labelled views"), "{out}");
+    let data = egosiam::read(&pairs_ds).unwrap();
+    assert_eq!(data.frames.len(), 8, "per frame: left and right in one, the ego pair in another");
+    let pair = data.frames.iter().find(|f| f.views.contains_key("with_object")).unwrap();
+    assert_eq!(pair.ground_truth, "without_object");
+    assert_eq!(pair.views["with_object"].joints_2d_px, pair.views["without_object"].joints_2d_px);
+    assert!(pair.views["with_object"].rgb.ends_with("_ego_obj.png"));
+    let td = egograsp_host::train::data::TrainData::open(
+        &[egograsp_host::train::data::DataSpec::parse(&format!("egosiam:{}", pairs_ds.display())).unwrap()],
+        &[],
+        0.0,
+        1,
+    )
+    .unwrap();
+    assert_eq!(td.sources[0].train.iter().filter(|i| i.is_pair()).count(), 4);
 }

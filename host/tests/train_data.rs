@@ -87,7 +87,7 @@ fn code(j: usize) -> [u8; 3] {
 /// A synthetic right hand with a 5x5 dot of `code(j)` on joint j, then mirrored into a left
 /// hand as GANerated stores them: (the left-hand image and labels, the right-hand original).
 fn dotted_left_hand(index: u64) -> (Annotated, Annotated) {
-    let mut right = sample::synthetic_view(SEED, index, 256, index % 2 == 0);
+    let mut right = sample::synthetic_view(SEED, index, 256, index.is_multiple_of(2));
     for j in 0..NUM_JOINTS {
         let [x, y] = right.joints_2d_px[j].map(|v| v.round() as i64);
         for dy in -2..=2 {
@@ -200,9 +200,9 @@ fn ganerated_left_hands_are_mirrored_onto_their_own_joints_and_train_with_freiha
         }
         let s = sample::make_sample(&a, &Augment::none(), 128, &mut Rng::new(0));
         let side = 128usize;
-        for j in 0..NUM_JOINTS {
+        for (j, &alive) in survived.iter().enumerate() {
             let [x, y] = s.joints_px[j];
-            if !survived[j] || s.weights[j] == 0.0 || x < 1.0 || y < 1.0 || x > 126.0 || y > 126.0 {
+            if !alive || s.weights[j] == 0.0 || x < 1.0 || y < 1.0 || x > 126.0 || y > 126.0 {
                 continue;
             }
             let at = |c: usize| s.image[c * side * side + y.round() as usize * side + x.round() as usize];
