@@ -66,6 +66,19 @@ pub enum AnnotateCommand {
         #[arg(long)]
         rig: Option<PathBuf>,
     },
+    /// A person's bone scales γ from a spread-hand session (all fingers apart, several
+    /// frames, keypoint files of every view): fitted jointly over the frames, written as
+    /// gamma.json for `annotate fit --gamma` and reused for every session of that person.
+    Gamma {
+        #[arg(long)]
+        rig: PathBuf,
+        #[arg(long)]
+        keypoints: PathBuf,
+        #[arg(long, default_value = "person")]
+        person: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// An Ego-Siam training set from a fit (`annotate fit --out FIT`): every view of every
     /// frame outside the relabel queue, labelled with the fitted joints reprojected (2-D) and
     /// in its camera's frame (3-D). A captured session's pairs (`capture pairs`) become pairs:
@@ -245,6 +258,79 @@ pub(crate) fn read_keypoints(path: &Path) -> Result<Option<KeypointFile>> {
     Ok(Some(k))
 }
 
+/// The fitter's views of one rig frame: every camera with a pose in that frame and a
+/// keypoint file (a missing file is a missing view), with their names.
+fn frame_views(
+    frame: &egograsp_host::calib::rig::RigFileFrame,
+    intrinsics: &BTreeMap<String, egograsp_host::camera::Intrinsics>,
+    keypoints: &Path,
+) -> Result<(Vec<FitView>, Vec<String>)> {
+    let mut views = Vec::new();
+    let mut names = Vec::new();
+    for (name, view) in &frame.views {
+        let Some(cam_from_ref) = view.camera_from_reference.as_ref().map(from_record) else { continue };
+        let Some(k) = intrinsics.get(name) else { continue };
+        let kp_path = keypoints.join(format!("{:06}_{name}.json", frame.index));
+        let Some(kp) = read_keypoints(&kp_path)? else { continue };
+        let camera = Camera::new(*k, cam_from_ref.rotation, cam_from_ref.translation_mm);
+        let keypoints_px: [DVec2; NUM_JOINTS] =
+            std::array::from_fn(|j| kp.keypoints_px[j].map_or(DVec2::splat(f64::NAN), |p| DVec2::new(p[0], p[1])));
+        let confidence: [f64; NUM_JOINTS] = std::array::from_fn(|j| {
+            let c = kp.confidence.as_ref().map_or(1.0, |c| c[j]);
+            if c.is_finite() { c } else { 0.0 }
+        });
+        let in_mask: [bool; NUM_JOINTS] = std::array::from_fn(|j| kp.in_mask.as_ref().is_none_or(|m| m[j]));
+        views.push(FitView { camera, keypoints_px, confidence, in_mask });
+        names.push(name.clone());
+    }
+    Ok((views, names))
+}
+
+fn rig_and_intrinsics(rig_path: &Path) -> Result<(RigFile, BTreeMap<String, egograsp_host::camera::Intrinsics>)> {
+    let text = std::fs::read_to_string(rig_path).with_context(|| format!("{}: cannot read", rig_path.display()))?;
+    let rig: RigFile =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", rig_path.display()))?;
+    let mut intrinsics = BTreeMap::new();
+    for (name, cam) in &rig.cameras {
+        let k = cam.intrinsics.to_intrinsics(rig_path).with_context(|| format!("camera `{name}`"))?;
+        intrinsics.insert(name.clone(), k);
+    }
+    Ok((rig, intrinsics))
+}
+
+/// A person's γ from a spread-hand session (keypoint files of every view), written as
+/// `PersonHand` for `annotate fit --gamma`.
+fn fit_person_gamma(rig_path: &Path, keypoints: &Path, person: &str, out: &Path) -> Result<String> {
+    let (rig, intrinsics) = rig_and_intrinsics(rig_path)?;
+    let mut frames = Vec::new();
+    for frame in &rig.frames {
+        let (views, _) = frame_views(frame, &intrinsics, keypoints)?;
+        if views.len() >= 2 {
+            frames.push(views);
+        }
+    }
+    if frames.is_empty() {
+        anyhow::bail!("{}: no frame has keypoints in two calibrated views", keypoints.display());
+    }
+    let geometry = egograsp_host::hand::HandGeometry::default();
+    let (gamma, poses, median) =
+        egograsp_host::annotate::gamma::fit_gamma(&geometry, &frames, [1.0; 5], &FitOptions::default(), 4)
+            .with_context(|| format!("γ from {}", keypoints.display()))?;
+    let hand = egograsp_host::annotate::gamma::PersonHand {
+        person: person.to_string(),
+        gamma,
+        frames: poses.len(),
+        median_error_px: median,
+    };
+    crate::calib_cli::write_file(out, &serde_json::to_string_pretty(&hand)?)?;
+    Ok(format!(
+        "{}: γ {:?} from {} frames, median reprojection {median:.2} px",
+        out.display(),
+        gamma.map(|g| (g * 1e4).round() / 1e4),
+        poses.len()
+    ))
+}
+
 pub(crate) fn fit_session(
     rig_path: &Path,
     keypoints: &Path,
@@ -254,9 +340,7 @@ pub(crate) fn fit_session(
     max_error_px: f64,
     warm_start: bool,
 ) -> Result<String> {
-    let text = std::fs::read_to_string(rig_path).with_context(|| format!("{}: cannot read", rig_path.display()))?;
-    let rig: RigFile =
-        serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", rig_path.display()))?;
+    let (rig, intrinsics) = rig_and_intrinsics(rig_path)?;
     let gamma = match gamma_path {
         Some(p) => {
             let t = std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
@@ -266,11 +350,6 @@ pub(crate) fn fit_session(
         }
         None => [1.0; 5],
     };
-    let mut intrinsics = BTreeMap::new();
-    for (name, cam) in &rig.cameras {
-        let k = cam.intrinsics.to_intrinsics(rig_path).with_context(|| format!("camera `{name}`"))?;
-        intrinsics.insert(name.clone(), k);
-    }
     let dir = out.join("annotations");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let geometry = egograsp_host::hand::HandGeometry::default();
@@ -286,23 +365,7 @@ pub(crate) fn fit_session(
             previous = None;
             continue;
         }
-        let mut views = Vec::new();
-        let mut names = Vec::new();
-        for (name, view) in &frame.views {
-            let Some(cam_from_ref) = view.camera_from_reference.as_ref().map(from_record) else { continue };
-            let kp_path = keypoints.join(format!("{:06}_{name}.json", frame.index));
-            let Some(kp) = read_keypoints(&kp_path)? else { continue };
-            let camera = Camera::new(intrinsics[name], cam_from_ref.rotation, cam_from_ref.translation_mm);
-            let keypoints_px: [DVec2; NUM_JOINTS] =
-                std::array::from_fn(|j| kp.keypoints_px[j].map_or(DVec2::splat(f64::NAN), |p| DVec2::new(p[0], p[1])));
-            let confidence: [f64; NUM_JOINTS] = std::array::from_fn(|j| {
-                let c = kp.confidence.as_ref().map_or(1.0, |c| c[j]);
-                if c.is_finite() { c } else { 0.0 }
-            });
-            let in_mask: [bool; NUM_JOINTS] = std::array::from_fn(|j| kp.in_mask.as_ref().is_none_or(|m| m[j]));
-            views.push(FitView { camera, keypoints_px, confidence, in_mask });
-            names.push(name.clone());
-        }
+        let (views, names) = frame_views(frame, &intrinsics, keypoints)?;
         match fit_frame(&geometry, gamma, &views, if warm_start { previous.as_ref() } else { None }, &opts) {
             Ok(fit) => {
                 let joints_2d_px = views
@@ -693,6 +756,9 @@ fn guided_search(
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {
     match command {
+        AnnotateCommand::Gamma { rig, keypoints, person, out } => {
+            println!("{}", fit_person_gamma(&rig, &keypoints, &person, &out)?);
+        }
         AnnotateCommand::Dataset { session, rig, fit, out } => {
             let views = crate::annotate_rounds::write_annotated_dataset(&session, &rig, &fit, &out)?;
             println!("{}: {views} labelled views", out.display());

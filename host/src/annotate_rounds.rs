@@ -70,7 +70,12 @@ pub struct RoundReport {
     /// The fit's 3-D joint error against the truth (reference camera frame).
     pub fit_median_mm: Option<f64>,
     pub fit_p95_mm: Option<f64>,
-    /// The training set written from this round's fit, and the model trained on it.
+    /// The best fit of each frame over the rounds so far (what this round trains on): frames
+    /// under the threshold, still queued, and its 3-D error against the truth.
+    pub best_annotated: usize,
+    pub best_queued: usize,
+    pub best_median_mm: Option<f64>,
+    /// The training set written from the best fits, and the model trained on it.
     pub dataset: Option<PathBuf>,
     pub training_views: usize,
     pub next_model: Option<PathBuf>,
@@ -343,6 +348,50 @@ fn fit_error(truth: &BTreeMap<usize, FrameRecord>, reference: &str, fit: &Path) 
     Ok(Some((median(&mut e.clone()), percentile(&mut e, 0.95))))
 }
 
+/// Writes `out` (annotations/ and relabel.json, as `annotate fit` does) with, per frame, the
+/// better of `previous`'s and `fit`'s annotation. Returns (frames with an annotation under the
+/// threshold, frames queued).
+fn merge_best(previous: Option<&Path>, fit: &Path, out: &Path, max_error_px: f64) -> Result<(usize, usize)> {
+    let mut best = match previous {
+        Some(p) => read_annotations(p)?,
+        None => BTreeMap::new(),
+    };
+    for (i, a) in read_annotations(fit)? {
+        let better = best.get(&i).is_none_or(|b| {
+            a.median_error_px.is_finite() && (!b.median_error_px.is_finite() || a.median_error_px < b.median_error_px)
+        });
+        if better {
+            best.insert(i, a);
+        }
+    }
+    let dir = out.join("annotations");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut queue = Vec::new();
+    let mut good = 0;
+    for (i, a) in &best {
+        crate::calib_cli::write_file(&dir.join(format!("{i:06}.json")), &serde_json::to_string_pretty(a)?)?;
+        if a.median_error_px.is_finite() && a.median_error_px <= max_error_px {
+            good += 1;
+        } else {
+            queue.push(serde_json::json!({ "index": i, "median_error_px": a.median_error_px }));
+        }
+    }
+    // Frames no round could fit stay queued too.
+    for q in std::fs::read_to_string(fit.join("relabel.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Vec<serde_json::Value>>(&t).ok())
+        .unwrap_or_default()
+    {
+        if q["index"].as_u64().is_some_and(|i| !best.contains_key(&(i as usize))) {
+            queue.push(q);
+        }
+    }
+    let n = queue.len();
+    crate::calib_cli::write_file(&out.join("relabel.json"), &serde_json::to_string_pretty(&queue)?)?;
+    Ok((good, n))
+}
+
 fn f32_sibling(model: &Path) -> PathBuf {
     let name = model.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     model.with_file_name(name.replace("-int8.onnx", "-f32.onnx"))
@@ -395,6 +444,13 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
         let queue = queued(&fit);
         let mut reproj: Vec<f64> = annotations.values().map(|a| a.median_error_px).filter(|e| e.is_finite()).collect();
         let fit_err = fit_error(&truth, &rig.reference, &fit)?;
+        // Labels only get better: each frame keeps its best fit of the rounds so far (lowest
+        // median reprojection error), and the frames whose best is still over the threshold
+        // stay queued.
+        let best = dir.join("best");
+        let previous_best = (round > 0).then(|| o.out.join(format!("round-{}/best", round - 1)));
+        let (best_annotated, best_queued) = merge_best(previous_best.as_deref(), &fit, &best, o.max_error_px)?;
+        let best_err = fit_error(&truth, &rig.reference, &best)?;
         let mut report = RoundReport {
             round,
             model: model.clone(),
@@ -410,6 +466,9 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
             dataset: None,
             training_views: 0,
             next_model: None,
+            best_annotated,
+            best_queued,
+            best_median_mm: best_err.map(|e| e.0),
         };
         if round < o.rounds {
             let ds = dir.join("dataset");
@@ -419,7 +478,7 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
             report.training_views = if int8.is_file() {
                 egosiam::read(&ds)?.frames.iter().map(|f| f.views.len()).sum()
             } else {
-                write_annotated_dataset(&o.session, &o.rig, &fit, &ds)?
+                write_annotated_dataset(&o.session, &o.rig, &best, &ds)?
             };
             report.dataset = Some(ds.clone());
             if !int8.is_file() {
@@ -468,6 +527,11 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
                 r.median_reprojection_px,
                 r.fit_median_mm
                     .map_or("-".into(), |m| format!("median {m:.1} / p95 {:.1}", r.fit_p95_mm.unwrap_or(f64::NAN))),
+            ) + &format!(
+                "; best fits so far: {} under the threshold, {} queued, 3-D median {} mm",
+                r.best_annotated,
+                r.best_queued,
+                r.best_median_mm.map_or("-".into(), |m| format!("{m:.1}"))
             )
         };
         eprintln!("{}", line(&report));

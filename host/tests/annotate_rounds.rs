@@ -95,6 +95,10 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     let fit0 = r0["fit_median_mm"].as_f64().unwrap();
     assert!(fit0 < 4.0, "round 0 fit median {fit0} mm");
     assert_eq!(r0["training_views"], 12);
+    // Round 0's best fits are its own; round 1 keeps, per frame, the better of the two.
+    assert_eq!((r0["best_annotated"].as_u64(), r0["best_queued"].as_u64()), (Some(4), Some(0)));
+    assert_eq!(reports[1]["best_annotated"], 4);
+    assert!(reports[1]["best_median_mm"].as_f64().unwrap() <= fit0 + 1e-9);
     // Round 1 ran the fine-tuned model on every view (its error is whatever three steps of a
     // tiny network give: reported, not bounded).
     assert!(r0["next_model"].as_str().unwrap().ends_with("round-0/model-int8.onnx"));
@@ -142,6 +146,43 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     assert_eq!(std::fs::read(out_dir.join("round-0/model-int8.onnx")).unwrap(), model_bytes);
     let again: serde_json::Value = serde_json::from_str(&out2).unwrap();
     assert_eq!(again, reports);
+    // γ of the person from the session's keypoints, stored and taken by `annotate fit`.
+    let gamma = d.join("gamma.json");
+    let (rc, out, err) = host(&[
+        "annotate",
+        "gamma",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--person",
+        "p1",
+        "--out",
+        gamma.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("from 4 frames"), "{out}");
+    let g: egograsp_host::annotate::gamma::PersonHand =
+        serde_json::from_str(&std::fs::read_to_string(&gamma).unwrap()).unwrap();
+    assert_eq!((g.person.as_str(), g.frames), ("p1", 4));
+    // Each synthetic frame has a hand of its own random scales (0.88 to 1.12): the joint fit lands
+    // among them.
+    assert!(g.gamma.iter().all(|v| (0.8..1.2).contains(v)), "{:?}", g.gamma);
+    let (rc, out, err) = host(&[
+        "annotate",
+        "fit",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--keypoints",
+        kp.to_str().unwrap(),
+        "--gamma",
+        gamma.to_str().unwrap(),
+        "--out",
+        d.join("fit-g").to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("4 annotated"), "{out}");
+
     // A captured session's pairs (`capture pairs` names a with-object image per camera)
     // become Ego-Siam pairs that share the no-object fit's labels, and train as pairs.
     for i in 0..4 {

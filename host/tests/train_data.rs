@@ -69,6 +69,41 @@ fn an_ego_siam_folder_trains_exactly_as_the_same_frames_rendered_on_the_fly() {
             assert!(x.pose == y.pose && x.pose_weight == y.pose_weight, "step {step} image {i}: 3-D differs");
         }
     }
+    // --synthetic-share 1: every slot is the synthetic path's own; 0.5: a mix of both.
+    let mut all_synthetic = tiny(4, SEED);
+    all_synthetic.data = data.records();
+    all_synthetic.synthetic_share = 1.0;
+    // Another seed for the mix, so that its synthetic pairs are not the folder's frames.
+    let mut half = all_synthetic.clone();
+    half.synthetic_share = 0.5;
+    half.seed = SEED + 1;
+    let (mut from_synthetic, mut from_disk) = (0, 0);
+    // Every disk image's unaugmented crop (its labels in crop pixels).
+    let disk_crops: Vec<_> = data.sources[0]
+        .train
+        .iter()
+        .flat_map(|item| (0..2).map(move |i| item.load(i).unwrap()))
+        .map(|a| sample::make_sample(&a, &Augment::none(), 64, &mut Rng::new(0)).joints_px)
+        .collect();
+    for step in 0..4 {
+        let pure = train::step_samples(&tiny(4, SEED), &aug, step);
+        let a = train::step_samples_with(&all_synthetic, &aug, Some(&data), step).unwrap();
+        assert!(a.iter().zip(&pure).all(|(x, y)| x.image == y.image), "step {step}");
+        let m = train::step_samples_with(&half, &aug, Some(&data), step).unwrap();
+        assert_eq!(m.len(), 4);
+        // A synthetic slot draws a fresh pair: told apart by its labels, which are none of
+        // the disk images'.
+        let m_clean = train::step_samples_with(&half, &Augment::none(), Some(&data), step).unwrap();
+        for x in &m_clean {
+            if disk_crops.contains(&x.joints_px) {
+                from_disk += 1;
+            } else {
+                from_synthetic += 1;
+            }
+        }
+    }
+    assert!(from_synthetic > 0 && from_disk > 0, "synthetic {from_synthetic}, disk {from_disk}");
+
     // The pair shares the no-object view's labels: the with-object image's 2-D targets are
     // the same as its partner's in pairs mode.
     let b = train::step_samples_with(&disk, &Augment::none(), Some(&data), 0).unwrap();
@@ -289,6 +324,19 @@ fn bad_data_is_refused_by_name_before_an_existing_checkpoint_is_touched() {
     assert_eq!(rc, 0, "{err}");
     let before = snapshot(&run);
     assert!(before.iter().any(|(p, _)| p.ends_with("model.bpk")));
+    // GANerated and FreiHAND train through the same command, recorded in the checkpoint.
+    let run2 = tmp.path().join("run2");
+    let gf = format!("ganerated:{},freihand:{}@0.5", g.display(), f.display());
+    let mut a: Vec<&str> = common.to_vec();
+    let last = a.len() - 1;
+    a[last] = run2.to_str().unwrap();
+    a.extend(["--data", gf.as_str(), "--val-share", "0.5"]);
+    let (rc, err) = host(&a);
+    assert_eq!(rc, 0, "{err}");
+    let cfg = train::read_config(&run2).unwrap();
+    assert_eq!(cfg.data.iter().map(|d| d.kind.as_str()).collect::<Vec<_>>(), ["ganerated", "freihand"]);
+    assert_eq!((cfg.data[1].weight, cfg.val_share), (0.5, 0.5));
+    assert!(run2.join("split.json").is_file());
 
     let missing = tmp.path().join("nowhere");
     let g_bad = g.join("data/noObject/0001/0002_joint2D.txt");
