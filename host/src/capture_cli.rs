@@ -207,6 +207,18 @@ fn parse_camera(spec: &str) -> Result<egograsp::camera::CameraConfig> {
     })
 }
 
+/// The driver's queue holds this many frames; a set is captured after reading past them, so
+/// that it shows the moment Enter was pressed, not the queue's oldest frame.
+const STALE_FRAMES: usize = 4;
+
+/// A frame taken now: the queued (stale) frames are read and dropped first.
+fn grab_fresh(cam: &mut LiveCamera) -> Result<RgbImage> {
+    for _ in 0..STALE_FRAMES {
+        grab(cam)?;
+    }
+    grab(cam)
+}
+
 fn grab(cam: &mut LiveCamera) -> Result<RgbImage> {
     cam.source
         .next_frame(&mut cam.buf)
@@ -282,7 +294,7 @@ pub fn capture(command: CaptureCommand) -> Result<()> {
                 wait_enter(&format!("pair {pair}: hold the object; Enter captures the with-object set"))?;
                 let with: BTreeMap<String, RgbImage> = {
                     let mut cams = live.lock().map_err(|_| anyhow::anyhow!("camera thread failed"))?;
-                    cams.iter_mut().map(|c| Ok((c.name.clone(), grab(c)?))).collect::<Result<_>>()?
+                    cams.iter_mut().map(|c| Ok((c.name.clone(), grab_fresh(c)?))).collect::<Result<_>>()?
                 };
                 // The onion skin while the object is taken away: the with-object set at 50 %
                 // over each live view, refreshed until Enter.
@@ -320,7 +332,7 @@ pub fn capture(command: CaptureCommand) -> Result<()> {
                 {
                     let mut cams = live.lock().map_err(|_| anyhow::anyhow!("camera thread failed"))?;
                     for c in cams.iter_mut() {
-                        let without = grab(c)?;
+                        let without = grab_fresh(c)?;
                         if let Some(w) = with.get(&c.name) {
                             sets.insert(c.name.clone(), (w.clone(), without));
                         }
