@@ -286,7 +286,10 @@ fn frame_views(
     Ok((views, names))
 }
 
-fn rig_and_intrinsics(rig_path: &Path) -> Result<(RigFile, BTreeMap<String, egograsp_host::camera::Intrinsics>)> {
+/// rig.json and every camera's intrinsics, named in errors.
+pub(crate) fn rig_and_intrinsics(
+    rig_path: &Path,
+) -> Result<(RigFile, BTreeMap<String, egograsp_host::camera::Intrinsics>)> {
     let text = std::fs::read_to_string(rig_path).with_context(|| format!("{}: cannot read", rig_path.display()))?;
     let rig: RigFile =
         serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", rig_path.display()))?;
@@ -550,16 +553,7 @@ fn search_hand(
             cy += step;
         }
     }
-    for _ in 0..2 {
-        let roi = Square::around(&best, size as f32 * 0.5);
-        est.estimate(view, &roi.crop(size, mirror), scratch)?;
-        if scratch.mean_confidence() >= 0.8 * best_c {
-            best = *scratch;
-            best_c = best_c.max(scratch.mean_confidence());
-        }
-    }
-    *out = best;
-    Ok(())
+    refine(est, view, mirror, best, best_c, scratch, out)
 }
 
 pub(crate) fn model_keypoints(
@@ -648,14 +642,7 @@ struct RigCameras {
 
 impl RigCameras {
     fn read(path: &Path) -> Result<RigCameras> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let rig: RigFile =
-            serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", path.display()))?;
-        let mut intrinsics = BTreeMap::new();
-        for (name, cam) in &rig.cameras {
-            intrinsics
-                .insert(name.clone(), cam.intrinsics.to_intrinsics(path).with_context(|| format!("camera `{name}`"))?);
-        }
+        let (rig, intrinsics) = rig_and_intrinsics(path)?;
         let anchor =
             rig.cameras.iter().find(|(_, c)| !c.fixed).map(|(n, _)| n.clone()).unwrap_or(rig.reference.clone());
         let cameras = rig
@@ -679,6 +666,30 @@ impl RigCameras {
     fn camera(&self, index: usize, name: &str) -> Option<Camera> {
         self.cameras.get(&index)?.get(name).copied()
     }
+}
+
+/// Refines the most confident hand of a search twice around its own keypoints, keeping a
+/// refinement that is at least 0.8 as confident, and writes the result to `out`.
+fn refine(
+    est: &mut egograsp::estimate::KeypointEstimator,
+    view: egograsp::preprocess::RgbView<'_>,
+    mirror: bool,
+    mut best: egograsp::estimate::HandEstimate,
+    mut best_c: f32,
+    scratch: &mut egograsp::estimate::HandEstimate,
+    out: &mut egograsp::estimate::HandEstimate,
+) -> Result<()> {
+    let size = est.input_size();
+    for _ in 0..2 {
+        let roi = egograsp::pipeline::Square::around(&best, size as f32 * 0.5);
+        est.estimate(view, &roi.crop(size, mirror), scratch)?;
+        if scratch.mean_confidence() >= 0.8 * best_c {
+            best = *scratch;
+            best_c = best_c.max(scratch.mean_confidence());
+        }
+    }
+    *out = best;
+    Ok(())
 }
 
 /// The hand in a view of a calibrated rig, searched along the anchor view's ray through the
@@ -742,16 +753,7 @@ fn guided_search(
         // The ray never reaches this view: search it all.
         return search_hand(est, view, mirror, scratch, out);
     }
-    for _ in 0..2 {
-        let roi = Square::around(&best, size as f32 * 0.5);
-        est.estimate(view, &roi.crop(size, mirror), scratch)?;
-        if scratch.mean_confidence() >= 0.8 * best_c {
-            best = *scratch;
-            best_c = best_c.max(scratch.mean_confidence());
-        }
-    }
-    *out = best;
-    Ok(())
+    refine(est, view, mirror, best, best_c, scratch, out)
 }
 
 pub fn annotate(command: AnnotateCommand) -> Result<()> {

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use egograsp::skeleton::NUM_JOINTS;
-use egograsp_host::calib::rig::{RigFile, from_record};
+use egograsp_host::calib::rig::from_record;
 use egograsp_host::camera::Camera;
 use egograsp_host::dataset::egosiam::{self, DatasetInfo, FrameRecord, HandRecord, ViewRecord};
 use egograsp_host::synth::scene::Visibility;
@@ -170,11 +170,6 @@ fn link_or_copy(src: &Path, dst: &Path) -> Result<()> {
     Ok(())
 }
 
-fn read_rig(path: &Path) -> Result<RigFile> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a rig file", path.display()))
-}
-
 fn read_annotations(fit: &Path) -> Result<BTreeMap<usize, Annotation>> {
     let dir = fit.join("annotations");
     let mut out = BTreeMap::new();
@@ -205,7 +200,7 @@ fn queued(fit: &Path) -> BTreeSet<usize> {
 /// 2-D labels and in its camera's frame as its 3-D labels, visibility from the image bounds
 /// (occlusion is unknown), no masks. Returns the number of views written.
 pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out: &Path) -> Result<usize> {
-    let rig = read_rig(rig_path)?;
+    let (rig, intrinsics) = crate::annotate_cli::rig_and_intrinsics(rig_path)?;
     let images: BTreeMap<usize, BTreeMap<String, PathBuf>> =
         crate::calib_cli::read_session(session)?.into_iter().collect();
     let truth = session_truth(session);
@@ -213,11 +208,6 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
     let annotations = read_annotations(fit)?;
     let skip = queued(fit);
     let writer = egosiam::Writer::create(out)?;
-    let mut intrinsics = BTreeMap::new();
-    for (name, cam) in &rig.cameras {
-        intrinsics
-            .insert(name.clone(), cam.intrinsics.to_intrinsics(rig_path).with_context(|| format!("camera `{name}`"))?);
-    }
     let (mut count, mut views_written, mut size) = (0usize, 0usize, (0u32, 0u32));
     for frame in &rig.frames {
         let Some(a) = annotations.get(&frame.index) else { continue };
@@ -401,7 +391,7 @@ fn f32_sibling(model: &Path) -> PathBuf {
 /// checkpoint resumed, an exported model kept), so an interrupted run continues.
 pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
     use egograsp_host::train::{self, Mode, TrainConfig, data::DataSpec, data::TrainData, model::NetConfig};
-    let rig = read_rig(&o.rig)?;
+    let (rig, _) = crate::annotate_cli::rig_and_intrinsics(&o.rig)?;
     let truth = session_truth(&o.session);
     let net = NetConfig::named(&o.config)
         .ok_or_else(|| anyhow::anyhow!("--config `{}` is not one of {}", o.config, NetConfig::NAMES.join(", ")))?;

@@ -3,46 +3,20 @@
 //! the fit's reprojections, fine-tuning from an exported model, round 1 through the new model,
 //! and a rerun that resumes without training again.
 
-use std::process::Command;
+mod common;
 
+use common::host;
 use egograsp_host::camera::Camera;
 use egograsp_host::dataset::egosiam;
 use egograsp_host::train::model::NetConfig;
 use egograsp_host::train::{self, Mode, TrainConfig, sample::Augment};
 use glam::DVec3;
 
-fn host(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
-}
-
 #[test]
 fn bootstrap_rounds_fit_write_train_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let session = d.join("session");
-    egograsp_host::synth::run::synth(
-        &egograsp_host::synth::run::SynthOptions::rig(session.clone(), 5, 4, 960, 540),
-        &|| {},
-    )
-    .unwrap();
-    let frame0: egosiam::FrameRecord =
-        serde_json::from_str(&std::fs::read_to_string(session.join("frames/000000.json")).unwrap()).unwrap();
-    let mut args: Vec<String> = vec!["calib".into(), "rig".into(), session.display().to_string()];
-    for name in ["ego", "left", "right"] {
-        let p = d.join(format!("K_{name}.json"));
-        let file = egograsp_host::calib::IntrinsicsFile::from_intrinsics(&frame0.views[name].camera.intrinsics);
-        std::fs::write(&p, serde_json::to_string(&file).unwrap()).unwrap();
-        args.extend(["--intrinsics".into(), format!("{name}={}", p.display())]);
-    }
-    let rig = d.join("rig.json");
-    args.extend(["--out".into(), rig.display().to_string()]);
-    let (rc, out, err) = host(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(rc, 0, "{out}{err}");
+    let (session, rig) = common::calibrated_session(d, 5, 4, 960, 540);
     let kp = d.join("kp");
     let (rc, _, err) = host(&["annotate", "synth-keypoints", session.to_str().unwrap(), "--out", kp.to_str().unwrap()]);
     assert_eq!(rc, 0, "{err}");

@@ -5,7 +5,10 @@
 //! calibrated session, and the commands' output and errors.
 
 use std::path::Path;
-use std::process::Command;
+
+mod common;
+
+use common::host;
 
 use egograsp_host::aruco::DictionaryName;
 use egograsp_host::calib::bench::rig_benchmark;
@@ -101,15 +104,6 @@ fn markers_survive_perspective_gradient_blur_noise_and_jpeg() {
     }
     eprintln!("worst corner error through the degradations: {worst:.3} px");
     assert!(worst < 0.6, "{worst}");
-}
-
-fn host(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
 }
 
 fn write_k(path: &Path, k: &egograsp_host::camera::Intrinsics) {
@@ -397,22 +391,10 @@ fn targets_print_to_scale() {
 fn annotation_of_a_calibrated_session_recovers_the_hand() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let session = d.join("session");
-    let opts = egograsp_host::synth::run::SynthOptions::rig(session.clone(), 5, 6, 960, 540);
-    egograsp_host::synth::run::synth(&opts, &|| {}).unwrap();
+    let (session, rig) = common::calibrated_session(d, 5, 6, 960, 540);
     let frame = |i: usize| -> egograsp_host::dataset::egosiam::FrameRecord {
         serde_json::from_str(&std::fs::read_to_string(session.join(format!("frames/{i:06}.json"))).unwrap()).unwrap()
     };
-    let mut args: Vec<String> = vec!["calib".into(), "rig".into(), session.display().to_string()];
-    for name in ["ego", "left", "right"] {
-        let p = d.join(format!("K_{name}.json"));
-        write_k(&p, &frame(0).views[name].camera.intrinsics);
-        args.extend(["--intrinsics".into(), format!("{name}={}", p.display())]);
-    }
-    let rig = d.join("rig.json");
-    args.extend(["--out".into(), rig.display().to_string()]);
-    let (rc, out, err) = host(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(rc, 0, "{out}{err}");
     let (kp, ann) = (d.join("kp"), d.join("ann"));
     let (rc, _, err) = host(&["annotate", "synth-keypoints", session.to_str().unwrap(), "--out", kp.to_str().unwrap()]);
     assert_eq!(rc, 0, "{err}");

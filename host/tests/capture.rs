@@ -3,23 +3,16 @@
 //! rejects the moved ones with their score; a view without a screen is a clear error.
 
 use std::path::Path;
-use std::process::Command;
 
+mod common;
+
+use common::host;
 use egograsp_host::annotate::pairs::{GREEN_SCREEN, onion_skin};
 use egograsp_host::hand::HandGeometry;
 use egograsp_host::render::{Background, Renderer};
 use egograsp_host::rng::Rng;
 use egograsp_host::synth::scene::{degrade, sample_moment};
 use glam::DVec3;
-
-fn host(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
-}
 
 /// Pair `i` for camera `cam`: (with object, without object), the hand moved by `moved_mm`
 /// between them; `screen` false puts a procedural backdrop behind instead.

@@ -4,8 +4,9 @@
 //! before anything of an existing checkpoint is touched.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Arc;
+
+mod common;
 
 use egograsp::skeleton::NUM_JOINTS;
 use egograsp_host::rng::Rng;
@@ -288,8 +289,8 @@ fn a_corrupt_image_is_counted_named_and_skipped() {
 }
 
 fn host(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_egograsp-host")).args(args).output().unwrap();
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).to_string())
+    let (rc, _, err) = common::host(args);
+    (rc, err)
 }
 
 fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
