@@ -77,34 +77,64 @@ fn model_files(models: &Path) -> Vec<(String, PathBuf)> {
     files
 }
 
+/// The commit this build is made from, as `git describe --always --tags`.
+///
+/// Only files that exist are watched: cargo reruns a build script on every build while a
+/// watched path is missing (a checkout whose refs are loose has no `packed-refs`), and that
+/// rebuilds and relinks the device crate each time. The index is not watched either: `git
+/// status` rewrites it, so a `--dirty` flag computed here would rebuild after every status.
+/// Release packaging says whether the tree is modified through `EGOGRASP_BUILD_DIRTY=1`
+/// (packaging/package.sh), which is an input cargo tracks exactly.
 fn git_describe(root: &Path) -> String {
-    let git_dir = Command::new("git")
-        .args(["rev-parse", "--absolute-git-dir"])
-        .current_dir(root)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
-    let Some(git_dir) = git_dir else {
+    println!("cargo:rerun-if-env-changed=EGOGRASP_BUILD_DIRTY");
+    let rev_parse = |arg: &str| {
+        Command::new("git")
+            .args(["rev-parse", arg])
+            .current_dir(root)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()))
+    };
+    let Some(git_dir) = rev_parse("--absolute-git-dir") else {
         println!("cargo:warning=not a git checkout (or no git): version carries no commit");
         return "unknown".into();
     };
-    // HEAD, the branch it names, packed refs and the index (for -dirty) are all git reads.
-    println!("cargo:rerun-if-changed={}", git_dir.join("HEAD").display());
-    println!("cargo:rerun-if-changed={}", git_dir.join("index").display());
-    println!("cargo:rerun-if-changed={}", git_dir.join("packed-refs").display());
-    if let Ok(head) = std::fs::read_to_string(git_dir.join("HEAD"))
-        && let Some(r) = head.trim().strip_prefix("ref: ")
-    {
-        println!("cargo:rerun-if-changed={}", git_dir.join(r).display());
+    // Refs live in the common folder (the same as git_dir except in a linked worktree).
+    let common = rev_parse("--git-common-dir").map(|c| if c.is_absolute() { c } else { root.join(c) });
+    let common = common.unwrap_or_else(|| git_dir.clone());
+    for path in watched_git_paths(&git_dir, &common) {
+        println!("cargo:rerun-if-changed={}", path.display());
     }
-    match Command::new("git").args(["describe", "--always", "--dirty", "--tags"]).current_dir(root).output() {
+    let described = match Command::new("git").args(["describe", "--always", "--tags"]).current_dir(root).output() {
         Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
         _ => {
             println!("cargo:warning=git describe failed (no commit yet?): version carries no commit");
-            "unknown".into()
+            return "unknown".into();
         }
+    };
+    match std::env::var("EGOGRASP_BUILD_DIRTY").as_deref() {
+        Ok("1") => format!("{described}-dirty"),
+        _ => described,
     }
+}
+
+/// HEAD; the folder holding the branch HEAD names (a commit rewrites or creates the loose
+/// ref there, and a folder is watched by the files in it, so a ref that is packed now and
+/// loose after the next commit is still seen); packed-refs and refs/tags where they exist.
+fn watched_git_paths(git_dir: &Path, common: &Path) -> Vec<PathBuf> {
+    let mut paths = vec![git_dir.join("HEAD")];
+    if let Ok(head) = std::fs::read_to_string(git_dir.join("HEAD"))
+        && let Some(r) = head.trim().strip_prefix("ref: ")
+        && let Some(folder) = common.join(r).parent()
+    {
+        paths.push(folder.to_path_buf());
+    }
+    paths.push(common.join("packed-refs"));
+    paths.push(common.join("refs/tags"));
+    paths.retain(|p| p.exists());
+    paths.dedup();
+    paths
 }
 
 fn fail(message: &str) -> ! {

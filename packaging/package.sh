@@ -18,7 +18,11 @@ while [ $# -gt 0 ]; do
 done
 target_dir="${CARGO_TARGET_DIR:-target}"
 if [ "$build" = 1 ]; then
-    cargo build --release --target "$target" -p egograsp
+    # The binary's version says -dirty when tracked files differ from the commit (build.rs
+    # does not watch the index, so the flag comes from here).
+    dirty=0
+    git diff --quiet HEAD -- 2>/dev/null || dirty=1
+    EGOGRASP_BUILD_DIRTY=$dirty cargo build --release --target "$target" -p egograsp
 fi
 bin="$target_dir/$target/release/egograsp"
 [ -x "$bin" ] || { echo "package.sh: $bin is not built (drop --no-build)" >&2; exit 1; }

@@ -150,6 +150,9 @@ impl RunOptions {
     }
 }
 
+/// Events a run keeps in its summary; a long run counts the rest (they are in the log).
+pub const MAX_KEPT_EVENTS: usize = 4096;
+
 /// What a finished run reports.
 #[derive(Debug, Clone, Default)]
 pub struct RunSummary {
@@ -158,7 +161,10 @@ pub struct RunSummary {
     pub detections: u64,
     pub decode_failures: u64,
     pub dropped: u64,
+    /// The run's first `MAX_KEPT_EVENTS` events (all of them in any test or clip replay).
     pub events: Vec<crate::events::GraspEvent>,
+    /// Every event of the run.
+    pub events_total: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -253,15 +259,18 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     let start = std::time::Instant::now();
     let mut last_stats = start;
     let mut event = None;
-    let mut emit = |e: crate::events::GraspEvent, summary: &mut RunSummary| -> Result<(), AppError> {
+    let emit = |e: crate::events::GraspEvent, log: &mut Option<EventLog>, summary: &mut RunSummary| {
         if let Some(log) = log.as_mut() {
-            log.append(&e).map_err(|err| AppError::Log { message: err.to_string() })?;
+            // A full or read-only disk queues the event (and says so once): never fatal.
+            log.append(&e);
         }
         if opts.print_events {
             println!("{}", serde_json::to_string(&e).unwrap_or_default());
         }
-        summary.events.push(e);
-        Ok(())
+        summary.events_total += 1;
+        if summary.events.len() < MAX_KEPT_EVENTS {
+            summary.events.push(e);
+        }
     };
     loop {
         let t0 = std::time::Instant::now();
@@ -273,7 +282,11 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
         pipeline.process(&frame, meta, &mut event)?;
         let t2 = std::time::Instant::now();
         if let Some(e) = event.take() {
-            emit(e, &mut summary)?;
+            emit(e, &mut log, &mut summary);
+        }
+        if let Some(log) = log.as_mut() {
+            // Retries a queue left by a full disk when due; nothing to do otherwise.
+            log.flush();
         }
         let t3 = std::time::Instant::now();
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f32() * 1e3;
@@ -300,7 +313,10 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     }
     notifier.stopping();
     if let Some(e) = pipeline.flush() {
-        emit(e, &mut summary)?;
+        emit(e, &mut log, &mut summary);
+    }
+    if let Some(log) = log.as_mut() {
+        log.close().map_err(|e| AppError::Log { message: e.to_string() })?;
     }
     summary.frames = pipeline.frames;
     summary.hand_frames = pipeline.hand_frames;

@@ -139,7 +139,7 @@ fn print_summary(s: &app::RunSummary) {
         s.detections,
         s.decode_failures,
         s.dropped,
-        s.events.len()
+        s.events_total
     );
 }
 

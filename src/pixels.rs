@@ -58,18 +58,32 @@ pub fn yuyv_to_rgb(src: &[u8], width: usize, height: usize, stride: usize, out: 
 }
 
 /// Decodes a JPEG (one MJPEG frame) into `out` (packed RGB8 of the stream's size).
+///
+/// The header is read first and a frame of another size is refused before any pixel is
+/// decoded (a corrupt header cannot make the decoder allocate for a huge image); colour
+/// frames decode straight into `out`, without an intermediate image.
 pub fn decode_jpeg(src: &[u8], width: usize, height: usize, out: &mut [u8]) -> Result<(), PixelError> {
-    let img = image::load_from_memory_with_format(src, image::ImageFormat::Jpeg)
-        .map_err(|e| PixelError::Jpeg(e.to_string()))?;
-    let (w, h) = (img.width() as usize, img.height() as usize);
+    use image::ImageDecoder;
+    let jpeg = |e: image::ImageError| PixelError::Jpeg(e.to_string());
+    let want = width * height * 3;
+    if out.len() < want {
+        return Err(PixelError::Size { got: out.len(), want, width, height, format: "RGB" });
+    }
+    let decoder = image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(src)).map_err(jpeg)?;
+    let (w, h) = decoder.dimensions();
+    let (w, h) = (w as usize, h as usize);
     if (w, h) != (width, height) {
         return Err(PixelError::JpegSize { got_w: w, got_h: h, width, height });
     }
-    match img {
-        image::DynamicImage::ImageRgb8(rgb) => out[..w * h * 3].copy_from_slice(rgb.as_raw()),
-        other => out[..w * h * 3].copy_from_slice(other.to_rgb8().as_raw()),
+    match decoder.color_type() {
+        image::ColorType::Rgb8 => decoder.read_image(&mut out[..want]).map_err(jpeg),
+        _ => {
+            // Grey (or CMYK) frames: rare from a UVC camera, converted through an image.
+            let img = image::DynamicImage::from_decoder(decoder).map_err(jpeg)?;
+            out[..want].copy_from_slice(img.to_rgb8().as_raw());
+            Ok(())
+        }
     }
-    Ok(())
 }
 
 /// The profile's orientation fix: clockwise rotation, then flips.

@@ -54,17 +54,53 @@ pub trait FrameSource {
     }
 }
 
-#[derive(Debug, Deserialize)]
-struct ClipFrame {
-    file: String,
-    time_s: f64,
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ClipFrame {
+    /// Image file, relative to the clip's folder.
+    pub file: String,
+    /// Seconds since the start of the clip.
+    pub time_s: f64,
 }
 
-#[derive(Debug, Deserialize)]
-struct ClipFile {
-    width: usize,
-    height: usize,
-    frames: Vec<ClipFrame>,
+/// `clip.json`: the frame size and every frame's file and time.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ClipFile {
+    pub width: usize,
+    pub height: usize,
+    pub frames: Vec<ClipFrame>,
+}
+
+/// The longest clip time accepted (s): a day, far beyond any recording, and small enough
+/// that every time is a valid `Duration`.
+pub const MAX_CLIP_TIME_S: f64 = 86_400.0;
+
+/// Parses and checks `clip.json`'s text: sizes in 1..=8192, times finite, in
+/// 0..=`MAX_CLIP_TIME_S` and never decreasing, file names relative and inside the folder.
+pub fn parse_clip(text: &str) -> Result<ClipFile, String> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    let clip: ClipFile = serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = e.path().to_string();
+        format!("not a clip file: field `{field}`: {}", e.into_inner())
+    })?;
+    if !(1..=8192).contains(&clip.width) || !(1..=8192).contains(&clip.height) {
+        return Err(format!("width and height must be in 1..=8192, not {}x{}", clip.width, clip.height));
+    }
+    let mut previous = 0.0;
+    for (i, f) in clip.frames.iter().enumerate() {
+        if !f.time_s.is_finite() || !(0.0..=MAX_CLIP_TIME_S).contains(&f.time_s) {
+            return Err(format!("frames[{i}].time_s: {} is not in 0..={MAX_CLIP_TIME_S} s", f.time_s));
+        }
+        if f.time_s < previous {
+            return Err(format!("frames[{i}].time_s: {} is before the previous frame's {previous}", f.time_s));
+        }
+        previous = f.time_s;
+        let path = Path::new(&f.file);
+        let inside = path.components().all(|c| matches!(c, std::path::Component::Normal(_)));
+        if f.file.is_empty() || !inside {
+            return Err(format!("frames[{i}].file: `{}` is not a file name inside the clip's folder", f.file));
+        }
+    }
+    Ok(clip)
 }
 
 /// A replayed clip: `clip.json` (frame files and times) or, without one, every PNG/JPEG in
@@ -90,10 +126,7 @@ impl ReplaySource {
         let clip = dir.join("clip.json");
         let (frames, size) = if clip.is_file() {
             let text = std::fs::read_to_string(&clip).map_err(|e| err(&clip, e.to_string()))?;
-            let c: ClipFile = serde_json::from_str(&text).map_err(|e| err(&clip, format!("not a clip file: {e}")))?;
-            if c.width == 0 || c.height == 0 {
-                return Err(err(&clip, "width and height must be positive".into()));
-            }
+            let c = parse_clip(&text).map_err(|e| err(&clip, e))?;
             (c.frames.into_iter().map(|f| (dir.join(f.file), f.time_s)).collect::<Vec<_>>(), Some((c.width, c.height)))
         } else {
             let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -253,7 +286,8 @@ impl<S: FrameSource> FrameSource for PacedSource<S> {
         let start = *self.start.get_or_insert_with(std::time::Instant::now);
         let got = self.inner.next_frame(buf)?;
         if let Some(meta) = got {
-            let due = std::time::Duration::from_secs_f64(meta.time_s.max(0.0));
+            // A time no Duration holds (only a hand-made source gives one) is not waited for.
+            let due = std::time::Duration::try_from_secs_f64(meta.time_s.max(0.0)).unwrap_or_default();
             if let Some(wait) = due.checked_sub(start.elapsed()) {
                 std::thread::sleep(wait);
             }

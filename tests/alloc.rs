@@ -43,7 +43,7 @@ fn no_system_allocation_per_frame_after_warm_up() {
         let meta = FrameMeta { index: i as u64, time_s: i as f64 * 0.1 };
         pipeline.process(&frame, meta, &mut event).unwrap();
         if let Some(e) = event.take() {
-            log.append(&e).unwrap();
+            assert_eq!(log.append(&e), egograsp::events::Appended::Written);
             *events += 1;
         }
     };
