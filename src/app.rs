@@ -165,6 +165,8 @@ pub struct RunSummary {
     pub events: Vec<crate::events::GraspEvent>,
     /// Every event of the run.
     pub events_total: u64,
+    /// Frames whose timestamp was repeated or stepped back (held at the previous time).
+    pub time_repairs: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -321,6 +323,7 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     summary.frames = pipeline.frames;
     summary.hand_frames = pipeline.hand_frames;
     summary.detections = pipeline.detections;
+    summary.time_repairs = pipeline.time_repairs;
     summary.decode_failures = source.decode_failures();
     summary.dropped = source.dropped();
     summary.elapsed_s = start.elapsed().as_secs_f64();

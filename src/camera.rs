@@ -192,16 +192,31 @@ impl V4l2Source {
     pub fn reconnects(&self) -> u64 {
         self.reconnects
     }
+}
 
-    fn decode(cfg: &CameraConfig, stride: usize, bytes: &[u8], out: &mut FrameBuf) -> Result<(), String> {
-        out.width = cfg.width;
-        out.height = cfg.height;
-        match cfg.pixel_format {
-            PixelFormat::Yuyv => yuyv_to_rgb(bytes, cfg.width, cfg.height, stride, &mut out.data),
-            PixelFormat::Mjpeg => decode_jpeg(bytes, cfg.width, cfg.height, &mut out.data),
-        }
-        .map_err(|e| e.to_string())
+/// One captured buffer into the output frame: YUYV or MJPEG per the profile, then its
+/// rotation and flips (through `sensor`, the sensor-orientation frame, when it has any).
+/// Everything the driver hands us passes here, so this is what the frame fuzz target runs.
+pub fn decode_frame(
+    cfg: &CameraConfig,
+    stride: usize,
+    bytes: &[u8],
+    sensor: &mut FrameBuf,
+    out: &mut FrameBuf,
+) -> Result<(), String> {
+    let identity = cfg.orientation.is_identity();
+    let target = if identity { &mut *out } else { &mut *sensor };
+    target.width = cfg.width;
+    target.height = cfg.height;
+    match cfg.pixel_format {
+        PixelFormat::Yuyv => yuyv_to_rgb(bytes, cfg.width, cfg.height, stride, &mut target.data),
+        PixelFormat::Mjpeg => decode_jpeg(bytes, cfg.width, cfg.height, &mut target.data),
     }
+    .map_err(|e| e.to_string())?;
+    if !identity {
+        cfg.orientation.apply(sensor, out);
+    }
+    Ok(())
 }
 
 impl FrameSource for V4l2Source {
@@ -240,19 +255,15 @@ impl FrameSource for V4l2Source {
             match open.stream.next() {
                 Ok((bytes, meta)) => {
                     let used = (meta.bytesused as usize).min(bytes.len());
-                    let target = if self.cfg.orientation.is_identity() { &mut *buf } else { &mut self.sensor };
                     let decoded = if meta.flags.contains(Flags::ERROR) {
                         Err("the driver marked the buffer corrupted".to_string())
                     } else {
-                        Self::decode(&self.cfg, stride, &bytes[..used], target)
+                        decode_frame(&self.cfg, stride, &bytes[..used], &mut self.sensor, buf)
                     };
                     if let Err(e) = decoded {
                         self.failures += 1;
                         log::warn!("camera {}: frame skipped: {e}", self.cfg.device);
                         continue;
-                    }
-                    if !self.cfg.orientation.is_identity() {
-                        self.cfg.orientation.apply(&self.sensor, buf);
                     }
                     let meta = FrameMeta { index: self.index, time_s: self.start.elapsed().as_secs_f64() };
                     self.index += 1;

@@ -12,6 +12,7 @@ pub mod capture;
 pub mod contract;
 pub mod estimate;
 pub mod events;
+pub mod faults;
 pub mod grasp;
 pub mod heatmap;
 pub mod metrics;

@@ -193,6 +193,10 @@ pub struct Pipeline {
     pub frames: u64,
     pub hand_frames: u64,
     pub detections: u64,
+    /// Frames whose time was not after the previous frame's (a driver repeating or
+    /// stepping back its timestamp) or not a number: they get the previous time.
+    pub time_repairs: u64,
+    last_time_s: f64,
 }
 
 impl Pipeline {
@@ -212,6 +216,8 @@ impl Pipeline {
             frames: 0,
             hand_frames: 0,
             detections: 0,
+            time_repairs: 0,
+            last_time_s: f64::NEG_INFINITY,
         }
     }
 
@@ -228,6 +234,14 @@ impl Pipeline {
     ) -> Result<FrameResult, ModelError> {
         *event = None;
         self.frames += 1;
+        // Event times must never run backwards (an event ending before it starts): a frame
+        // time that is not after the last one is held at the last one.
+        let mut meta = meta;
+        if meta.time_s.is_nan() || meta.time_s <= self.last_time_s {
+            self.time_repairs += 1;
+            meta.time_s = if self.last_time_s.is_finite() { self.last_time_s } else { 0.0 };
+        }
+        self.last_time_s = meta.time_s;
         let size = self.estimator.input_size();
         let mirror = self.mirror();
         let min_side = size as f32 * 0.5;

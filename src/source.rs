@@ -165,6 +165,11 @@ impl ReplaySource {
         self.frames.len()
     }
 
+    /// Every frame's file and stream time, in order.
+    pub fn frames(&self) -> &[(PathBuf, f64)] {
+        &self.frames
+    }
+
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
