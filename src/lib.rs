@@ -23,5 +23,6 @@ pub mod preprocess;
 pub mod service;
 pub mod skeleton;
 pub mod smoothing;
+pub mod soak;
 pub mod source;
 pub mod taxonomy;

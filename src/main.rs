@@ -47,6 +47,23 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         rounds: usize,
     },
+    /// Loop the replay (default: the bundled clip) through the emulated MJPEG camera for a
+    /// given time; print RSS, latency p50/p95 and allocator counts per window and the drift
+    /// from the first window to the last.
+    Soak {
+        #[command(flatten)]
+        args: RunArgs,
+        /// How long to run (seconds).
+        #[arg(long, default_value_t = 3600.0)]
+        duration_s: f64,
+        /// Length of one reporting window (seconds).
+        #[arg(long, default_value_t = 60.0)]
+        window_s: f64,
+        /// Faults to inject on the camera path, e.g. short=0.05,torn=0.05,stall=0.01:200,seed=2
+        /// (kinds: stall, short, torn, flagged, same-time, disconnect).
+        #[arg(long, default_value = "")]
+        faults: String,
+    },
 }
 
 #[derive(clap::Args, Clone)]
@@ -209,6 +226,11 @@ fn run(cli: Cli) -> Result<(), AppError> {
                 println!("total p50 / model alone p50: {:.2}", f64::from(total.1) / m.median_ms);
             }
         }
+        Some(Command::Soak { args, duration_s, window_s, faults }) => {
+            let opts = options(&args, &root, false, DefaultInput::DemoClip)?;
+            let plan = egograsp::faults::FaultPlan::parse(&faults).map_err(AppError::Usage)?;
+            soak(&opts, duration_s, window_s, plan)?;
+        }
         None => {
             // The bundled defaults: the default board's models on the bundled replay clip.
             print_summary(&app::run(&app::RunOptions::demo(&root)?)?);
@@ -216,3 +238,29 @@ fn run(cli: Cli) -> Result<(), AppError> {
     }
     Ok(())
 }
+
+fn soak(opts: &app::RunOptions, duration_s: f64, window_s: f64, plan: egograsp::faults::FaultPlan) -> Result<(), AppError> {
+    println!(
+        "{:>8} {:>8} {:>8} {:>8} {:>9} {:>12} {:>10} {:>7}",
+        "end s", "frames", "p50 ms", "p95 ms", "RSS kB", "alloc calls", "system", "events"
+    );
+    let mut print = |w: &egograsp::soak::SoakWindow| {
+        println!(
+            "{:>8.0} {:>8} {:>8.2} {:>8.2} {:>9} {:>12} {:>10} {:>7}",
+            w.end_s, w.frames, w.p50_ms, w.p95_ms, w.rss_kb, w.alloc.calls, w.alloc.system, w.events
+        );
+    };
+    let report = egograsp::soak::soak(opts, duration_s, window_s, plan, &|| ALLOC.stats(), &mut print)?;
+    println!(
+        "{} frames, {} events, {} undecodable, {} repeated times held; faults {:?}",
+        report.frames, report.events, report.decode_failures, report.time_repairs, report.faults
+    );
+    if let Some((rss_kb, p95, system)) = report.drift() {
+        println!(
+            "steady state (after the first window) to the end: RSS {rss_kb:+} kB, p95 {:+.1} % (second window to last), {system} system allocations",
+            p95 * 100.0
+        );
+    }
+    Ok(())
+}
+
