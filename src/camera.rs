@@ -335,9 +335,10 @@ mod tests {
     fn yuyv_frame_decodes_into_the_stream_size() {
         let c = CameraConfig { width: 4, height: 2, ..cfg() };
         let bytes = [235u8, 128, 235, 128].repeat(4);
-        let mut out = FrameBuf::new(4, 2);
-        V4l2Source::decode(&c, 8, &bytes, &mut out).unwrap();
+        let (mut sensor, mut out) = (FrameBuf::new(4, 2), FrameBuf::new(4, 2));
+        decode_frame(&c, 8, &bytes, &mut sensor, &mut out).unwrap();
         assert!(out.data.iter().all(|v| *v == 255));
-        assert!(V4l2Source::decode(&c, 8, &bytes[..10], &mut out).unwrap_err().contains("10 bytes, 16 expected"));
+        let short = decode_frame(&c, 8, &bytes[..10], &mut sensor, &mut out).unwrap_err();
+        assert!(short.contains("10 bytes, 16 expected"), "{short}");
     }
 }

@@ -239,15 +239,28 @@ fn run(cli: Cli) -> Result<(), AppError> {
     Ok(())
 }
 
-fn soak(opts: &app::RunOptions, duration_s: f64, window_s: f64, plan: egograsp::faults::FaultPlan) -> Result<(), AppError> {
+fn soak(
+    opts: &app::RunOptions,
+    duration_s: f64,
+    window_s: f64,
+    plan: egograsp::faults::FaultPlan,
+) -> Result<(), AppError> {
     println!(
-        "{:>8} {:>8} {:>8} {:>8} {:>9} {:>12} {:>10} {:>7}",
-        "end s", "frames", "p50 ms", "p95 ms", "RSS kB", "alloc calls", "system", "events"
+        "{:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>12} {:>10} {:>7}",
+        "end s", "frames", "p50 ms", "p95 ms", "RSS kB", "pool kB", "alloc calls", "system", "events"
     );
     let mut print = |w: &egograsp::soak::SoakWindow| {
         println!(
-            "{:>8.0} {:>8} {:>8.2} {:>8.2} {:>9} {:>12} {:>10} {:>7}",
-            w.end_s, w.frames, w.p50_ms, w.p95_ms, w.rss_kb, w.alloc.calls, w.alloc.system, w.events
+            "{:>8.0} {:>8} {:>8.2} {:>8.2} {:>9} {:>9} {:>12} {:>10} {:>7}",
+            w.end_s,
+            w.frames,
+            w.p50_ms,
+            w.p95_ms,
+            w.rss_kb,
+            w.alloc.pooled_bytes / 1024,
+            w.alloc.calls,
+            w.alloc.system,
+            w.events
         );
     };
     let report = egograsp::soak::soak(opts, duration_s, window_s, plan, &|| ALLOC.stats(), &mut print)?;
@@ -263,4 +276,3 @@ fn soak(opts: &app::RunOptions, duration_s: f64, window_s: f64, plan: egograsp::
     }
     Ok(())
 }
-

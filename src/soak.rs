@@ -79,12 +79,9 @@ pub fn soak(
     if !(duration_s > 0.0 && window_s > 0.0) {
         return Err(AppError::Usage("soak: --duration-s and --window-s must be positive".into()));
     }
-    let mut camera = EmulatedCamera::open(dir, None, plan)
-        .map_err(|e| AppError::Replay { message: e.to_string() })?;
-    let epoch_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0);
+    let mut camera = EmulatedCamera::open(dir, None, plan).map_err(|e| AppError::Replay { message: e.to_string() })?;
+    let epoch_s =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
     let mut pipeline = crate::app::build_pipeline(opts, epoch_s)?;
     let mut log = match &opts.events {
         Some(path) => Some(
