@@ -15,6 +15,10 @@ cargo +nightly fuzz build -O
 for t in "${targets[@]}"; do
     mkdir -p "corpus/$t"
     echo "=== $t: $secs s"
+    # A crash ends that target (its input is in artifacts/), not the others.
     cargo +nightly fuzz run -O "$t" "corpus/$t" "seeds/$t" -- \
-        -max_total_time="$secs" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 2>&1 | tail -25
+        -max_total_time="$secs" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 > "fuzz-$t.log" 2>&1 ||
+        { echo "$t: FAILED (see fuzz/fuzz-$t.log and fuzz/artifacts/$t/)"; failed=1; }
+    grep -E "^Done|^stat::(number_of_executed_units|new_units_added|peak_rss_mb)" "fuzz-$t.log" || true
 done
+exit "${failed:-0}"
