@@ -50,7 +50,8 @@ pub fn clip(data: &[u8]) {
         previous = f.time_s;
         let joined = std::path::Path::new("/clip").join(&f.file);
         assert!(joined.starts_with("/clip") && joined != std::path::Path::new("/clip"), "{}", f.file);
-        assert!(!f.file.contains(".."), "{}", f.file);
+        let inside = std::path::Path::new(&f.file).components().all(|c| matches!(c, std::path::Component::Normal(_)));
+        assert!(inside, "{}", f.file);
     }
 }
 

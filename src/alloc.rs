@@ -60,6 +60,30 @@ pub struct PoolAllocator {
     calls: AtomicU64,
     system: AtomicU64,
     pooled_bytes: AtomicU64,
+    /// Blocks taken from the system per class (where the pool's memory went).
+    class_blocks: [AtomicU64; CLASSES],
+    /// Freed blocks go back to the system until `begin_steady_state` (see `deferred`).
+    deferred: bool,
+}
+
+/// Set once the program's start-up (model loading and optimisation) is over.
+static STEADY_STATE: AtomicBool = AtomicBool::new(false);
+
+/// Ends start-up for every `deferred` pool: from now on freed blocks are kept for reuse.
+/// What start-up freed (the ONNX bytes, the parsed and the intermediate graphs) has gone
+/// back to the system by then, and glibc is asked to return its free heap top, so resident
+/// memory holds only what the frame loop uses.
+pub fn begin_steady_state() {
+    if !STEADY_STATE.swap(true, Ordering::SeqCst) {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        {
+            unsafe extern "C" {
+                fn malloc_trim(pad: usize) -> i32;
+            }
+            // SAFETY: glibc's malloc_trim only releases free memory.
+            unsafe { malloc_trim(0) };
+        }
+    }
 }
 
 impl Default for PoolAllocator {
@@ -75,7 +99,30 @@ impl PoolAllocator {
             calls: AtomicU64::new(0),
             system: AtomicU64::new(0),
             pooled_bytes: AtomicU64::new(0),
+            class_blocks: [const { AtomicU64::new(0) }; CLASSES],
+            deferred: false,
         }
+    }
+
+    /// A pool that keeps freed blocks only after `begin_steady_state` (the device binary's):
+    /// start-up's one-off peaks are not held for the life of the process.
+    pub const fn deferred() -> Self {
+        let mut pool = Self::new();
+        pool.deferred = true;
+        pool
+    }
+
+    fn pooling(&self) -> bool {
+        !self.deferred || STEADY_STATE.load(Ordering::Relaxed)
+    }
+
+    /// (block size in bytes, blocks taken from the system) of every class that has any.
+    pub fn classes(&self) -> impl Iterator<Item = (usize, u64)> + '_ {
+        self.class_blocks
+            .iter()
+            .enumerate()
+            .map(|(k, n)| (Self::class_layout(k).size(), n.load(Ordering::Relaxed)))
+            .filter(|&(_, n)| n > 0)
     }
 
     pub fn stats(&self) -> AllocStats {
@@ -125,6 +172,7 @@ unsafe impl GlobalAlloc for PoolAllocator {
         let p = unsafe { System.alloc(cl) };
         if !p.is_null() {
             self.pooled_bytes.fetch_add(cl.size() as u64, Ordering::Relaxed);
+            self.class_blocks[k].fetch_add(1, Ordering::Relaxed);
         }
         p
     }
@@ -132,6 +180,13 @@ unsafe impl GlobalAlloc for PoolAllocator {
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         match Self::class_of(layout) {
             None => unsafe { System.dealloc(ptr, layout) },
+            Some(k) if !self.pooling() => {
+                let cl = Self::class_layout(k);
+                // Allocated with the class's layout (see `alloc`).
+                unsafe { System.dealloc(ptr, cl) };
+                self.pooled_bytes.fetch_sub(cl.size() as u64, Ordering::Relaxed);
+                self.class_blocks[k].fetch_sub(1, Ordering::Relaxed);
+            }
             Some(k) => {
                 let node = ptr.cast::<Node>();
                 self.classes[k].with_lock(|head| {

@@ -241,6 +241,7 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     use crate::source::FrameBuf;
     let epoch_s = now_epoch_s();
     let mut pipeline = build_pipeline(opts, epoch_s)?;
+    crate::alloc::begin_steady_state();
     let mut log = match &opts.events {
         Some(path) => Some(
             EventLog::open(LogConfig {

@@ -7,10 +7,10 @@ use clap::{Parser, Subcommand};
 use egograsp::app::{self, AppError};
 use egograsp::build_info;
 
-/// Freed blocks are recycled by size class: the steady state makes no system allocation
-/// (see `egograsp::alloc` and tests/alloc.rs).
+/// Freed blocks are recycled by size class once the models are loaded: the steady state
+/// makes no system allocation (see `egograsp::alloc` and tests/alloc.rs).
 #[global_allocator]
-static ALLOC: egograsp::alloc::PoolAllocator = egograsp::alloc::PoolAllocator::new();
+static ALLOC: egograsp::alloc::PoolAllocator = egograsp::alloc::PoolAllocator::deferred();
 
 #[derive(Parser)]
 #[command(name = "egograsp", version = build_info::VERSION, long_version = build_info::long_version(), about)]
@@ -268,6 +268,12 @@ fn soak(
         "{} frames, {} events, {} undecodable, {} repeated times held; faults {:?}",
         report.frames, report.events, report.decode_failures, report.time_repairs, report.faults
     );
+    let classes: Vec<String> = ALLOC
+        .classes()
+        .filter(|&(size, n)| size as u64 * n >= 256 << 10)
+        .map(|(size, n)| format!("{n} x {} kB", size >> 10))
+        .collect();
+    println!("pool blocks of 256 kB or more in all: {}", classes.join(", "));
     if let Some((rss_kb, p95, system)) = report.drift() {
         println!(
             "steady state (after the first window) to the end: RSS {rss_kb:+} kB, p95 {:+.1} % (second window to last), {system} system allocations",

@@ -63,6 +63,14 @@ pub fn yuyv_to_rgb(src: &[u8], width: usize, height: usize, stride: usize, out: 
 /// decoded (a corrupt header cannot make the decoder allocate for a huge image); colour
 /// frames decode straight into `out`, without an intermediate image.
 pub fn decode_jpeg(src: &[u8], width: usize, height: usize, out: &mut [u8]) -> Result<(), PixelError> {
+    // zune-jpeg 0.5.15 panics on some corrupt streams (an assertion in its AVX2 upsampler,
+    // found by the jpeg_frame fuzz target): a bad frame from the camera must be a skipped
+    // frame, not the end of the program.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decode_jpeg_unguarded(src, width, height, out)))
+        .unwrap_or_else(|_| Err(PixelError::Jpeg("the decoder failed on a corrupt stream".into())))
+}
+
+fn decode_jpeg_unguarded(src: &[u8], width: usize, height: usize, out: &mut [u8]) -> Result<(), PixelError> {
     use image::ImageDecoder;
     let jpeg = |e: image::ImageError| PixelError::Jpeg(e.to_string());
     let want = width * height * 3;

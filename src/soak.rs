@@ -83,6 +83,7 @@ pub fn soak(
     let epoch_s =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
     let mut pipeline = crate::app::build_pipeline(opts, epoch_s)?;
+    crate::alloc::begin_steady_state();
     let mut log = match &opts.events {
         Some(path) => Some(
             EventLog::open(LogConfig {

@@ -188,9 +188,14 @@ impl FrameSource for ReplaySource {
             let (path, time_s) = &self.frames[i];
             self.bytes.clear();
             let read = std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut self.bytes));
-            let decoded = read
-                .map_err(|e| e.to_string())
-                .and_then(|_| image::load_from_memory(&self.bytes).map_err(|e| e.to_string()).map(|img| img.to_rgb8()));
+            // A decoder panic on a corrupt file (zune-jpeg has one, see pixels::decode_jpeg) is
+            // a file that does not decode.
+            let bytes = &self.bytes;
+            let decoded = read.map_err(|e| e.to_string()).and_then(|_| {
+                std::panic::catch_unwind(|| image::load_from_memory(bytes).map(|img| img.to_rgb8()))
+                    .map_err(|_| "the decoder failed on a corrupt stream".to_string())?
+                    .map_err(|e| e.to_string())
+            });
             match decoded {
                 Ok(img) if img.width() as usize == self.width && img.height() as usize == self.height => {
                     buf.width = self.width;

@@ -2,7 +2,8 @@
 //! allocator (`egograsp::alloc::PoolAllocator`) counting, 110 frames after a warm-up loop of
 //! the bundled clip (hand found and lost, detection passes, grasp events written to a log)
 //! take every block from the pool and none from the system, so memory stays where the
-//! warm-up left it.
+//! warm-up left it. The allocator is the binary's: `deferred`, pooling from the end of
+//! model loading.
 
 use egograsp::alloc::PoolAllocator;
 use egograsp::app::{self, RunOptions};
@@ -10,13 +11,15 @@ use egograsp::events::{EventLog, LogConfig};
 use egograsp::source::{FrameBuf, FrameMeta, FrameSource, ReplaySource};
 
 #[global_allocator]
-static ALLOC: PoolAllocator = PoolAllocator::new();
+static ALLOC: PoolAllocator = PoolAllocator::deferred();
 
 #[test]
 fn no_system_allocation_per_frame_after_warm_up() {
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root).unwrap() };
     let mut pipeline = app::build_pipeline(&opts, 1.0e9).unwrap();
+    // As the binary does: start-up's freed blocks went back to the system, pooling starts.
+    egograsp::alloc::begin_steady_state();
     // The clip decoded once, then played in a loop from memory (frame times keep growing).
     let mut replay = ReplaySource::open(&root.join(app::DEMO_CLIP), 10.0).unwrap();
     let (w, h) = replay.size();
