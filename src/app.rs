@@ -174,7 +174,21 @@ pub struct RunSummary {
     pub stages: Vec<(&'static str, f32, f32, usize)>,
 }
 
-fn now_epoch_s() -> f64 {
+/// The run's event log with the board's settings, when `--events` names one.
+pub fn open_event_log(opts: &RunOptions) -> Result<Option<crate::events::EventLog>, AppError> {
+    let Some(path) = &opts.events else { return Ok(None) };
+    crate::events::EventLog::open(crate::events::LogConfig {
+        path: path.clone(),
+        fsync_each_event: opts.board.log.fsync_each_event,
+        rotate_bytes: opts.board.log.rotate_bytes,
+        keep_files: opts.board.log.keep_files,
+    })
+    .map(Some)
+    .map_err(|e| AppError::Log { message: e.to_string() })
+}
+
+/// Wall-clock seconds since the Unix epoch (0 if the clock is before it).
+pub(crate) fn now_epoch_s() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
@@ -236,24 +250,13 @@ fn source_error(e: crate::source::SourceError) -> AppError {
 
 /// The frame loop over any source until it ends.
 pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource) -> Result<RunSummary, AppError> {
-    use crate::events::{EventLog, LogConfig};
+    use crate::events::EventLog;
     use crate::pipeline::{STAGES, Stage};
     use crate::source::FrameBuf;
     let epoch_s = now_epoch_s();
     let mut pipeline = build_pipeline(opts, epoch_s)?;
     crate::alloc::begin_steady_state();
-    let mut log = match &opts.events {
-        Some(path) => Some(
-            EventLog::open(LogConfig {
-                path: path.clone(),
-                fsync_each_event: opts.board.log.fsync_each_event,
-                rotate_bytes: opts.board.log.rotate_bytes,
-                keep_files: opts.board.log.keep_files,
-            })
-            .map_err(|e| AppError::Log { message: e.to_string() })?,
-        ),
-        None => None,
-    };
+    let mut log = open_event_log(opts)?;
     let (w, h) = source.size();
     let mut frame = FrameBuf::new(w, h);
     let mut notifier = crate::service::Notifier::from_env();

@@ -229,14 +229,13 @@ impl Pipeline {
     pub fn process(
         &mut self,
         frame: &FrameBuf,
-        meta: FrameMeta,
+        mut meta: FrameMeta,
         event: &mut Option<GraspEvent>,
     ) -> Result<FrameResult, ModelError> {
         *event = None;
         self.frames += 1;
         // Event times must never run backwards (an event ending before it starts): a frame
         // time that is not after the last one is held at the last one.
-        let mut meta = meta;
         if meta.time_s.is_nan() || meta.time_s <= self.last_time_s {
             self.time_repairs += 1;
             meta.time_s = if self.last_time_s.is_finite() { self.last_time_s } else { 0.0 };

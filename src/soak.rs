@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use crate::alloc::AllocStats;
 use crate::app::{AppError, RunOptions};
-use crate::events::{EventLog, LogConfig};
 use crate::faults::{EmulatedCamera, FaultCounts, FaultPlan};
 use crate::source::{FrameBuf, FrameSource};
 
@@ -80,22 +79,10 @@ pub fn soak(
         return Err(AppError::Usage("soak: --duration-s and --window-s must be positive".into()));
     }
     let mut camera = EmulatedCamera::open(dir, None, plan).map_err(|e| AppError::Replay { message: e.to_string() })?;
-    let epoch_s =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+    let epoch_s = crate::app::now_epoch_s();
     let mut pipeline = crate::app::build_pipeline(opts, epoch_s)?;
     crate::alloc::begin_steady_state();
-    let mut log = match &opts.events {
-        Some(path) => Some(
-            EventLog::open(LogConfig {
-                path: path.clone(),
-                fsync_each_event: opts.board.log.fsync_each_event,
-                rotate_bytes: opts.board.log.rotate_bytes,
-                keep_files: opts.board.log.keep_files,
-            })
-            .map_err(|e| AppError::Log { message: e.to_string() })?,
-        ),
-        None => None,
-    };
+    let mut log = crate::app::open_event_log(opts)?;
     let (w, h) = camera.size();
     let mut frame = FrameBuf::new(w, h);
     let mut samples = vec![0f32; MAX_SAMPLES];
