@@ -129,6 +129,10 @@ pub struct RunOptions {
     pub events: Option<PathBuf>,
     pub hand: Option<crate::board::Hand>,
     pub keypoint_model: Option<PathBuf>,
+    /// Detector instead of the profile's; ignored with `no_detector`.
+    pub detector_model: Option<PathBuf>,
+    /// The window search even where the profile names a detector.
+    pub no_detector: bool,
     pub print_events: bool,
     pub stats_every_s: f64,
 }
@@ -144,6 +148,8 @@ impl RunOptions {
             events: None,
             hand: None,
             keypoint_model: None,
+            detector_model: None,
+            no_detector: false,
             print_events: true,
             stats_every_s: 10.0,
         })
@@ -192,6 +198,18 @@ pub(crate) fn now_epoch_s() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
+impl RunOptions {
+    /// The detector model and its score threshold, where the run uses one.
+    pub fn detector(&self) -> Option<(PathBuf, f32, u32)> {
+        if self.no_detector {
+            return None;
+        }
+        let profile = self.board.detector.as_ref();
+        let path = self.detector_model.clone().or_else(|| profile.map(|d| self.root.join(&d.model)))?;
+        Some((path, profile.map_or(0.5, |d| d.min_score), profile.map_or(10, |d| d.every_frames)))
+    }
+}
+
 /// Loads the models of a run and builds the pipeline.
 pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline::Pipeline, AppError> {
     use crate::estimate::KeypointEstimator;
@@ -211,8 +229,13 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
             alpha: 0.5,
         },
         epoch_s,
+        detect_every: opts.detector().map_or(0, |d| d.2),
     };
-    Ok(crate::pipeline::Pipeline::new(cfg, estimator, classifier))
+    let detector = match opts.detector() {
+        Some((path, min_score, _)) => Some(crate::detector::HandDetector::load(&path, min_score)?),
+        None => None,
+    };
+    Ok(crate::pipeline::Pipeline::with_detector(cfg, estimator, detector, classifier))
 }
 
 /// `egograsp run`: models first (a missing model is what a fresh install most needs to hear
@@ -223,6 +246,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, AppError> {
     let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
     load_card(&kp)?;
     load_card(&opts.root.join(&opts.board.model.grasp))?;
+    if let Some((det, _, _)) = opts.detector() {
+        load_card(&det)?;
+    }
     match &opts.input {
         Input::Replay(dir) => {
             let source = ReplaySource::open(dir, f64::from(opts.board.camera.fps)).map_err(source_error)?;
@@ -297,6 +323,7 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
         let t3 = std::time::Instant::now();
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f32() * 1e3;
         pipeline.latencies.record(Stage::Capture, ms(t0, t1));
+        pipeline.latencies.record(Stage::Process, ms(t1, t2));
         pipeline.latencies.record(Stage::Log, ms(t2, t3));
         pipeline.latencies.record(Stage::Total, ms(t0, t3));
         if opts.stats_every_s > 0.0 && last_stats.elapsed().as_secs_f64() >= opts.stats_every_s {

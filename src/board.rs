@@ -104,6 +104,20 @@ pub struct GraspProfile {
     pub min_event_frames: u32,
 }
 
+/// The full-frame hand detector (`detector`): where hands are while none is tracked, and a
+/// check every few frames while one is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorProfile {
+    /// Detector model (ONNX + card), relative to the install root.
+    pub model: String,
+    /// Box score (sigmoid of the centre logit) at which a detection is a hand.
+    pub min_score: f32,
+    /// While a hand is tracked, the detector runs every this many frames to catch a drift
+    /// (no hand where the track is) or the other hand.
+    pub every_frames: u32,
+}
+
 /// A whole board profile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -115,6 +129,9 @@ pub struct BoardProfile {
     pub model: ModelProfile,
     pub log: LogProfile,
     pub grasp: GraspProfile,
+    /// Without it, hands are searched for by running the keypoint model over fixed windows.
+    #[serde(default)]
+    pub detector: Option<DetectorProfile>,
 }
 
 /// A profile that cannot be used.
@@ -199,6 +216,17 @@ impl BoardProfile {
         }
         if !(1..=10_000).contains(&g.min_event_frames) {
             return Err(bad("grasp.min_event_frames", format!("{} is not in 1..=10000", g.min_event_frames)));
+        }
+        if let Some(d) = &self.detector {
+            if !d.model.ends_with(".onnx") {
+                return Err(bad("detector.model", format!("`{}` is not an .onnx file", d.model)));
+            }
+            if !(d.min_score.is_finite() && d.min_score > 0.0 && d.min_score < 1.0) {
+                return Err(bad("detector.min_score", format!("{} is not in (0, 1)", d.min_score)));
+            }
+            if !(1..=10_000).contains(&d.every_frames) {
+                return Err(bad("detector.every_frames", format!("{} is not in 1..=10000", d.every_frames)));
+            }
         }
         Ok(())
     }
@@ -287,6 +315,13 @@ min_event_frames = 5
         assert_eq!(field(&GOOD.replace("\"/dev/video0\"", "\"video0\"")), "camera.device");
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
+        let det =
+            format!("{GOOD}[detector]\nmodel = \"models/detector-int8.onnx\"\nmin_score = 0.5\nevery_frames = 10\n");
+        assert_eq!(field(&det), "ok");
+        assert_eq!(field(&det.replace("min_score = 0.5", "min_score = 1.5")), "detector.min_score");
+        assert_eq!(field(&det.replace("every_frames = 10", "every_frames = 0")), "detector.every_frames");
+        assert_eq!(field(&det.replace("detector-int8.onnx", "detector.pt")), "detector.model");
+        assert_eq!(field(&det.replace("every_frames = 10", "")), "detector");
         let e = BoardProfile::from_toml(&GOOD.replace("fps = 30", "")).unwrap_err().to_string();
         assert!(e.contains("fps"), "{e}");
     }

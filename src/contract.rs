@@ -23,6 +23,8 @@ pub enum ModelKind {
     Keypoints,
     /// 63-d pose in; grasp class logits out.
     Grasp,
+    /// Whole (downscaled) frame in; hand centres, boxes and sides out (`detector`).
+    Detector,
 }
 
 /// Numeric form of the weights and arithmetic.
@@ -51,6 +53,9 @@ pub enum OutputRole {
     Pose3d,
     /// `[1, classes]` grasp logits.
     Logits,
+    /// `[1, 6, H, W]`: left and right centre logits, log box size, centre offset
+    /// (`detector`'s contract).
+    Detections,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -181,10 +186,11 @@ impl ModelCard {
         match self.kind {
             ModelKind::Keypoints => self.validate_keypoints(),
             ModelKind::Grasp => self.validate_grasp(),
+            ModelKind::Detector => self.validate_detector(),
         }
     }
 
-    fn validate_keypoints(&self) -> Result<(), CardError> {
+    fn validate_image_input(&self) -> Result<(), CardError> {
         let s = &self.input.shape;
         if s.len() != 4 || s[0] != 1 || s[1] != 3 {
             return Err(bad("input.shape", format!("{s:?} is not [1, 3, height, width]")));
@@ -200,6 +206,30 @@ impl ModelCard {
         if self.input.std.iter().any(|&x| x <= 0.0) {
             return Err(bad("input.std", "values must be positive"));
         }
+        Ok(())
+    }
+
+    fn validate_detector(&self) -> Result<(), CardError> {
+        self.validate_image_input()?;
+        let det =
+            self.output(OutputRole::Detections).ok_or_else(|| bad("outputs", "no output with role detections"))?;
+        let ds = &det.shape;
+        let channels = crate::detector::DET_CHANNELS;
+        if ds.len() != 4 || ds[0] != 1 || ds[1] != channels || ds[2] == 0 || ds[3] == 0 {
+            return Err(bad("outputs", format!("detections shape {ds:?} is not [1, {channels}, height, width]")));
+        }
+        let (h, w) = (self.input.shape[2], self.input.shape[3]);
+        if w % ds[3] != 0 || h % ds[2] != 0 || w / ds[3] != h / ds[2] {
+            return Err(bad(
+                "outputs",
+                format!("detections grid {}x{} is not the input {w}x{h} over one integer stride", ds[3], ds[2]),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_keypoints(&self) -> Result<(), CardError> {
+        self.validate_image_input()?;
         let heat = self.output(OutputRole::Heatmaps).ok_or_else(|| bad("outputs", "no output with role heatmaps"))?;
         let hs = &heat.shape;
         if hs.len() != 4 || hs[0] != 1 || hs[1] != NUM_JOINTS || hs[2] == 0 || hs[3] == 0 {

@@ -46,6 +46,21 @@ pub fn canonical_pose(joints_mm: &[[f32; 3]; NUM_JOINTS], scale_mm: f32) -> Opti
     Some(out)
 }
 
+/// `canonical_pose` of a hand of either side: a left hand's joints (image frame) are mirrored
+/// into the right hand the classifier learnt, so both sides give the same 63 values for the
+/// same grasp (the palm frame alone would flip the palm normal's axis).
+pub fn canonical_pose_of(
+    joints_mm: &[[f32; 3]; NUM_JOINTS],
+    left: bool,
+    scale_mm: f32,
+) -> Option<[f32; 3 * NUM_JOINTS]> {
+    if left {
+        canonical_pose(&joints_mm.map(|[x, y, z]| [-x, y, z]), scale_mm)
+    } else {
+        canonical_pose(joints_mm, scale_mm)
+    }
+}
+
 /// A grasp classifier with its input buffer.
 pub struct GraspClassifier {
     model: LoadedModel,
@@ -92,7 +107,17 @@ impl GraspClassifier {
     /// Class probabilities (softmax of the logits) for wrist-relative joints in mm, written
     /// into `probs` (one per class). Returns false for a degenerate pose.
     pub fn classify(&mut self, joints_mm: &[[f32; 3]; NUM_JOINTS], probs: &mut [f32]) -> Result<bool, ModelError> {
-        let Some(pose) = canonical_pose(joints_mm, self.scale_mm) else { return Ok(false) };
+        self.classify_side(joints_mm, false, probs)
+    }
+
+    /// `classify` for a hand of a given side (`left`: joints of a left hand, image frame).
+    pub fn classify_side(
+        &mut self,
+        joints_mm: &[[f32; 3]; NUM_JOINTS],
+        left: bool,
+        probs: &mut [f32],
+    ) -> Result<bool, ModelError> {
+        let Some(pose) = canonical_pose_of(joints_mm, left, self.scale_mm) else { return Ok(false) };
         let name = &self.name;
         let err = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
         {
@@ -126,6 +151,20 @@ mod tests {
 
     fn hand() -> [[f32; 3]; NUM_JOINTS] {
         std::array::from_fn(|j| [j as f32 * 3.0 - 20.0 + (j % 4) as f32 * 7.0, j as f32 * 5.0, (j % 5) as f32 * 4.0])
+    }
+
+    #[test]
+    fn a_left_hand_reads_as_the_right_hand_it_mirrors() {
+        let right = hand();
+        let left = right.map(|[x, y, z]| [-x, y, z]);
+        let want = canonical_pose(&right, 100.0).unwrap();
+        let got = canonical_pose_of(&left, true, 100.0).unwrap();
+        for (a, b) in want.iter().zip(&got) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        // Without the side, the palm normal's axis flips: not the same pose.
+        let plain = canonical_pose(&left, 100.0).unwrap();
+        assert!(want.iter().zip(&plain).any(|(a, b)| (a - b).abs() > 0.05));
     }
 
     #[test]

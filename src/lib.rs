@@ -10,6 +10,7 @@ pub mod build_info;
 pub mod camera;
 pub mod capture;
 pub mod contract;
+pub mod detector;
 pub mod estimate;
 pub mod events;
 pub mod faults;

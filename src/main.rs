@@ -89,6 +89,12 @@ struct RunArgs {
     /// Keypoint model instead of the profile's.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Hand detector model instead of the profile's `[detector]` one.
+    #[arg(long, conflicts_with = "no_detector")]
+    detector: Option<PathBuf>,
+    /// Search for hands with the keypoint model over fixed windows instead of the detector.
+    #[arg(long)]
+    no_detector: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -141,6 +147,8 @@ fn options(
             HandArg::Right => egograsp::board::Hand::Right,
         }),
         keypoint_model: args.model.clone(),
+        detector_model: args.detector.clone(),
+        no_detector: args.no_detector,
         print_events,
         stats_every_s: 10.0,
     })

@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use crate::board::Hand;
+use crate::detector::{Detection, HandDetector, MAX_DETECTIONS};
 use crate::estimate::{HandEstimate, KeypointEstimator};
 use crate::events::GraspEvent;
 use crate::grasp::GraspClassifier;
@@ -48,7 +49,47 @@ impl Square {
         let side = ((hi[0] - lo[0]).max(hi[1] - lo[1]) * ROI_MARGIN).max(min_side);
         Square { cx: 0.5 * (lo[0] + hi[0]), cy: 0.5 * (lo[1] + hi[1]), side }
     }
+
+    /// The square a detection gives: its box's longer side enlarged by `ROI_MARGIN`, as the
+    /// keypoints' square is (the box is the joints' bounding box).
+    pub fn of_detection(d: &Detection, min_side: f32) -> Square {
+        Square { cx: d.cx, cy: d.cy, side: (d.w.max(d.h) * ROI_MARGIN).max(min_side) }
+    }
+
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        (x - self.cx).abs() <= 0.5 * self.side && (y - self.cy).abs() <= 0.5 * self.side
+    }
 }
+
+/// The keypoints' bounding box as a detection-shaped box (for the drift check).
+fn keypoint_box(est: &HandEstimate) -> Detection {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for k in &est.keypoints {
+        for c in 0..2 {
+            lo[c] = lo[c].min(k.xy_px[c]);
+            hi[c] = hi[c].max(k.xy_px[c]);
+        }
+    }
+    Detection {
+        cx: 0.5 * (lo[0] + hi[0]),
+        cy: 0.5 * (lo[1] + hi[1]),
+        w: (hi[0] - lo[0]).max(1.0),
+        h: (hi[1] - lo[1]).max(1.0),
+        score: 1.0,
+        left: false,
+    }
+}
+
+/// A detection matches a track when their boxes overlap this much (IoU), or the detection's
+/// centre lies inside the track's square.
+pub const TRACK_MATCH_IOU: f32 = 0.2;
+
+/// Score hysteresis: a hand is taken up at the profile's `min_score`, and a track is
+/// confirmed by a box of this share of it (the keypoint model vouches for the hand too).
+pub const TRACK_SCORE_RATIO: f32 = 0.5;
+
+/// Checks in a row that find no box on the track before it counts as a drift and is dropped.
+pub const DRIFT_MISSES: u32 = 2;
 
 /// Detection windows evaluated per frame while no hand is tracked. The search is spread over
 /// frames (the large windows first) so that a frame without a hand costs a few model runs,
@@ -101,6 +142,30 @@ pub fn detect_still(
     Ok(out.mean_confidence())
 }
 
+/// Finds the hand in a still image with the detector, as the device does on a frame where it
+/// has lost the hand: the strongest box (of side `prefer_left` if there is one) gives the
+/// square, mirrored for a left hand, and the estimate is refined once on its keypoints'
+/// square. The estimate is left in `out`; returns the hand's side, or None where the
+/// detector finds no hand.
+pub fn detect_still_with(
+    detector: &mut HandDetector,
+    estimator: &mut KeypointEstimator,
+    frame: crate::preprocess::RgbView<'_>,
+    prefer_left: Option<bool>,
+    out: &mut HandEstimate,
+) -> Result<Option<bool>, ModelError> {
+    let mut dets = heapless::Vec::new();
+    detector.detect(frame, &mut dets)?;
+    let pick = prefer_left.and_then(|l| dets.iter().find(|d| d.left == l)).or_else(|| dets.first()).copied();
+    let Some(d) = pick else { return Ok(None) };
+    let size = estimator.input_size();
+    let min_side = size as f32 * 0.5;
+    estimator.estimate(frame, &Square::of_detection(&d, min_side).crop(size, d.left), out)?;
+    let refined = Square::around(out, min_side);
+    estimator.estimate(frame, &refined.crop(size, d.left), out)?;
+    Ok(Some(d.left))
+}
+
 /// Stages timed per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
@@ -110,14 +175,20 @@ pub enum Stage {
     Grasp = 3,
     Log = 4,
     Total = 5,
+    /// The pipeline's own work on a decoded frame (total less capture and log): what a
+    /// hand tracker's per-frame call covers.
+    Process = 6,
 }
 
-pub const STAGES: [(&str, Stage); 6] = [
+const NUM_STAGES: usize = 7;
+
+pub const STAGES: [(&str, Stage); NUM_STAGES] = [
     ("capture+decode", Stage::Capture),
-    ("detect (when lost)", Stage::Detect),
+    ("detect (lost, or a check)", Stage::Detect),
     ("keypoints (crop+model+decode)", Stage::Keypoints),
     ("grasp (classifier+smoothing)", Stage::Grasp),
     ("log", Stage::Log),
+    ("process (decoded frame in, grasp out)", Stage::Process),
     ("total", Stage::Total),
 ];
 
@@ -126,14 +197,14 @@ const WINDOW: usize = 1024;
 /// A fixed ring of the last latencies of each stage (milliseconds).
 #[derive(Debug, Clone)]
 pub struct Latencies {
-    ring: [[f32; WINDOW]; 6],
-    count: [usize; 6],
+    ring: [[f32; WINDOW]; NUM_STAGES],
+    count: [usize; NUM_STAGES],
     scratch: [f32; WINDOW],
 }
 
 impl Default for Latencies {
     fn default() -> Self {
-        Latencies { ring: [[0.0; WINDOW]; 6], count: [0; 6], scratch: [0.0; WINDOW] }
+        Latencies { ring: [[0.0; WINDOW]; NUM_STAGES], count: [0; NUM_STAGES], scratch: [0.0; WINDOW] }
     }
 }
 
@@ -167,6 +238,8 @@ pub struct PipelineConfig {
     pub smoothing: SmoothingConfig,
     /// Wall-clock epoch (s) of stream time 0.
     pub epoch_s: f64,
+    /// With a detector: while a hand is tracked, check it every this many frames (0: never).
+    pub detect_every: u32,
 }
 
 /// What one frame gave.
@@ -181,6 +254,16 @@ pub struct FrameResult {
 pub struct Pipeline {
     cfg: PipelineConfig,
     estimator: KeypointEstimator,
+    detector: Option<HandDetector>,
+    dets: heapless::Vec<Detection, MAX_DETECTIONS>,
+    /// The tracked hand is a left one (its crops are mirrored).
+    track_left: bool,
+    /// Frames tracked since the detector last ran.
+    since_check: u32,
+    /// Checks in a row without a box on the track.
+    check_misses: u32,
+    /// The score at which a detection starts a track (the profile's `min_score`).
+    acquire_score: f32,
     classifier: GraspClassifier,
     smoother: GraspSmoother,
     roi: Option<Square>,
@@ -196,16 +279,44 @@ pub struct Pipeline {
     /// Frames whose time was not after the previous frame's (a driver repeating or
     /// stepping back its timestamp) or not a number: they get the previous time.
     pub time_repairs: u64,
+    /// Detector passes that saw two hands or more.
+    pub multi_hand_frames: u64,
+    /// Tracks dropped because the detector saw no hand where they were.
+    pub drift_drops: u64,
     last_time_s: f64,
 }
 
 impl Pipeline {
+    /// A pipeline that searches for hands with the keypoint model over fixed windows.
     pub fn new(cfg: PipelineConfig, estimator: KeypointEstimator, classifier: GraspClassifier) -> Self {
+        Self::with_detector(cfg, estimator, None, classifier)
+    }
+
+    /// A pipeline whose hands come from `detector` (or the window search without one).
+    pub fn with_detector(
+        cfg: PipelineConfig,
+        estimator: KeypointEstimator,
+        mut detector: Option<HandDetector>,
+        classifier: GraspClassifier,
+    ) -> Self {
         let classes = classifier.taxonomy.num_classes();
+        // The detector decodes down to the confirming score; taking a hand up needs the full one.
+        let acquire_score = detector.as_ref().map_or(1.0, |d| d.min_score);
+        if let Some(d) = detector.as_mut() {
+            d.min_score = acquire_score * TRACK_SCORE_RATIO;
+        }
         Pipeline {
             smoother: GraspSmoother::new(cfg.smoothing, classes),
+            track_left: cfg.hand == Hand::Left,
             cfg,
             estimator,
+            detector,
+            dets: heapless::Vec::new(),
+            since_check: 0,
+            check_misses: 0,
+            acquire_score,
+            multi_hand_frames: 0,
+            drift_drops: 0,
             classifier,
             roi: None,
             search_cursor: 0,
@@ -225,6 +336,21 @@ impl Pipeline {
         self.cfg.hand == Hand::Left
     }
 
+    /// Whether hands come from a detector.
+    pub fn has_detector(&self) -> bool {
+        self.detector.is_some()
+    }
+
+    /// The detector's boxes of the last frame it ran on (down to the confirming score).
+    pub fn detections(&self) -> &[Detection] {
+        &self.dets
+    }
+
+    /// The score at which a box starts a track.
+    pub fn acquire_score(&self) -> f32 {
+        self.acquire_score
+    }
+
     /// Runs one frame; an event that ended on it is written to `event`.
     pub fn process(
         &mut self,
@@ -242,47 +368,19 @@ impl Pipeline {
         }
         self.last_time_s = meta.time_s;
         let size = self.estimator.input_size();
-        let mirror = self.mirror();
         let min_side = size as f32 * 0.5;
-        let mut detected = false;
         let t0 = Instant::now();
         let mut conf = 0.0;
         if let Some(roi) = self.roi {
-            self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
+            self.estimator.estimate(frame.view(), &roi.crop(size, self.track_left), &mut self.estimate)?;
             conf = self.estimate.mean_confidence();
         }
         let t1 = Instant::now();
-        if self.roi.is_none() || conf < self.cfg.min_hand_confidence {
-            detected = true;
-            self.detections += 1;
-            let mut best: Option<(Square, f32)> = None;
-            let windows = detection_windows(frame.width, frame.height);
-            if self.roi.is_some() {
-                // Just lost: restart the sweep with the large windows.
-                self.search_cursor = 0;
-            }
-            for _ in 0..SEARCH_WINDOWS_PER_FRAME.min(windows.len()) {
-                let w = windows[self.search_cursor % windows.len()];
-                self.search_cursor = (self.search_cursor + 1) % windows.len();
-                self.estimator.estimate(frame.view(), &w.crop(size, mirror), &mut self.candidate)?;
-                let c = self.candidate.mean_confidence();
-                if best.is_none_or(|(_, b)| c > b) {
-                    best = Some((Square::around(&self.candidate, min_side), c));
-                }
-            }
-            self.roi = None;
-            conf = 0.0;
-            if let Some((roi, c)) = best
-                && c >= self.cfg.min_hand_confidence * 0.8
-            {
-                // Refine on the square the detection's keypoints give.
-                self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
-                conf = self.estimate.mean_confidence();
-            }
-            if conf >= self.cfg.min_hand_confidence {
-                self.search_cursor = 0;
-            }
-        }
+        let detected = if self.detector.is_some() {
+            self.find_with_detector(frame, &mut conf, min_side)?
+        } else {
+            self.find_with_windows(frame, &mut conf, min_side)?
+        };
         let t2 = Instant::now();
         let hand = conf >= self.cfg.min_hand_confidence;
         self.roi = hand.then(|| Square::around(&self.estimate, min_side));
@@ -290,7 +388,8 @@ impl Pipeline {
         let ended = if hand {
             self.hand_frames += 1;
             let classes = self.classifier.taxonomy.num_classes();
-            let ok = self.classifier.classify(&self.estimate.joints_mm, &mut self.probs[..classes])?;
+            let ok =
+                self.classifier.classify_side(&self.estimate.joints_mm, self.track_left, &mut self.probs[..classes])?;
             if ok {
                 class = Some(
                     self.probs[..classes]
@@ -317,6 +416,104 @@ impl Pipeline {
         self.latencies.record(Stage::Keypoints, ms(t0, t1) + if detected { 0.0 } else { ms(t1, t2) });
         self.latencies.record(Stage::Grasp, ms(t2, t4));
         Ok(FrameResult { hand, detected, confidence: conf, class })
+    }
+
+    /// The window search (no detector): run when no hand is tracked or the track's
+    /// confidence fell; leaves the estimate and its confidence in `conf`.
+    fn find_with_windows(&mut self, frame: &FrameBuf, conf: &mut f32, min_side: f32) -> Result<bool, ModelError> {
+        if self.roi.is_some() && *conf >= self.cfg.min_hand_confidence {
+            return Ok(false);
+        }
+        let size = self.estimator.input_size();
+        let mirror = self.mirror();
+        self.track_left = mirror;
+        self.detections += 1;
+        let mut best: Option<(Square, f32)> = None;
+        let windows = detection_windows(frame.width, frame.height);
+        if self.roi.is_some() {
+            // Just lost: restart the sweep with the large windows.
+            self.search_cursor = 0;
+        }
+        for _ in 0..SEARCH_WINDOWS_PER_FRAME.min(windows.len()) {
+            let w = windows[self.search_cursor % windows.len()];
+            self.search_cursor = (self.search_cursor + 1) % windows.len();
+            self.estimator.estimate(frame.view(), &w.crop(size, mirror), &mut self.candidate)?;
+            let c = self.candidate.mean_confidence();
+            if best.is_none_or(|(_, b)| c > b) {
+                best = Some((Square::around(&self.candidate, min_side), c));
+            }
+        }
+        self.roi = None;
+        *conf = 0.0;
+        if let Some((roi, c)) = best
+            && c >= self.cfg.min_hand_confidence * 0.8
+        {
+            // Refine on the square the detection's keypoints give.
+            self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
+            *conf = self.estimate.mean_confidence();
+        }
+        if *conf >= self.cfg.min_hand_confidence {
+            self.search_cursor = 0;
+        }
+        Ok(true)
+    }
+
+    /// The detector: run when no hand is tracked, when the track's confidence fell, and every
+    /// `detect_every` tracked frames. A hand is taken up only from a box scoring the profile's
+    /// `min_score`: where it finds none, the frame has no hand, whatever the keypoint model
+    /// says. A track is confirmed by a box on it scoring `TRACK_SCORE_RATIO` of that; after
+    /// `DRIFT_MISSES` checks in a row without one it is dropped (a drift) and the strongest box
+    /// taken instead, of the board's side if there is one.
+    fn find_with_detector(&mut self, frame: &FrameBuf, conf: &mut f32, min_side: f32) -> Result<bool, ModelError> {
+        let mut tracking = self.roi.is_some() && *conf >= self.cfg.min_hand_confidence;
+        let check = tracking && self.cfg.detect_every > 0 && self.since_check + 1 >= self.cfg.detect_every;
+        if tracking && !check {
+            self.since_check += 1;
+            return Ok(false);
+        }
+        let Some(detector) = self.detector.as_mut() else { return Ok(false) };
+        self.detections += 1;
+        self.since_check = 0;
+        detector.detect(frame.view(), &mut self.dets)?;
+        if self.dets.len() >= 2 {
+            self.multi_hand_frames += 1;
+        }
+        if tracking {
+            let track = keypoint_box(&self.estimate);
+            let roi = self.roi.unwrap_or(Square { cx: track.cx, cy: track.cy, side: 0.0 });
+            let on_track = self.dets.iter().any(|d| d.iou(&track) >= TRACK_MATCH_IOU || roi.contains(d.cx, d.cy));
+            if on_track {
+                self.check_misses = 0;
+                return Ok(true);
+            }
+            self.check_misses += 1;
+            if self.check_misses < DRIFT_MISSES {
+                return Ok(true);
+            }
+            self.drift_drops += 1;
+            tracking = false;
+        }
+        debug_assert!(!tracking);
+        self.check_misses = 0;
+        self.roi = None;
+        *conf = 0.0;
+        let preferred_left = self.cfg.hand == Hand::Left;
+        let strong = |d: &&Detection| d.score >= self.acquire_score;
+        let pick = self
+            .dets
+            .iter()
+            .filter(strong)
+            .find(|d| d.left == preferred_left)
+            .or_else(|| self.dets.iter().find(strong))
+            .copied();
+        if let Some(d) = pick {
+            let size = self.estimator.input_size();
+            let roi = Square::of_detection(&d, min_side);
+            self.track_left = d.left;
+            self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
+            *conf = self.estimate.mean_confidence();
+        }
+        Ok(true)
     }
 
     fn to_event(&self, e: crate::smoothing::SmoothedEvent) -> Option<GraspEvent> {

@@ -32,6 +32,10 @@ fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
                 assert_eq!(card.input.shape, vec![1, 63], "{}", path.display());
                 assert!(shapes == vec![vec![1, 33]] || shapes == vec![vec![1, 17]], "{}: {shapes:?}", path.display());
             }
+            ModelKind::Detector => {
+                assert_eq!(card.input.shape, vec![1, 3, 128, 160], "{}", path.display());
+                assert_eq!(shapes, vec![vec![1, egograsp::detector::DET_CHANNELS, 16, 20]], "{}", path.display());
+            }
         }
         let input = Tensor::zero::<f32>(&card.input.shape).unwrap();
         let out = m.run(input).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

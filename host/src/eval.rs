@@ -336,6 +336,8 @@ pub struct GraspEvalReport {
     pub skipped_frames: usize,
     /// Frames whose label is outside Feix's 33 (GUN-71's classes 34..=73), not scored.
     pub outside_feix_frames: usize,
+    /// Frames where the detector (when one is given) found no hand: scored as misses.
+    pub no_hand_frames: usize,
     pub accuracy_33: Option<f32>,
     pub accuracy_17: f32,
     pub report: crate::train::grasp::GraspReport,
@@ -343,9 +345,23 @@ pub struct GraspEvalReport {
 
 /// Grasp accuracy of keypoint model + classifier on labelled frames. A Feix-33 classifier
 /// is also scored on the 17 Cutkosky classes through the taxonomy's map.
-pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Result<GraspEvalReport, EvalError> {
+///
+/// With `detector`, frames without enough labelled joints find their hand with it (the
+/// device's way, `pipeline::detect_still_with`) instead of the window search; a frame where it
+/// finds none is counted in `no_hand_frames` and scored as a miss.
+pub fn grasp_evaluate(
+    model: &Path,
+    classifier: &Path,
+    source: &Source,
+    detector: Option<(&Path, f32)>,
+) -> Result<GraspEvalReport, EvalError> {
     use egograsp::grasp::GraspClassifier;
     use egograsp::taxonomy::{Feix, Taxonomy};
+    let mut det = match detector {
+        Some((p, min_score)) => Some(egograsp::detector::HandDetector::load(p, min_score)?),
+        None => None,
+    };
+    let mut no_hand = 0usize;
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
     let mut cls = GraspClassifier::new(LoadedModel::load(classifier)?)?;
     let taxonomy = cls.taxonomy;
@@ -358,8 +374,28 @@ pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Resul
             outside += 1;
             return Ok(());
         };
-        estimate_frame(&mut est, a, &mut scratch, &mut out)?;
-        if !cls.classify(&out.joints_mm, &mut probs)? {
+        let labelled = a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP;
+        let mut left = a.left_hand;
+        match det.as_mut() {
+            Some(d) if !labelled => {
+                let (w, h) = a.rgb.dimensions();
+                let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
+                match egograsp::pipeline::detect_still_with(d, &mut est, view, Some(a.left_hand), &mut out)? {
+                    Some(side) => left = side,
+                    None => {
+                        // No hand found: a miss (a class no label has), not a skipped frame.
+                        no_hand += 1;
+                        pred.push(usize::MAX);
+                        truth.push(crate::train::grasp::class_of(feix, taxonomy));
+                        pred17.push(usize::MAX);
+                        truth17.push(feix.cutkosky().index());
+                        return Ok(());
+                    }
+                }
+            }
+            _ => estimate_frame(&mut est, a, &mut scratch, &mut out)?,
+        }
+        if !cls.classify_side(&out.joints_mm, left, &mut probs)? {
             return Ok(());
         }
         let best = probs.iter().enumerate().fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b }).0;
@@ -386,6 +422,7 @@ pub fn grasp_evaluate(model: &Path, classifier: &Path, source: &Source) -> Resul
         frames: truth.len(),
         skipped_frames: skipped,
         outside_feix_frames: outside,
+        no_hand_frames: no_hand,
         accuracy_33: (taxonomy == Taxonomy::Feix33).then_some(report.accuracy),
         accuracy_17: r17.accuracy,
         report,

@@ -8,6 +8,7 @@ mod aruco_tables;
 pub mod calib;
 pub mod camera;
 pub mod dataset;
+pub mod detect;
 pub mod eval;
 pub mod fixtures;
 pub mod hand;

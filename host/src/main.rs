@@ -6,6 +6,7 @@ mod annotate_cli;
 mod annotate_rounds;
 mod calib_cli;
 mod capture_cli;
+mod detect_cli;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -52,6 +53,11 @@ enum Command {
     Calib {
         #[command(subcommand)]
         command: calib_cli::CalibCommand,
+    },
+    /// The full-frame hand detector: render frames, train, export int8, evaluate.
+    Detector {
+        #[command(subcommand)]
+        command: detect_cli::DetectorCommand,
     },
     /// Print the Feix 33 taxonomy with its Cutkosky 17 mapping.
     Taxonomy,
@@ -337,6 +343,12 @@ enum GraspCommand {
         /// Write the confusion matrix as a PNG.
         #[arg(long)]
         confusion: Option<PathBuf>,
+        /// Find unlabelled frames' hands with this detector (the device's way) instead of the
+        /// keypoint model's window search.
+        #[arg(long)]
+        detector: Option<PathBuf>,
+        #[arg(long, default_value_t = 0.5)]
+        min_score: f32,
     },
 }
 
@@ -411,6 +423,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Board { command } => calib_cli::board(command)?,
         Command::Annotate { command } => annotate_cli::annotate(command)?,
         Command::Capture { command } => capture_cli::capture(command)?,
+        Command::Detector { command } => detect_cli::detector(command)?,
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
@@ -861,9 +874,16 @@ fn run(cli: Cli) -> Result<()> {
             grasp::confusion_png(&rep, &dir.join(format!("{name}-confusion.png")))?;
             println!("{}: accuracy {:.3} on {} held-out synthetic poses", onnx.display(), rep.accuracy, rep.samples);
         }
-        Command::Grasp { command: GraspCommand::Eval { model, classifier, dataset, json, confusion } } => {
+        Command::Grasp {
+            command: GraspCommand::Eval { model, classifier, dataset, json, confusion, detector, min_score },
+        } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
-            let r = egograsp_host::eval::grasp_evaluate(&model, &classifier, &source)?;
+            let r = egograsp_host::eval::grasp_evaluate(
+                &model,
+                &classifier,
+                &source,
+                detector.as_deref().map(|d| (d, min_score)),
+            )?;
             if let Some(p) = &confusion {
                 egograsp_host::train::grasp::confusion_png(&r.report, p)?;
             }

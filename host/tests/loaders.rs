@@ -319,7 +319,7 @@ fn gun71_classes_feix_subset_and_grasp_eval() {
     assert!(stats.undecodable[0].contains("G05_010.jpg"), "{:?}", stats.undecodable);
 
     let cls = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/grasp-feix33.onnx");
-    let r = eval::grasp_evaluate(&model(), &cls, &Source::Gun71(tmp.path().to_path_buf())).unwrap();
+    let r = eval::grasp_evaluate(&model(), &cls, &Source::Gun71(tmp.path().to_path_buf()), None).unwrap();
     eprintln!("gun71: 33-class {:?} 17-class {}", r.accuracy_33, r.accuracy_17);
     assert_eq!((r.frames, r.skipped_frames, r.outside_feix_frames), (feix_labelled, 1, 1));
 

@@ -287,7 +287,7 @@ fn skin_look(joints: &[DVec3; NUM_JOINTS], rot: DMat3, rng: &mut Rng) -> SkinLoo
 }
 
 /// A random tile of a texture from the assets, or procedural noise colours without any.
-fn material(assets: &Assets, rng: &mut Rng, centre: DVec3) -> Surface {
+pub(crate) fn material(assets: &Assets, rng: &mut Rng, centre: DVec3) -> Surface {
     let u = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(DVec3::X);
     let v = u.any_orthonormal_vector();
     let pick = |list: &Vec<Arc<RgbImage>>, rng: &mut Rng| list[rng.below(list.len())].clone();
@@ -318,7 +318,7 @@ fn material(assets: &Assets, rng: &mut Rng, centre: DVec3) -> Surface {
 /// A `w x h` patch of a random photograph (random scale, position and mirror), softened by
 /// the defocus of a background far behind the hand; a texture, a flat green screen (for the
 /// keying augmentation) or the classic procedural clutter otherwise.
-fn background(assets: &Assets, w: u32, h: u32, rng: &mut Rng) -> Background {
+pub(crate) fn background(assets: &Assets, w: u32, h: u32, rng: &mut Rng) -> Background {
     let roll = rng.f64();
     if roll < 0.1 {
         return Background::Colour([0.1, rng.range(0.55, 0.75) as f32, 0.15]);

@@ -73,20 +73,25 @@ pub enum Node {
     },
 }
 
-/// The network as exportable nodes, with the tensor that holds the heatmaps.
+/// The network as exportable nodes, with the tensor of the head (the keypoint model's
+/// heatmaps, the detector's detections).
 #[derive(Debug, Clone)]
 pub struct Ir {
     pub nodes: Vec<Node>,
     pub heatmaps: usize,
     pub tensors: usize,
-    pub input_size: usize,
+    /// Input height and width.
+    pub input_hw: [usize; 2],
+    /// The head's output name and shape.
+    pub head_name: &'static str,
+    pub head_shape: Vec<usize>,
 }
 
 fn values<const D: usize>(name: &str, t: Tensor<D>) -> Result<Vec<f32>, ExportError> {
     t.into_data().try_to_vec::<f32>().map_err(|e| ExportError::Weights(name.into(), format!("{e:?}")))
 }
 
-fn fold(
+pub(crate) fn fold(
     name: &str,
     conv: &burn::nn::conv::Conv2d,
     bn: Option<&burn::nn::BatchNorm>,
@@ -119,11 +124,11 @@ fn fold(
     Ok(FoldedConv { weight, bias, cin, cout, kernel: [kh, kw], stride: conv.stride[0], pads })
 }
 
-fn fold_cb(name: &str, cb: &ConvBn) -> Result<FoldedConv, ExportError> {
+pub(crate) fn fold_cb(name: &str, cb: &ConvBn) -> Result<FoldedConv, ExportError> {
     fold(name, &cb.conv, Some(&cb.bn))
 }
 
-fn fold_upsample(name: &str, up: &Upsample) -> Result<Vec<FoldedConv>, ExportError> {
+pub(crate) fn fold_upsample(name: &str, up: &Upsample) -> Result<Vec<FoldedConv>, ExportError> {
     let mut out = Vec::new();
     for (p, conv) in up.phases.iter().enumerate() {
         let mut f = fold(&format!("{name}.phase{p}"), conv, Some(&up.bn))?;
@@ -190,7 +195,19 @@ impl Ir {
         }
         let hm = fresh();
         nodes.push(Node::Conv { x: y, conv: fold("head", &net.head, None)?, relu: false, out: hm });
-        Ok(Ir { nodes, heatmaps: hm, tensors: next, input_size: cfg.input_size })
+        let hs = cfg.heatmap_size();
+        Ok(Ir {
+            nodes,
+            heatmaps: hm,
+            tensors: next,
+            input_hw: [cfg.input_size; 2],
+            head_name: "heatmaps",
+            head_shape: vec![1, NUM_JOINTS, hs, hs],
+        })
+    }
+
+    fn has_pose(&self) -> bool {
+        self.nodes.iter().any(|n| matches!(n, Node::Pose { .. }))
     }
 
     fn conv_attrs(c: &FoldedConv) -> (Vec<i64>, Vec<i64>, Vec<i64>) {
@@ -206,8 +223,8 @@ impl Ir {
     /// `t<N>` (for calibration).
     pub fn to_f32_onnx(&self, name: &str, expose: bool) -> Vec<u8> {
         let mut g = GraphBuilder::new(name);
-        let s = self.input_size;
-        g.input_f32("image", &[1, 3, s, s]);
+        let [ih, iw] = self.input_hw;
+        g.input_f32("image", &[1, 3, ih, iw]);
         let mut names: HashMap<usize, String> = HashMap::new();
         names.insert(0, "image".into());
         let tname = |i: usize| format!("t{i}");
@@ -217,7 +234,7 @@ impl Ir {
                     let (k, st, p) = Self::conv_attrs(conv);
                     let w = g.const_f32("w", &[conv.cout, conv.cin, conv.kernel[0], conv.kernel[1]], &conv.weight);
                     let b = g.const_f32("b", &[conv.cout], &conv.bias);
-                    let dst = if *out == self.heatmaps { "heatmaps".to_string() } else { tname(*out) };
+                    let dst = if *out == self.heatmaps { self.head_name.to_string() } else { tname(*out) };
                     let attrs = [Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)];
                     if *relu {
                         let c = g.op("Conv", &[&names[x], &w, &b], &attrs);
@@ -272,9 +289,10 @@ impl Ir {
                 }
             }
         }
-        let hs = s / 4;
-        g.output_f32("heatmaps", &[1, NUM_JOINTS, hs, hs]);
-        g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        g.output_f32(self.head_name, &self.head_shape);
+        if self.has_pose() {
+            g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        }
         if expose {
             for i in 1..self.tensors {
                 if i != self.heatmaps {
@@ -302,8 +320,8 @@ impl Ir {
     /// The int8 graph with the activation ranges from `calibrate`.
     pub fn to_int8_onnx(&self, name: &str, ranges: &Ranges) -> Vec<u8> {
         let mut g = GraphBuilder::new(name);
-        let s = self.input_size;
-        g.input_f32("image", &[1, 3, s, s]);
+        let [ih, iw] = self.input_hw;
+        g.input_f32("image", &[1, 3, ih, iw]);
         let mut q: HashMap<usize, (String, QParams)> = HashMap::new();
         let qp0 = ranges.params(0);
         let (sc, zp) = qp0.consts(&mut g);
@@ -323,7 +341,7 @@ impl Ir {
                     g.node(
                         "Conv",
                         &[&f, &w, &b],
-                        &["heatmaps"],
+                        &[self.head_name],
                         &[Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)],
                     );
                 }
@@ -378,9 +396,10 @@ impl Ir {
                 }
             }
         }
-        let hs = s / 4;
-        g.output_f32("heatmaps", &[1, NUM_JOINTS, hs, hs]);
-        g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        g.output_f32(self.head_name, &self.head_shape);
+        if self.has_pose() {
+            g.output_f32("pose", &[1, 3 * NUM_JOINTS]);
+        }
         g.into_bytes("egograsp-host export int8")
     }
 }
@@ -449,10 +468,15 @@ fn tract_err(e: impl std::fmt::Display) -> ExportError {
 
 /// Runs an ONNX graph in tract on `[1,3,S,S]` images; returns every output as f32 vectors.
 pub fn run_tract(bytes: &[u8], images: &[Vec<f32>], size: usize) -> Result<Vec<Vec<Vec<f32>>>, ExportError> {
+    run_tract_hw(bytes, images, [size, size])
+}
+
+/// Runs an ONNX graph in tract on `[1,3,H,W]` images; returns every output as f32 vectors.
+pub fn run_tract_hw(bytes: &[u8], images: &[Vec<f32>], [h, w]: [usize; 2]) -> Result<Vec<Vec<Vec<f32>>>, ExportError> {
     let model = tract_onnx::onnx()
         .model_for_read(&mut &bytes[..])
         .map_err(tract_err)?
-        .with_input_fact(0, f32::fact([1, 3, size, size]).into())
+        .with_input_fact(0, f32::fact([1, 3, h, w]).into())
         .map_err(tract_err)?
         .into_optimized()
         .map_err(tract_err)?
@@ -460,8 +484,7 @@ pub fn run_tract(bytes: &[u8], images: &[Vec<f32>], size: usize) -> Result<Vec<V
         .map_err(tract_err)?;
     let mut out = Vec::new();
     for img in images {
-        let x =
-            tract_ndarray::Array4::from_shape_vec((1, 3, size, size), img.clone()).map_err(tract_err)?.into_tensor();
+        let x = tract_ndarray::Array4::from_shape_vec((1, 3, h, w), img.clone()).map_err(tract_err)?.into_tensor();
         let res = model.run(tvec!(x.into())).map_err(tract_err)?;
         let mut vals = Vec::new();
         for t in res.iter() {
@@ -484,9 +507,10 @@ pub fn calibrate_quantiles(
     quantiles: &[f32],
 ) -> Result<(Ranges, Vec<Ranges>), ExportError> {
     let bytes = ir.to_f32_onnx("calibration", true);
-    let outs = run_tract(&bytes, images, ir.input_size)?;
+    let outs = run_tract_hw(&bytes, images, ir.input_hw)?;
     let mut r = Ranges { min: vec![0.0; ir.tensors], max: vec![0.0; ir.tensors] };
-    // Output order: heatmaps, pose, then t1.. (skipping the heatmaps tensor).
+    // Output order: the head, the pose if any, then t1.. (skipping the head's tensor).
+    let first_exposed = if ir.has_pose() { 2 } else { 1 };
     let order: Vec<usize> = (1..ir.tensors).filter(|&i| i != ir.heatmaps).collect();
     let mut values: Vec<Vec<f32>> = vec![Vec::new(); ir.tensors];
     for per_image in &outs {
@@ -500,7 +524,7 @@ pub fn calibrate_quantiles(
         };
         upd(ir.heatmaps, &per_image[0]);
         for (k, &t) in order.iter().enumerate() {
-            upd(t, &per_image[2 + k]);
+            upd(t, &per_image[first_exposed + k]);
         }
     }
     for img in images {
@@ -800,6 +824,11 @@ pub fn export_checkpoint(
             created: None,
         };
         let mut card = crate::fixtures::keypoint_card(&name, precision, provenance);
+        let (s, hs) = (cfg.net.input_size, cfg.net.heatmap_size());
+        card.input.shape = vec![1, 3, s, s];
+        if let Some(o) = card.outputs.iter_mut().find(|o| o.role == egograsp::contract::OutputRole::Heatmaps) {
+            o.shape = vec![1, NUM_JOINTS, hs, hs];
+        }
         card.metrics.insert("macs".into(), report.macs as f64);
         card.metrics.insert("export.max_abs_diff_f32_vs_burn".into(), f64::from(report.max_abs_diff_f32));
         card.metrics.insert("export.int8_mean_keypoint_diff_px".into(), f64::from(report.int8_mean_keypoint_diff_px));

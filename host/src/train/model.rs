@@ -58,6 +58,11 @@ impl NetConfig {
         }
     }
 
+    /// `edge` on 96x96 crops (24x24 heatmaps): the same weights fit, at 56 % of the MACs.
+    pub fn edge96() -> Self {
+        NetConfig { name: "edge96".into(), input_size: 96, ..Self::edge() }
+    }
+
     /// For tests and smoke training: a quarter-width ResNet-10 on 64x64 crops.
     pub fn tiny() -> Self {
         NetConfig {
@@ -75,12 +80,13 @@ impl NetConfig {
         match name {
             "paper" => Some(Self::paper()),
             "edge" => Some(Self::edge()),
+            "edge96" => Some(Self::edge96()),
             "tiny" => Some(Self::tiny()),
             _ => None,
         }
     }
 
-    pub const NAMES: [&'static str; 3] = ["paper", "edge", "tiny"];
+    pub const NAMES: [&'static str; 4] = ["paper", "edge", "edge96", "tiny"];
 
     /// Heatmap side: the input downsampled 32x by the encoder and upsampled 8x.
     pub fn heatmap_size(&self) -> usize {
@@ -130,7 +136,14 @@ pub struct ConvBn {
 }
 
 impl ConvBn {
-    fn new(cin: usize, cout: usize, k: usize, stride: usize, padding: PaddingConfig2d, device: &Device) -> Self {
+    pub(crate) fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        padding: PaddingConfig2d,
+        device: &Device,
+    ) -> Self {
         ConvBn {
             conv: Conv2dConfig::new([cin, cout], [k, k])
                 .with_stride([stride, stride])
@@ -155,7 +168,7 @@ pub struct Block {
 }
 
 impl Block {
-    fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> Self {
+    pub(crate) fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> Self {
         let p1 = PaddingConfig2d::Explicit(1, 1, 1, 1);
         Block {
             conv1: ConvBn::new(cin, cout, 3, stride, p1.clone(), device),
@@ -191,7 +204,7 @@ pub struct Upsample {
 }
 
 impl Upsample {
-    fn new(cin: usize, cout: usize, device: &Device) -> Self {
+    pub(crate) fn new(cin: usize, cout: usize, device: &Device) -> Self {
         let phases = (0..4)
             .map(|p| {
                 let [t, l, b, r] = phase_padding(p / 2, p % 2);

@@ -1,0 +1,864 @@
+//! The full-frame hand detector: rendered training frames (`frames`), the network and its
+//! loss (`net`), training, int8 export with a card, and evaluation through the device's own
+//! `egograsp::detector` (tract) on held-out renders and on labelled full frames on disk.
+
+pub mod frames;
+pub mod net;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::Device;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::rng::Rng;
+use crate::synth::look::Assets;
+use crate::train::export::{CALIBRATION_QUANTILES, ExportError, calibrate_quantiles, run_tract_hw};
+use egograsp::contract::{
+    CARD_FORMAT_VERSION, ChannelOrder, InputSpec, ModelCard, ModelKind, OutputRole, OutputSpec, Precision, Provenance,
+};
+use egograsp::detector::{DET_CHANNELS, Detection, HandDetector, Letterbox, MAX_DETECTIONS, fill_input};
+use egograsp::preprocess::{Normalisation, RgbView};
+use frames::{DetFrame, FRAME_H, FRAME_W, HandBox};
+use net::{DetBatch, DetConfig, DetNet};
+
+/// Why a detector command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {message}", path.display())]
+    Checkpoint { path: PathBuf, message: String },
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+    #[error(transparent)]
+    Export(#[from] ExportError),
+    #[error(transparent)]
+    Model(#[from] egograsp::model::ModelError),
+    #[error("{}: {message}", path.display())]
+    Labels { path: PathBuf, message: String },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DetectError + '_ {
+    move |source| DetectError::Io { path: path.to_path_buf(), source }
+}
+
+/// The normalisation of the detector's input (the keypoint model's, so one card field set).
+pub fn normalisation() -> Normalisation {
+    Normalisation::from_input(&input_spec(&DetConfig::small()))
+}
+
+fn input_spec(cfg: &DetConfig) -> InputSpec {
+    InputSpec {
+        name: "image".into(),
+        shape: vec![1, 3, cfg.input_h, cfg.input_w],
+        channel_order: Some(ChannelOrder::Rgb),
+        pixel_scale: 1.0 / 255.0,
+        mean: vec![crate::train::sample::PIXEL_MEAN; 3],
+        std: vec![crate::train::sample::PIXEL_STD; 3],
+    }
+}
+
+/// Seeds: training frames use the run's seed; validation, calibration and the held-out test
+/// their own, with the held-out photographs and textures.
+pub const VALIDATION_SEED: u64 = 0x7A11_DE7E;
+pub const CALIBRATION_SEED: u64 = 0xCA11_DE7E;
+pub const TEST_SEED: u64 = 0x7E57_DE7E;
+
+/// A training run's settings, saved as `config.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetTrainConfig {
+    pub net: DetConfig,
+    pub seed: u64,
+    /// Frames rendered once and augmented at every draw.
+    pub frames: usize,
+    pub steps: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    pub val_frames: usize,
+    pub val_every: usize,
+    /// The photographs' and textures' folder (its held-out fifth is never drawn).
+    pub backgrounds: Option<PathBuf>,
+    /// A run whose weights this one starts from (fresh optimiser and schedule).
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
+}
+
+/// Loads the backgrounds folder split into (training, held-out) assets.
+pub fn load_assets(dir: Option<&Path>) -> Result<(Arc<Assets>, Arc<Assets>), DetectError> {
+    match dir {
+        Some(d) => {
+            let (a, b) = frames::split_assets(crate::train::sample::load_named_backgrounds(d)?);
+            Ok((Arc::new(a), Arc::new(b)))
+        }
+        None => Ok((Arc::new(Assets::default()), Arc::new(Assets::default()))),
+    }
+}
+
+/// One augmented training image: a random zoom (crop) of the frame, a mirror that swaps the
+/// hands' sides, colour jitter; letterboxed into the input the device's way.
+/// Returns the input, the boxes in the (cropped) image's pixels and that image's size.
+pub fn augmented(
+    frame: &DetFrame,
+    cfg: &DetConfig,
+    rng: &mut Rng,
+    augment: bool,
+) -> (Vec<f32>, Vec<HandBox>, [usize; 2]) {
+    let (fw, fh) = frame.rgb.dimensions();
+    let mut img = frame.rgb.clone();
+    let mut boxes = frame.hands.clone();
+    if augment && rng.f64() < 0.5 {
+        image::imageops::flip_horizontal_in_place(&mut img);
+        boxes = boxes.iter().map(|b| b.mirrored(fw)).collect();
+    }
+    if augment && rng.f64() < 0.5 {
+        let z = rng.range(1.0, 1.7);
+        let (cw, ch) = ((f64::from(fw) / z) as u32, (f64::from(fh) / z) as u32);
+        let x0 = rng.below((fw - cw + 1) as usize) as u32;
+        let y0 = rng.below((fh - ch + 1) as usize) as u32;
+        img = image::imageops::crop_imm(&img, x0, y0, cw, ch).to_image();
+        boxes = boxes
+            .iter()
+            .filter_map(|b| {
+                let j = [[b.x0 - x0 as f32, b.y0 - y0 as f32], [b.x1 - x0 as f32, b.y1 - y0 as f32]];
+                let full = b.size()[0] * b.size()[1];
+                let mut c = HandBox::of_joints(&j, cw, ch, b.left)?;
+                c.ignore |= b.ignore || c.size()[0] * c.size()[1] < 0.5 * full;
+                Some(c)
+            })
+            .collect();
+    }
+    let size = [img.width() as usize, img.height() as usize];
+    let x = input_of(&img, cfg);
+    let x = if augment {
+        let contrast = rng.range(0.7, 1.3) as f32;
+        let gain: [f32; 3] = std::array::from_fn(|_| rng.range(-0.25, 0.25) as f32);
+        let plane = cfg.input_w * cfg.input_h;
+        x.iter().enumerate().map(|(i, v)| v * contrast + gain[i / plane]).collect()
+    } else {
+        x
+    };
+    (x, boxes, size)
+}
+
+/// The normalised input of an image (letterboxed, area-averaged): the device's `fill_input`.
+pub fn input_of(img: &RgbImage, cfg: &DetConfig) -> Vec<f32> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let lb = Letterbox::fit(w, h, cfg.input_w, cfg.input_h);
+    let mut out = vec![0.0; 3 * cfg.input_w * cfg.input_h];
+    let view = RgbView { data: img.as_raw(), width: w, height: h };
+    fill_input(view, &lb, cfg.input_w, cfg.input_h, &normalisation(), &mut out);
+    out
+}
+
+/// Detection figures over a set of frames.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct DetScores {
+    pub frames: usize,
+    pub hands: usize,
+    /// Hands matched by a detection at IoU ≥ 0.5 (one detection per hand, strongest first).
+    pub recall_iou50: f64,
+    /// Of the matched hands, the share whose side (left / right) is right.
+    pub side_accuracy: f64,
+    /// Mean IoU of the matched hands.
+    pub mean_iou: f64,
+    /// Detections that match no hand, over all detections.
+    pub false_detection_share: f64,
+    pub hand_free_frames: usize,
+    /// Hand-free frames with at least one detection.
+    pub hand_free_frames_with_detection: usize,
+    pub min_score: f32,
+}
+
+/// Running counts behind `DetScores`.
+#[derive(Debug, Clone, Default)]
+pub struct Tally {
+    frames: usize,
+    hands: usize,
+    matched: usize,
+    side_ok: usize,
+    iou_sum: f64,
+    detections: usize,
+    unmatched: usize,
+    free: usize,
+    free_hit: usize,
+}
+
+impl Tally {
+    /// Adds one frame: its labelled hands (ignored ones are neither found nor missed) and the
+    /// detections.
+    pub fn add(&mut self, hands: &[HandBox], dets: &[Detection]) {
+        self.frames += 1;
+        let wanted: Vec<Detection> = hands.iter().filter(|h| !h.ignore).map(|h| h.as_detection()).collect();
+        let ignored: Vec<Detection> = hands.iter().filter(|h| h.ignore).map(|h| h.as_detection()).collect();
+        if hands.is_empty() {
+            self.free += 1;
+            if !dets.is_empty() {
+                self.free_hit += 1;
+            }
+        }
+        self.hands += wanted.len();
+        let mut taken = vec![false; wanted.len()];
+        for d in dets {
+            let best = wanted
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !taken[*i])
+                .map(|(i, h)| (i, d.iou(h)))
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            match best {
+                Some((i, iou)) if iou >= 0.5 => {
+                    taken[i] = true;
+                    self.matched += 1;
+                    self.iou_sum += f64::from(iou);
+                    if d.left == wanted[i].left {
+                        self.side_ok += 1;
+                    }
+                    self.detections += 1;
+                }
+                _ => {
+                    // A box on a hand cut off at the border is neither right nor wrong.
+                    if !ignored.iter().any(|h| d.iou(h) >= 0.3) {
+                        self.detections += 1;
+                        self.unmatched += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    pub fn scores(&self, min_score: f32) -> DetScores {
+        let r = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+        DetScores {
+            frames: self.frames,
+            hands: self.hands,
+            recall_iou50: r(self.matched, self.hands),
+            side_accuracy: r(self.side_ok, self.matched),
+            mean_iou: if self.matched > 0 { self.iou_sum / self.matched as f64 } else { 0.0 },
+            false_detection_share: r(self.unmatched, self.detections),
+            hand_free_frames: self.free,
+            hand_free_frames_with_detection: self.free_hit,
+            min_score,
+        }
+    }
+}
+
+/// Scores of the burn network on prepared (input, boxes) pairs of `frame_w x frame_h` frames.
+fn score_net(
+    net: &DetNet,
+    cfg: &DetConfig,
+    set: &[(Vec<f32>, Vec<HandBox>, [usize; 2])],
+    min_score: f32,
+    device: &Device,
+) -> DetScores {
+    let (gw, gh) = cfg.grid();
+    let mut tally = Tally::default();
+    for chunk in set.chunks(16) {
+        let images: Vec<f32> = chunk.iter().flat_map(|c| c.0.iter().copied()).collect();
+        let out = net::predict(net, cfg, &images, chunk.len(), device);
+        let per = DET_CHANNELS * gw * gh;
+        for (k, (_, boxes, [w, h])) in chunk.iter().enumerate() {
+            let lb = Letterbox::fit(*w, *h, cfg.input_w, cfg.input_h);
+            let mut dets: heapless::Vec<Detection, MAX_DETECTIONS> = heapless::Vec::new();
+            let Some(o) = out.get(k * per..(k + 1) * per) else { continue };
+            egograsp::detector::decode(o, gw, gh, DetConfig::STRIDE as f32, &lb, min_score, &mut dets);
+            tally.add(boxes, &dets);
+        }
+    }
+    tally.scores(min_score)
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum DetLogLine {
+    Train { step: usize, loss: f32, heat_loss: f32, reg_loss: f32, learning_rate: f64, images_per_sec: f32 },
+    Val { step: usize, scores: DetScores },
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct DetState {
+    step: usize,
+}
+
+fn save(
+    dir: &Path,
+    cfg: &DetTrainConfig,
+    net: &DetNet,
+    optim: &burn::optim::ModuleOptimizer,
+    step: usize,
+) -> Result<(), DetectError> {
+    let write = |name: &str, bytes: &[u8]| -> Result<(), DetectError> {
+        let tmp = dir.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+        let dst = dir.join(name);
+        std::fs::rename(&tmp, &dst).map_err(io(&dst))
+    };
+    let ck = |e: burn::store::RecordError| DetectError::Checkpoint { path: dir.into(), message: e.to_string() };
+    write("config.json", serde_json::to_string_pretty(cfg).unwrap_or_default().as_bytes())?;
+    write("model.bpk", &net.clone().into_record().into_bytes().map_err(ck)?)?;
+    write("optimizer.bpk", &optim.into_bytes().map_err(ck)?)?;
+    write("state.json", serde_json::to_string(&DetState { step }).unwrap_or_default().as_bytes())
+}
+
+/// Reads a run's configuration.
+pub fn read_config(dir: &Path) -> Result<DetTrainConfig, DetectError> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str(&text).map_err(|e| DetectError::Checkpoint { path, message: e.to_string() })
+}
+
+fn read_step(dir: &Path) -> Result<usize, DetectError> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    serde_json::from_str::<DetState>(&text)
+        .map(|s| s.step)
+        .map_err(|e| DetectError::Checkpoint { path, message: e.to_string() })
+}
+
+/// Loads a run's network.
+pub fn load_net(dir: &Path, cfg: &DetConfig, device: &Device) -> Result<DetNet, DetectError> {
+    let path = dir.join("model.bpk");
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| DetectError::Checkpoint { path: path.clone(), message: e.to_string() })?;
+    DetNet::new(cfg, device)
+        .try_load_record(record)
+        .map_err(|e| DetectError::Checkpoint { path, message: format!("does not fit {}: {e}", cfg.name) })
+}
+
+/// Learning rate: linear warm-up over 3 % of the steps, cosine to 5 % of the peak.
+fn lr_at(cfg: &DetTrainConfig, step: usize) -> f64 {
+    let warm = (cfg.steps / 33).max(1);
+    if step < warm {
+        return cfg.learning_rate * (step + 1) as f64 / warm as f64;
+    }
+    let t = (step - warm) as f64 / (cfg.steps - warm).max(1) as f64;
+    cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+}
+
+/// Prepared validation or test frames: rendered with the held-out assets, unaugmented.
+fn prepared(
+    seed: u64,
+    count: usize,
+    cfg: &DetConfig,
+    assets: &Arc<Assets>,
+    workers: usize,
+) -> Vec<(Vec<f32>, Vec<HandBox>, [usize; 2])> {
+    frames::render_frames(seed, 0, count, assets, workers)
+        .into_iter()
+        .enumerate()
+        .map(|(i, f)| {
+            // Half of them mirrored: left hands.
+            let mut f = f;
+            if i % 2 == 1 {
+                image::imageops::flip_horizontal_in_place(&mut f.rgb);
+                f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
+            }
+            (input_of(&f.rgb, cfg), f.hands, [FRAME_W as usize, FRAME_H as usize])
+        })
+        .collect()
+}
+
+/// Trains (or resumes) a detector into `dir`; `progress` sees every log line.
+pub fn train(
+    dir: &Path,
+    cfg: &DetTrainConfig,
+    workers: usize,
+    mut progress: impl FnMut(&DetLogLine),
+) -> Result<DetScores, DetectError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let device = crate::train::compute_device().autodiff();
+    let mut optim = AdamWConfig::new().with_weight_decay(cfg.weight_decay as f32).init();
+    let (mut net, mut step) = if dir.join("state.json").is_file() {
+        let saved = read_config(dir)?;
+        if saved != *cfg {
+            return Err(DetectError::Checkpoint {
+                path: dir.join("config.json"),
+                message: "was written with other settings; train into another folder or pass the same options".into(),
+            });
+        }
+        let net = load_net(dir, &cfg.net, &device)?;
+        let opt_path = dir.join("optimizer.bpk");
+        let bytes = std::fs::read(&opt_path).map_err(io(&opt_path))?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| DetectError::Checkpoint { path: opt_path, message: e.to_string() })?;
+        (net, read_step(dir)?)
+    } else {
+        device.seed(cfg.seed);
+        let net = match &cfg.init_from {
+            Some(init) => {
+                let base = read_config(init)?;
+                if base.net != cfg.net {
+                    return Err(DetectError::Checkpoint {
+                        path: init.join("config.json"),
+                        message: format!("is a {} network, this run trains {}", base.net.name, cfg.net.name),
+                    });
+                }
+                log::info!("initialising from {}", init.display());
+                load_net(init, &cfg.net, &device)?
+            }
+            None => DetNet::new(&cfg.net, &device),
+        };
+        (net, 0)
+    };
+    let (train_assets, held) = load_assets(cfg.backgrounds.as_deref())?;
+    let t0 = Instant::now();
+    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers);
+    log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
+    let val = prepared(VALIDATION_SEED, cfg.val_frames, &cfg.net, &held, workers);
+    let log_path = dir.join("metrics.jsonl");
+    let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
+    let mut emit = |line: &DetLogLine| -> Result<(), DetectError> {
+        use std::io::Write;
+        progress(line);
+        writeln!(log_file, "{}", serde_json::to_string(line).unwrap_or_default()).map_err(io(&log_path))
+    };
+    let (gw, gh) = cfg.net.grid();
+    let stride = DetConfig::STRIDE as f32;
+    let mut last = DetScores::default();
+    let mut t_last = Instant::now();
+    while step < cfg.steps {
+        // Each step's draws come from the step's own stream: a resumed run sees the same batches.
+        let mut rng = Rng::derive(cfg.seed ^ 0xBA7C, step as u64);
+        let mut batch = DetBatch::default();
+        for _ in 0..cfg.batch {
+            let f = &frames[rng.below(frames.len())];
+            let (x, boxes, [w, h]) = augmented(f, &cfg.net, &mut rng, true);
+            let lb = Letterbox::fit(w, h, cfg.net.input_w, cfg.net.input_h);
+            batch.push(&x, &net::targets(&boxes, &lb, gw, gh, stride));
+        }
+        let lr = lr_at(cfg, step);
+        let (total, heat, reg) = net::loss(&net, &cfg.net, &batch, &device);
+        let grads = GradientsParams::from_grads(total.backward(), &net);
+        net = optim.step(lr, net, grads);
+        step += 1;
+        let dt = t_last.elapsed().as_secs_f32();
+        t_last = Instant::now();
+        emit(&DetLogLine::Train {
+            step,
+            loss: heat + reg,
+            heat_loss: heat,
+            reg_loss: reg,
+            learning_rate: lr,
+            images_per_sec: cfg.batch as f32 / dt.max(1e-6),
+        })?;
+        if step % cfg.val_every == 0 || step == cfg.steps {
+            last = score_net(&net.valid(), &cfg.net, &val, 0.5, &device.clone().inner());
+            emit(&DetLogLine::Val { step, scores: last.clone() })?;
+            save(dir, cfg, &net, &optim, step)?;
+        }
+    }
+    if cfg.steps == 0 || !dir.join("model.bpk").is_file() {
+        save(dir, cfg, &net, &optim, step)?;
+    }
+    Ok(last)
+}
+
+/// The runs a fine-tuned run started from, back to random weights.
+fn lineage(cfg: &DetTrainConfig) -> String {
+    let mut out = String::new();
+    let mut next = cfg.init_from.clone();
+    // A longer chain is a loop of configs naming each other.
+    for _ in 0..16 {
+        let Some(init) = next else { break };
+        match (read_config(&init), read_step(&init)) {
+            (Ok(base), Ok(step)) => {
+                out.push_str(&format!(
+                    ", fine-tuned from {} ({} frames, seed {}, {step} steps x {}, peak lr {})",
+                    init.display(),
+                    base.frames,
+                    base.seed,
+                    base.batch,
+                    base.learning_rate
+                ));
+                next = base.init_from;
+            }
+            _ => {
+                out.push_str(&format!(", fine-tuned from {} (unreadable)", init.display()));
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// What `export` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct DetExportReport {
+    pub f32_model: PathBuf,
+    pub int8_model: PathBuf,
+    pub max_abs_diff_f32_vs_burn: f32,
+    pub int8_mean_abs_logit_diff: f32,
+    pub calibration: String,
+    pub macs: u64,
+    pub test_f32: DetScores,
+    pub test_int8: DetScores,
+}
+
+/// Exports run `dir` as `<prefix>-f32.onnx` and `<prefix>-int8.onnx` with cards, checked
+/// against burn and scored on `test_frames` held-out renders through the device's detector.
+pub fn export(
+    dir: &Path,
+    prefix: &Path,
+    calibration_frames: usize,
+    test_frames: usize,
+    workers: usize,
+    command: &str,
+) -> Result<DetExportReport, DetectError> {
+    let cfg = read_config(dir)?;
+    let device = Device::flex();
+    let net = load_net(dir, &cfg.net, &device)?;
+    let step = read_step(dir).unwrap_or(0);
+    let (_, held) = load_assets(cfg.backgrounds.as_deref())?;
+    let calib: Vec<Vec<f32>> = prepared(CALIBRATION_SEED, calibration_frames.max(1), &cfg.net, &held, workers)
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    let check: Vec<Vec<f32>> =
+        prepared(CALIBRATION_SEED ^ 1, 16, &cfg.net, &held, workers).into_iter().map(|p| p.0).collect();
+    let ir = net.ir(&cfg.net)?;
+    let f32_bytes = ir.to_f32_onnx(&format!("{}-f32", cfg.net.name), false);
+    let hw = [cfg.net.input_h, cfg.net.input_w];
+    let f = run_tract_hw(&f32_bytes, &check, hw)?;
+    let mut max_diff = 0.0f32;
+    for (img, fo) in check.iter().zip(&f) {
+        let b = net::predict(&net, &cfg.net, img, 1, &device);
+        for (a, b) in fo[0].iter().zip(&b) {
+            max_diff = max_diff.max((a - b).abs());
+        }
+    }
+    let (minmax, clipped) = calibrate_quantiles(&ir, &calib, &CALIBRATION_QUANTILES)?;
+    let names =
+        std::iter::once("min-max".to_string()).chain(CALIBRATION_QUANTILES.iter().map(|q| format!("quantile {q}")));
+    let mut best: Option<(f32, String, Vec<u8>)> = None;
+    for (name, ranges) in names.zip(std::iter::once(&minmax).chain(&clipped)) {
+        let bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.net.name), ranges);
+        let q = run_tract_hw(&bytes, &check, hw)?;
+        let (mut s, mut n) = (0.0f32, 0usize);
+        for (a, b) in f.iter().zip(&q) {
+            for (x, y) in a[0].iter().zip(&b[0]) {
+                s += (x - y).abs();
+                n += 1;
+            }
+        }
+        let d = s / n.max(1) as f32;
+        log::info!("int8 with {name} ranges: mean |logit - f32| {d:.4}");
+        if best.as_ref().is_none_or(|b| d < b.0) {
+            best = Some((d, name, bytes));
+        }
+    }
+    let Some((int8_diff, calibration, int8_bytes)) = best else {
+        return Err(DetectError::Checkpoint { path: dir.into(), message: "no calibration".into() });
+    };
+    let stem = prefix.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "detector".into());
+    let parent = prefix.parent().map(Path::to_path_buf).unwrap_or_default();
+    if !parent.as_os_str().is_empty() {
+        std::fs::create_dir_all(&parent).map_err(io(&parent))?;
+    }
+    let (gw, gh) = cfg.net.grid();
+    let mut report = DetExportReport {
+        f32_model: PathBuf::new(),
+        int8_model: PathBuf::new(),
+        max_abs_diff_f32_vs_burn: max_diff,
+        int8_mean_abs_logit_diff: int8_diff,
+        calibration: calibration.clone(),
+        macs: cfg.net.macs(),
+        test_f32: DetScores::default(),
+        test_int8: DetScores::default(),
+    };
+    for (precision, bytes) in [(Precision::F32, &f32_bytes), (Precision::Int8, &int8_bytes)] {
+        let tag = if precision == Precision::F32 { "f32" } else { "int8" };
+        let name = format!("{stem}-{tag}");
+        let path = parent.join(format!("{name}.onnx"));
+        std::fs::write(&path, bytes).map_err(io(&path))?;
+        let mut card = ModelCard {
+            format_version: CARD_FORMAT_VERSION,
+            name: name.clone(),
+            kind: ModelKind::Detector,
+            file: format!("{name}.onnx"),
+            precision,
+            input: input_spec(&cfg.net),
+            outputs: vec![OutputSpec {
+                name: "detections".into(),
+                role: OutputRole::Detections,
+                shape: vec![1, DET_CHANNELS, gh, gw],
+            }],
+            joint_order: Vec::new(),
+            taxonomy: None,
+            pose_scale_mm: None,
+            provenance: Provenance {
+                command: command.into(),
+                data: format!(
+                    "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames (egograsp-host detector train: about 25 % hand-free, 13 % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
+                    cfg.frames,
+                    cfg.backgrounds
+                        .as_ref()
+                        .map_or("procedural backdrops".to_string(), |p| format!("--backgrounds {}", p.display())),
+                    cfg.seed,
+                    cfg.batch,
+                    cfg.learning_rate,
+                    lineage(&cfg),
+                    calib.len()
+                ),
+                seed: cfg.seed,
+                commit: egograsp::build_info::GIT_DESCRIBE.into(),
+                created: None,
+            },
+            metrics: Default::default(),
+        };
+        card.metrics.insert("macs".into(), cfg.net.macs() as f64);
+        card.metrics.insert("export.max_abs_diff_f32_vs_burn".into(), f64::from(max_diff));
+        if precision == Precision::Int8 {
+            card.metrics.insert("export.int8_mean_abs_logit_diff".into(), f64::from(int8_diff));
+        }
+        let card_path = egograsp::model::card_path(&path);
+        std::fs::write(&card_path, card.to_json()).map_err(io(&card_path))?;
+        let scores = if test_frames > 0 {
+            let s = evaluate(
+                &path,
+                &Source::Synthetic { seed: TEST_SEED, count: test_frames, backgrounds: cfg.backgrounds.clone() },
+                0.5,
+                workers,
+            )?;
+            for (k, v) in [
+                ("recall_iou50", s.recall_iou50),
+                ("side_accuracy", s.side_accuracy),
+                ("mean_iou", s.mean_iou),
+                ("false_detection_share", s.false_detection_share),
+                ("hand_free_frames_with_detection", s.hand_free_frames_with_detection as f64),
+                ("hand_free_frames", s.hand_free_frames as f64),
+                ("frames", s.frames as f64),
+            ] {
+                card.metrics.insert(format!("synthetic_test.{k}"), v);
+            }
+            std::fs::write(&card_path, card.to_json()).map_err(io(&card_path))?;
+            s
+        } else {
+            DetScores::default()
+        };
+        if precision == Precision::F32 {
+            report.f32_model = path;
+            report.test_f32 = scores;
+        } else {
+            report.int8_model = path;
+            report.test_int8 = scores;
+        }
+    }
+    Ok(report)
+}
+
+/// Frames to evaluate a detector on.
+#[derive(Debug, Clone)]
+pub enum Source {
+    /// Held-out renders (their own seed, the held-out photographs and textures).
+    Synthetic { seed: u64, count: usize, backgrounds: Option<PathBuf> },
+    /// Labelled full frames on disk: `*_rgb.jpg` with `*_gt.json` beside them (`joints_2d`,
+    /// `handedness`), the GUN-71-style layout of the realistic validation set; images
+    /// without a label file are hand-free frames.
+    Labelled(PathBuf),
+    /// Every image of a folder, taken as hand-free (any detection is a false one).
+    HandFree(PathBuf),
+}
+
+#[derive(Deserialize)]
+struct GtFile {
+    handedness: Option<String>,
+    joints_2d: Vec<[f32; 2]>,
+}
+
+/// Images and boxes of a labelled folder (up to four levels deep), sorted by path.
+pub fn labelled_frames(dir: &Path) -> Result<Vec<(PathBuf, Vec<HandBox>)>, DetectError> {
+    fn walk(d: &Path, depth: usize, out: &mut Vec<PathBuf>) -> Result<(), DetectError> {
+        for p in crate::dataset::public::sorted_entries(d)? {
+            if p.is_dir() && depth < 4 {
+                walk(&p, depth + 1, out)?;
+            } else if p
+                .extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+            {
+                out.push(p);
+            }
+        }
+        Ok(())
+    }
+    let mut images = Vec::new();
+    walk(dir, 0, &mut images)?;
+    // Depth maps and other non-colour images of the layout are not frames.
+    images.retain(|p| !p.to_string_lossy().ends_with("_depth.png"));
+    let mut out = Vec::new();
+    for img in images {
+        let name = img.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        let stem = name.rsplit_once('.').map_or(name, |s| s.0);
+        let gt = img.with_file_name(format!("{}_gt.json", stem.strip_suffix("_rgb").unwrap_or(stem)));
+        let mut boxes = Vec::new();
+        if gt.is_file() {
+            let text = std::fs::read_to_string(&gt).map_err(io(&gt))?;
+            let g: GtFile = serde_json::from_str(&text)
+                .map_err(|e| DetectError::Labels { path: gt.clone(), message: e.to_string() })?;
+            let left = match g.handedness.as_deref() {
+                Some("left") => true,
+                Some("right") | None => false,
+                Some(other) => {
+                    return Err(DetectError::Labels {
+                        path: gt,
+                        message: format!("handedness `{other}` is not left or right"),
+                    });
+                }
+            };
+            let (w, h) = image::image_dimensions(&img)
+                .map_err(|e| DetectError::Labels { path: img.clone(), message: e.to_string() })?;
+            if let Some(b) = HandBox::of_joints(&g.joints_2d, w, h, left) {
+                boxes.push(b);
+            }
+        }
+        out.push((img, boxes));
+    }
+    Ok(out)
+}
+
+/// Scores the detector model `model` (its card beside it) on `source` through the device's
+/// `HandDetector`; images that do not decode are skipped and logged.
+pub fn evaluate(model: &Path, source: &Source, min_score: f32, workers: usize) -> Result<DetScores, DetectError> {
+    evaluate_with_overlays(model, source, min_score, workers, None)
+}
+
+/// Draws a box outline (clipped to the image).
+fn outline(img: &mut RgbImage, d: &Detection, colour: [u8; 3]) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (x0, y0) = ((d.cx - 0.5 * d.w).round() as i64, (d.cy - 0.5 * d.h).round() as i64);
+    let (x1, y1) = ((d.cx + 0.5 * d.w).round() as i64, (d.cy + 0.5 * d.h).round() as i64);
+    let mut put = |x: i64, y: i64| {
+        if (0..w).contains(&x) && (0..h).contains(&y) {
+            img.put_pixel(x as u32, y as u32, image::Rgb(colour));
+        }
+    };
+    for x in x0..=x1 {
+        put(x, y0);
+        put(x, y1);
+    }
+    for y in y0..=y1 {
+        put(x0, y);
+        put(x1, y);
+    }
+}
+
+/// `evaluate`, also writing each frame with its labelled boxes (green; yellow where ignored)
+/// and detections (red: right hand, blue: left) into `overlays` when given.
+pub fn evaluate_with_overlays(
+    model: &Path,
+    source: &Source,
+    min_score: f32,
+    workers: usize,
+    overlays: Option<&Path>,
+) -> Result<DetScores, DetectError> {
+    let mut det = HandDetector::load(model, min_score)?;
+    let mut tally = Tally::default();
+    let mut dets = heapless::Vec::new();
+    if let Some(d) = overlays {
+        std::fs::create_dir_all(d).map_err(io(d))?;
+    }
+    let mut index = 0usize;
+    let mut run = |img: &RgbImage, boxes: &[HandBox], det: &mut HandDetector| -> Result<(), DetectError> {
+        let view = RgbView { data: img.as_raw(), width: img.width() as usize, height: img.height() as usize };
+        det.detect(view, &mut dets)?;
+        tally.add(boxes, &dets);
+        if let Some(dir) = overlays {
+            let mut o = img.clone();
+            for b in boxes {
+                outline(&mut o, &b.as_detection(), if b.ignore { [255, 255, 0] } else { [0, 255, 0] });
+            }
+            for d in &dets {
+                outline(&mut o, d, if d.left { [40, 80, 255] } else { [255, 40, 40] });
+            }
+            let path = dir.join(format!("{index:06}.jpg"));
+            o.save(&path).map_err(|e| DetectError::Labels { path, message: e.to_string() })?;
+        }
+        index += 1;
+        Ok(())
+    };
+    match source {
+        Source::Synthetic { seed, count, backgrounds } => {
+            let (_, held) = load_assets(backgrounds.as_deref())?;
+            for (i, mut f) in frames::render_frames(*seed, 0, *count, &held, workers).into_iter().enumerate() {
+                if i % 2 == 1 {
+                    image::imageops::flip_horizontal_in_place(&mut f.rgb);
+                    f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
+                }
+                run(&f.rgb, &f.hands, &mut det)?;
+            }
+        }
+        Source::Labelled(dir) | Source::HandFree(dir) => {
+            let free = matches!(source, Source::HandFree(_));
+            for (path, boxes) in labelled_frames(dir)? {
+                match image::open(&path) {
+                    Ok(img) => run(&img.to_rgb8(), if free { &[] } else { &boxes }, &mut det)?,
+                    Err(e) => log::warn!("{}: skipped, does not decode: {e}", path.display()),
+                }
+            }
+        }
+    }
+    Ok(tally.scores(min_score))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hb(x0: f32, y0: f32, x1: f32, y1: f32, left: bool) -> HandBox {
+        HandBox { x0, y0, x1, y1, left, ignore: false }
+    }
+
+    #[test]
+    fn tally_matches_one_detection_per_hand_and_counts_hand_free_frames() {
+        let mut t = Tally::default();
+        let hand = hb(0.0, 0.0, 10.0, 10.0, false);
+        let good = Detection { cx: 5.0, cy: 5.0, w: 10.0, h: 10.0, score: 0.9, left: false };
+        let twin = Detection { score: 0.8, ..good };
+        t.add(&[hand], &[good, twin]);
+        t.add(&[hb(20.0, 20.0, 30.0, 30.0, true)], &[]);
+        t.add(&[], &[good]);
+        t.add(&[], &[]);
+        let s = t.scores(0.5);
+        assert_eq!((s.frames, s.hands), (4, 2));
+        assert!((s.recall_iou50 - 0.5).abs() < 1e-9);
+        assert!((s.side_accuracy - 1.0).abs() < 1e-9);
+        // The twin and the hand-free frame's box match nothing: 2 of 3 detections.
+        assert!((s.false_detection_share - 2.0 / 3.0).abs() < 1e-9);
+        assert_eq!((s.hand_free_frames, s.hand_free_frames_with_detection), (2, 1));
+    }
+
+    #[test]
+    fn labelled_frames_read_the_gun71_style_labels_and_name_a_bad_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path().join("Subject1");
+        std::fs::create_dir_all(&d).unwrap();
+        RgbImage::new(32, 24).save(d.join("G01_S1_0000_rgb.jpg")).unwrap();
+        RgbImage::new(32, 24).save(d.join("G01_S1_0000_depth.png")).unwrap();
+        RgbImage::new(32, 24).save(d.join("empty.jpg")).unwrap();
+        let joints: Vec<[f32; 2]> = (0..21).map(|i| [4.0 + i as f32, 3.0 + 0.5 * i as f32]).collect();
+        std::fs::write(
+            d.join("G01_S1_0000_gt.json"),
+            serde_json::json!({"handedness": "left", "joints_2d": joints}).to_string(),
+        )
+        .unwrap();
+        let frames = labelled_frames(tmp.path()).unwrap();
+        assert_eq!(frames.len(), 2);
+        let (img, boxes) = &frames[0];
+        assert!(img.ends_with("G01_S1_0000_rgb.jpg"));
+        assert_eq!(boxes.len(), 1);
+        assert!(boxes[0].left && boxes[0].x0 == 4.0 && boxes[0].x1 == 24.0 && boxes[0].y1 == 13.0);
+        assert!(frames[1].1.is_empty());
+        std::fs::write(d.join("G01_S1_0000_gt.json"), r#"{"handedness": "both", "joints_2d": []}"#).unwrap();
+        let e = labelled_frames(tmp.path()).unwrap_err().to_string();
+        assert!(e.contains("G01_S1_0000_gt.json") && e.contains("both"), "{e}");
+    }
+}

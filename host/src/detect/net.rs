@@ -1,0 +1,379 @@
+//! The detector network in burn and its export form: a small ResNet to stride 16, one 2x
+//! phase-convolution upsampling back to stride 8 added to the stride-8 features, a 3x3 conv
+//! and the 1x1 head of `egograsp::detector`'s six channels; the CenterNet targets and loss.
+
+use burn::module::{Module, Param};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::activation::{log_sigmoid, relu, sigmoid};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use super::frames::HandBox;
+use crate::train::export::{ExportError, Ir, Node, fold, fold_cb, fold_upsample};
+use crate::train::model::{Block, ConvBn, Upsample};
+use egograsp::detector::{DET_CHANNELS, Letterbox};
+
+/// The detector's shape, saved beside its weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetConfig {
+    pub name: String,
+    pub input_w: usize,
+    pub input_h: usize,
+    /// Channels at strides 2, 4, 8 and 16.
+    pub channels: [usize; 4],
+}
+
+impl DetConfig {
+    /// The shipped detector: 160x128 input (a 4:3 frame at 160x120, letterboxed), a 20x16 grid.
+    pub fn small() -> Self {
+        DetConfig { name: "det-s".into(), input_w: 160, input_h: 128, channels: [16, 32, 48, 96] }
+    }
+
+    /// For tests: the same graph at a quarter of the width on a 64x48 input.
+    pub fn tiny() -> Self {
+        DetConfig { name: "det-tiny".into(), input_w: 64, input_h: 48, channels: [8, 8, 12, 16] }
+    }
+
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "det-s" => Some(Self::small()),
+            "det-tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
+
+    pub const STRIDE: usize = 8;
+
+    pub fn grid(&self) -> (usize, usize) {
+        (self.input_w / Self::STRIDE, self.input_h / Self::STRIDE)
+    }
+
+    /// Multiply-accumulates of one pass.
+    pub fn macs(&self) -> u64 {
+        let [c2, c4, c8, c16] = self.channels;
+        let px = |s: usize| ((self.input_w / s) * (self.input_h / s)) as u64;
+        let conv = |s: usize, cin: usize, cout: usize, k: usize| px(s) * (cin * cout * k * k) as u64;
+        conv(2, 3, c2, 3)
+            + conv(4, c2, c4, 3)
+            + conv(8, c4, c8, 3)
+            + conv(8, c8, c8, 3)
+            + conv(8, c4, c8, 1)
+            + 2 * conv(8, c8, c8, 3)
+            + conv(16, c8, c16, 3)
+            + conv(16, c16, c16, 3)
+            + conv(16, c8, c16, 1)
+            + 2 * conv(16, c16, c16, 3)
+            + 4 * conv(16, c16, c8, 2)
+            + conv(8, c8, c8, 3)
+            + conv(8, c8, DET_CHANNELS, 1)
+    }
+}
+
+/// The detector network.
+#[derive(Module, Debug)]
+pub struct DetNet {
+    pub c1: ConvBn,
+    pub c2: ConvBn,
+    pub s8: Vec<Block>,
+    pub s16: Vec<Block>,
+    pub up: Upsample,
+    pub fuse: ConvBn,
+    pub head: Conv2d,
+}
+
+/// The heatmaps' starting bias: a prior of 1 % per cell, so the loss starts near its mean.
+const PRIOR_LOGIT: f32 = -4.6;
+
+impl DetNet {
+    pub fn new(cfg: &DetConfig, device: &Device) -> Self {
+        let [c2, c4, c8, c16] = cfg.channels;
+        let p1 = PaddingConfig2d::Explicit(1, 1, 1, 1);
+        let mut head = Conv2dConfig::new([c8, DET_CHANNELS], [1, 1]).init(device);
+        let bias: Vec<f32> = (0..DET_CHANNELS).map(|c| if c < 2 { PRIOR_LOGIT } else { 0.0 }).collect();
+        head.bias = Some(Param::from_tensor(Tensor::<1>::from_data(TensorData::new(bias, [DET_CHANNELS]), device)));
+        DetNet {
+            c1: ConvBn::new(3, c2, 3, 2, p1.clone(), device),
+            c2: ConvBn::new(c2, c4, 3, 2, p1.clone(), device),
+            s8: vec![Block::new(c4, c8, 2, device), Block::new(c8, c8, 1, device)],
+            s16: vec![Block::new(c8, c16, 2, device), Block::new(c16, c16, 1, device)],
+            up: Upsample::new(c16, c8, device),
+            fuse: ConvBn::new(c8, c8, 3, 1, p1, device),
+            head,
+        }
+    }
+
+    /// `x`: [N, 3, H, W] normalised images → [N, 6, H/8, W/8].
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let y = relu(self.c2.forward(relu(self.c1.forward(x))));
+        let mut s8 = y;
+        for b in &self.s8 {
+            s8 = b.forward(s8);
+        }
+        let mut s16 = s8.clone();
+        for b in &self.s16 {
+            s16 = b.forward(s16);
+        }
+        let m = relu(self.up.forward(s16) + s8);
+        self.head.forward(relu(self.fuse.forward(m)))
+    }
+
+    /// The export IR: the same graph as nodes with batch norm folded.
+    pub fn ir(&self, cfg: &DetConfig) -> Result<Ir, ExportError> {
+        let mut nodes = Vec::new();
+        let mut next = 1usize;
+        let mut fresh = || {
+            next += 1;
+            next - 1
+        };
+        let t1 = fresh();
+        nodes.push(Node::Conv { x: 0, conv: fold_cb("c1", &self.c1)?, relu: true, out: t1 });
+        let mut y = fresh();
+        nodes.push(Node::Conv { x: t1, conv: fold_cb("c2", &self.c2)?, relu: true, out: y });
+        let mut blocks =
+            |list: &[Block], prefix: &str, mut y: usize, nodes: &mut Vec<Node>| -> Result<usize, ExportError> {
+                for (b, block) in list.iter().enumerate() {
+                    let name = format!("{prefix}.{b}");
+                    let skip = match &block.downsample {
+                        Some(d) => {
+                            let t = fresh();
+                            nodes.push(Node::Conv { x: y, conv: fold_cb(&name, d)?, relu: false, out: t });
+                            t
+                        }
+                        None => y,
+                    };
+                    let h = fresh();
+                    nodes.push(Node::Conv { x: y, conv: fold_cb(&name, &block.conv1)?, relu: true, out: h });
+                    let h2 = fresh();
+                    nodes.push(Node::Conv { x: h, conv: fold_cb(&name, &block.conv2)?, relu: false, out: h2 });
+                    let o = fresh();
+                    nodes.push(Node::AddRelu { a: h2, b: skip, out: o });
+                    y = o;
+                }
+                Ok(y)
+            };
+        y = blocks(&self.s8, "s8", y, &mut nodes)?;
+        let s8 = y;
+        y = blocks(&self.s16, "s16", y, &mut nodes)?;
+        // The upsampling's ReLU is in its phases; the sum then has one of its own.
+        let u = fresh();
+        nodes.push(Node::Upsample { x: y, phases: fold_upsample("up", &self.up)?, out: u });
+        let m = fresh();
+        nodes.push(Node::AddRelu { a: u, b: s8, out: m });
+        let f = fresh();
+        nodes.push(Node::Conv { x: m, conv: fold_cb("fuse", &self.fuse)?, relu: true, out: f });
+        let head = fresh();
+        nodes.push(Node::Conv { x: f, conv: fold("head", &self.head, None)?, relu: false, out: head });
+        let (gw, gh) = cfg.grid();
+        Ok(Ir {
+            nodes,
+            heatmaps: head,
+            tensors: head + 1,
+            input_hw: [cfg.input_h, cfg.input_w],
+            head_name: "detections",
+            head_shape: vec![1, DET_CHANNELS, gh, gw],
+        })
+    }
+}
+
+/// Training targets of one image on the `grid_w x grid_h` grid, channel-first.
+#[derive(Debug, Clone, Default)]
+pub struct Targets {
+    /// [2, H, W] Gaussian at each centre, 1 on the centre cell.
+    pub heat: Vec<f32>,
+    /// [2, H, W] 1 on centre cells.
+    pub pos: Vec<f32>,
+    /// [2, H, W] weight of the negative term: (1 - heat)^4, 0 on ignored boxes.
+    pub neg: Vec<f32>,
+    /// [4, H, W] log size and offset at centre cells.
+    pub reg: Vec<f32>,
+    /// [4, H, W] 1 on centre cells.
+    pub reg_mask: Vec<f32>,
+    pub positives: usize,
+}
+
+/// The centre cell of a box (input pixels, edges), its offset and log size.
+fn encode(b: &HandBox, lb: &Letterbox, stride: f32) -> ([f32; 2], [f32; 2]) {
+    let [cx, cy] = b.centre();
+    let [xi, yi] = lb.to_input(cx, cy);
+    let [w, h] = b.size();
+    ([xi / stride, yi / stride], [(w * lb.scale / stride).max(0.25).ln(), (h * lb.scale / stride).max(0.25).ln()])
+}
+
+/// Targets for `boxes` (frame pixels) seen through `lb` on a grid of `stride`.
+pub fn targets(boxes: &[HandBox], lb: &Letterbox, grid_w: usize, grid_h: usize, stride: f32) -> Targets {
+    let plane = grid_w * grid_h;
+    let mut t = Targets {
+        heat: vec![0.0; 2 * plane],
+        pos: vec![0.0; 2 * plane],
+        neg: vec![0.0; 2 * plane],
+        reg: vec![0.0; 4 * plane],
+        reg_mask: vec![0.0; 4 * plane],
+        positives: 0,
+    };
+    let mut ignore = vec![false; plane];
+    for b in boxes {
+        let (c, ls) = encode(b, lb, stride);
+        let (gx, gy) = (c[0].floor(), c[1].floor());
+        if gx < 0.0 || gy < 0.0 || gx >= grid_w as f32 || gy >= grid_h as f32 || b.ignore {
+            // Not asked for, not punished: the cells under the box.
+            let [x0, y0] = lb.to_input(b.x0, b.y0);
+            let [x1, y1] = lb.to_input(b.x1, b.y1);
+            for yy in ((y0 / stride).floor().max(0.0) as usize)..((y1 / stride).ceil().max(0.0) as usize).min(grid_h) {
+                for xx in
+                    ((x0 / stride).floor().max(0.0) as usize)..((x1 / stride).ceil().max(0.0) as usize).min(grid_w)
+                {
+                    ignore[yy * grid_w + xx] = true;
+                }
+            }
+            continue;
+        }
+        let side = usize::from(!b.left);
+        let (ix, iy) = (gx as usize, gy as usize);
+        let sigma = ((ls[0].exp() * ls[1].exp()).sqrt() / 6.0).max(0.5);
+        for yy in 0..grid_h {
+            for xx in 0..grid_w {
+                let d2 = (xx as f32 - gx).powi(2) + (yy as f32 - gy).powi(2);
+                let g = (-d2 / (2.0 * sigma * sigma)).exp();
+                let k = side * plane + yy * grid_w + xx;
+                t.heat[k] = t.heat[k].max(g);
+            }
+        }
+        let cell = iy * grid_w + ix;
+        t.pos[side * plane + cell] = 1.0;
+        t.heat[side * plane + cell] = 1.0;
+        let vals = [ls[0], ls[1], c[0] - gx - 0.5, c[1] - gy - 0.5];
+        for (ch, v) in vals.iter().enumerate() {
+            t.reg[ch * plane + cell] = *v;
+            t.reg_mask[ch * plane + cell] = 1.0;
+        }
+        t.positives += 1;
+    }
+    for k in 0..2 * plane {
+        t.neg[k] = if t.pos[k] > 0.0 || ignore[k % plane] { 0.0 } else { (1.0 - t.heat[k]).powi(4) };
+    }
+    t
+}
+
+/// A batch: images and their targets, flat.
+#[derive(Debug, Clone, Default)]
+pub struct DetBatch {
+    pub n: usize,
+    pub images: Vec<f32>,
+    pub heat_pos: Vec<f32>,
+    pub heat_neg: Vec<f32>,
+    pub reg: Vec<f32>,
+    pub reg_mask: Vec<f32>,
+    pub positives: usize,
+}
+
+impl DetBatch {
+    pub fn push(&mut self, image: &[f32], t: &Targets) {
+        self.n += 1;
+        self.images.extend_from_slice(image);
+        self.heat_pos.extend_from_slice(&t.pos);
+        self.heat_neg.extend_from_slice(&t.neg);
+        self.reg.extend_from_slice(&t.reg);
+        self.reg_mask.extend_from_slice(&t.reg_mask);
+        self.positives += t.positives;
+    }
+}
+
+/// Focal loss on the centre maps (CenterNet's α = 2, β = 4) plus L1 on size and offset at the
+/// centres, both over the number of hands; returns (total, heat, regression).
+pub fn loss(net: &DetNet, cfg: &DetConfig, b: &DetBatch, device: &Device) -> (Tensor<1>, f32, f32) {
+    let n = b.n;
+    let (gw, gh) = cfg.grid();
+    let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [n, 3, cfg.input_h, cfg.input_w]), device);
+    let out = net.forward(x);
+    let heat = out.clone().narrow(1, 0, 2);
+    let reg = out.narrow(1, 2, 4);
+    let pos = Tensor::<4>::from_data(TensorData::new(b.heat_pos.clone(), [n, 2, gh, gw]), device);
+    let neg = Tensor::<4>::from_data(TensorData::new(b.heat_neg.clone(), [n, 2, gh, gw]), device);
+    let reg_t = Tensor::<4>::from_data(TensorData::new(b.reg.clone(), [n, 4, gh, gw]), device);
+    let reg_m = Tensor::<4>::from_data(TensorData::new(b.reg_mask.clone(), [n, 4, gh, gw]), device);
+    let p = sigmoid(heat.clone());
+    let q = p.clone().neg().add_scalar(1.0);
+    let pos_term = pos * q.clone() * q * log_sigmoid(heat.clone());
+    let neg_term = neg * p.clone() * p * log_sigmoid(heat.neg());
+    let norm = b.positives.max(1) as f32;
+    let heat_loss = (pos_term + neg_term).sum().neg().div_scalar(norm);
+    let reg_loss = ((reg - reg_t).abs() * reg_m).sum().div_scalar(norm);
+    let scalar = |t: &Tensor<1>| t.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied());
+    let (h, r) = (scalar(&heat_loss).unwrap_or(f32::NAN), scalar(&reg_loss).unwrap_or(f32::NAN));
+    (heat_loss + reg_loss, h, r)
+}
+
+/// The network's raw output for normalised images (inference mode), flat `[n, 6, H, W]`.
+pub fn predict(net: &DetNet, cfg: &DetConfig, images: &[f32], n: usize, device: &Device) -> Vec<f32> {
+    let x = Tensor::<4>::from_data(TensorData::new(images.to_vec(), [n, 3, cfg.input_h, cfg.input_w]), device);
+    net.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn targets_put_the_hand_on_its_side_cell_and_ignore_what_is_cut_off() {
+        let lb = Letterbox::fit(320, 240, 160, 128);
+        let right = HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false };
+        let t = targets(&[right], &lb, 20, 16, 8.0);
+        let plane = 20 * 16;
+        // Centre (132, 92) → input (66.25, 50.25) → cell (8, 6).
+        let cell = 6 * 20 + 8;
+        assert_eq!(t.pos[plane + cell], 1.0);
+        assert_eq!(t.pos.iter().sum::<f32>(), 1.0);
+        assert_eq!(t.heat[plane + cell], 1.0);
+        assert_eq!(t.neg[plane + cell], 0.0);
+        // Box 64 frame px = 32 input px = 4 cells.
+        assert!((t.reg[cell] - 4f32.ln()).abs() < 1e-5);
+        assert!((t.reg[2 * plane + cell] - (66.25 / 8.0 - 8.5)).abs() < 1e-5);
+        // The left map stays negative everywhere.
+        assert!(t.heat[..plane].iter().all(|&v| v == 0.0));
+        let cut = HandBox { ignore: true, ..right };
+        let t = targets(&[cut], &lb, 20, 16, 8.0);
+        assert_eq!(t.positives, 0);
+        assert_eq!(t.neg[plane + cell], 0.0);
+        assert_eq!(t.neg[0], 1.0);
+    }
+
+    #[test]
+    fn the_tiny_detector_has_the_contract_shape_and_learns_a_box() {
+        use burn::optim::{AdamWConfig, GradientsParams};
+        let cfg = DetConfig::tiny();
+        let device = Device::flex().autodiff();
+        device.seed(1);
+        let mut net = DetNet::new(&cfg, &device);
+        let (gw, gh) = cfg.grid();
+        let lb = Letterbox::fit(cfg.input_w, cfg.input_h, cfg.input_w, cfg.input_h);
+        // A bright square on a dark field, as a right hand.
+        let mut img = vec![-1.0f32; 3 * cfg.input_w * cfg.input_h];
+        for c in 0..3 {
+            for y in 16..32 {
+                for x in 24..40 {
+                    img[c * cfg.input_w * cfg.input_h + y * cfg.input_w + x] = 1.0;
+                }
+            }
+        }
+        let b = HandBox { x0: 23.5, y0: 15.5, x1: 39.5, y1: 31.5, left: false, ignore: false };
+        let mut batch = DetBatch::default();
+        batch.push(&img, &targets(&[b], &lb, gw, gh, 8.0));
+        let mut optim = AdamWConfig::new().init();
+        let first = loss(&net, &cfg, &batch, &device).1;
+        for _ in 0..60 {
+            let (total, _, _) = loss(&net, &cfg, &batch, &device);
+            let grads = GradientsParams::from_grads(total.backward(), &net);
+            net = optim.step(3e-3, net, grads);
+        }
+        let last = loss(&net, &cfg, &batch, &device).1;
+        assert!(last < 0.3 * first, "focal loss {first} → {last}");
+        let out = predict(&net.valid(), &cfg, &img, 1, &Device::flex());
+        assert_eq!(out.len(), DET_CHANNELS * gw * gh);
+        let mut dets = heapless::Vec::new();
+        egograsp::detector::decode(&out, gw, gh, 8.0, &lb, 0.3, &mut dets);
+        assert!(!dets.is_empty() && !dets[0].left, "{dets:?}");
+        assert!(dets[0].iou(&b.as_detection()) > 0.3, "{dets:?}");
+    }
+}

@@ -1,0 +1,237 @@
+//! `egograsp-host detector`: render detector frames, train, export int8 with a card, and
+//! evaluate a detector (recall at IoU 0.5, hand side, hand-free frames) on held-out renders
+//! or labelled frames on disk.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use egograsp_host::detect::{self, DetLogLine, DetTrainConfig, Source, net::DetConfig};
+
+#[derive(Subcommand)]
+pub enum DetectorCommand {
+    /// Render detector frames as JPEG files with `boxes.json` (to look at, or as hand-free
+    /// replay material with --hand-free).
+    Render {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 32)]
+        count: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Photographs and textures (docs/backgrounds.md); the held-out fifth is used with
+        /// --held-out, the other four fifths otherwise.
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        held_out: bool,
+    },
+    /// A hand-free replay clip (640x480 JPEG frames + clip.json): realistic-style scenes
+    /// without a hand under a slowly panning head camera, for `egograsp run --replay` (no
+    /// event may come out of it).
+    HandFreeClip {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 15.0)]
+        fps: f64,
+        /// Seconds per scene.
+        #[arg(long, default_value_t = 2.0)]
+        shot_s: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Photographs and textures; the held-out fifth is drawn (scenes training never saw).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Train a detector on rendered realistic-style frames.
+    Train {
+        #[arg(long)]
+        out: PathBuf,
+        /// det-s (shipped) or det-tiny (tests).
+        #[arg(long, default_value = "det-s")]
+        net: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Frames rendered once, augmented at every draw.
+        #[arg(long, default_value_t = 4000)]
+        frames: usize,
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        #[arg(long, default_value_t = 2e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 200)]
+        val_frames: usize,
+        #[arg(long, default_value_t = 250)]
+        val_every: usize,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        /// Start from this run's weights (a fresh optimiser and learning-rate schedule).
+        #[arg(long)]
+        init: Option<PathBuf>,
+        /// Rendering threads (default: every core).
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
+    Export {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long, default_value = "models/detector")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 64)]
+        calibration_frames: usize,
+        #[arg(long, default_value_t = 400)]
+        test_frames: usize,
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Score a detector: held-out renders (--synthetic N), labelled frames (--labelled DIR:
+    /// `*_rgb.jpg` + `*_gt.json`, e.g. the GUN-71-style realistic validation set) or a folder
+    /// of hand-free images (--hand-free DIR).
+    Eval {
+        #[arg(long, default_value = "models/detector-int8.onnx")]
+        model: PathBuf,
+        #[arg(long)]
+        synthetic: Option<usize>,
+        #[arg(long, default_value_t = detect::TEST_SEED)]
+        seed: u64,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        labelled: Option<PathBuf>,
+        #[arg(long)]
+        hand_free: Option<PathBuf>,
+        /// Scores to report at (comma-separated).
+        #[arg(long, default_value = "0.5")]
+        min_score: String,
+        /// Write every frame with its labels and detections here (at the first --min-score).
+        #[arg(long)]
+        overlays: Option<PathBuf>,
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+}
+
+fn workers(w: Option<usize>) -> usize {
+    w.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+}
+
+pub fn detector(cmd: DetectorCommand) -> Result<()> {
+    match cmd {
+        DetectorCommand::Render { out, count, seed, backgrounds, held_out } => {
+            let (train, held) = detect::load_assets(backgrounds.as_deref())?;
+            let assets = if held_out { held } else { train };
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None));
+            let mut labels = Vec::new();
+            for (i, f) in frames.iter().enumerate() {
+                let name = format!("{i:06}.jpg");
+                let path = out.join(&name);
+                f.rgb.save(&path).with_context(|| format!("writing {}", path.display()))?;
+                labels.push(serde_json::json!({ "file": name, "hands": f.hands }));
+            }
+            let path = out.join("boxes.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&labels)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!("{} frames in {}", frames.len(), out.display());
+        }
+        DetectorCommand::HandFreeClip { out, seconds, fps, shot_s, seed, backgrounds, workers: w } => {
+            if !(seconds > 0.0 && fps > 0.0 && shot_s > 0.0) {
+                anyhow::bail!("--seconds, --fps and --shot-s must be positive");
+            }
+            let (_, held) = detect::load_assets(backgrounds.as_deref())?;
+            let info = detect::frames::write_hand_free_clip(&out, seed, seconds, fps, shot_s, &held, workers(w))?;
+            println!("{} hand-free frames ({seconds} s at {fps} fps) in {}", info.frames.len(), out.display());
+        }
+        DetectorCommand::Train {
+            out,
+            net,
+            seed,
+            frames,
+            steps,
+            batch,
+            lr,
+            val_frames,
+            val_every,
+            backgrounds,
+            init,
+            workers: w,
+        } => {
+            let Some(net) = DetConfig::named(&net) else {
+                anyhow::bail!("--net {net} is not one of det-s, det-tiny");
+            };
+            if frames == 0 || batch == 0 || val_every == 0 {
+                anyhow::bail!("--frames, --batch and --val-every must be at least 1");
+            }
+            let cfg = DetTrainConfig {
+                net,
+                seed,
+                frames,
+                steps,
+                batch,
+                learning_rate: lr,
+                weight_decay: 1e-4,
+                val_frames,
+                val_every,
+                backgrounds,
+                init_from: init,
+            };
+            let s = detect::train(&out, &cfg, workers(w), |line| match line {
+                DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {
+                    log::info!(
+                        "step {step}: loss {loss:.4} (heat {heat_loss:.4}, box {reg_loss:.4}), {images_per_sec:.1} img/s"
+                    )
+                }
+                DetLogLine::Val { step, scores } => log::info!(
+                    "step {step}: validation recall@0.5 {:.3}, side {:.3}, hand-free frames with a box {}/{}",
+                    scores.recall_iou50,
+                    scores.side_accuracy,
+                    scores.hand_free_frames_with_detection,
+                    scores.hand_free_frames
+                ),
+                _ => {}
+            })?;
+            println!("{}", serde_json::to_string_pretty(&s)?);
+        }
+        DetectorCommand::Export { run, out, calibration_frames, test_frames, workers: w } => {
+            let command = std::env::args().collect::<Vec<_>>().join(" ");
+            let r = detect::export(&run, &out, calibration_frames, test_frames, workers(w), &command)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        }
+        DetectorCommand::Eval {
+            model,
+            synthetic,
+            seed,
+            backgrounds,
+            labelled,
+            hand_free,
+            min_score,
+            overlays,
+            workers: w,
+        } => {
+            let source = match (synthetic, labelled, hand_free) {
+                (Some(count), None, None) => Source::Synthetic { seed, count, backgrounds },
+                (None, Some(d), None) => Source::Labelled(d),
+                (None, None, Some(d)) => Source::HandFree(d),
+                _ => anyhow::bail!("give exactly one of --synthetic N, --labelled DIR, --hand-free DIR"),
+            };
+            let mut out = Vec::new();
+            for s in min_score.split(',') {
+                let t: f32 = s.trim().parse().with_context(|| format!("--min-score: `{s}` is not a number"))?;
+                if !(t > 0.0 && t < 1.0) {
+                    anyhow::bail!("--min-score {t} must be between 0 and 1");
+                }
+                let dump = if out.is_empty() { overlays.as_deref() } else { None };
+                out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), dump)?);
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
+        }
+    }
+    Ok(())
+}

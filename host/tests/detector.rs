@@ -1,0 +1,59 @@
+//! The shipped detector against renders it never saw: held-out frames (recall, side, hand-free
+//! frames) and a hand-free replay clip through the device's `egograsp run`, which must log no
+//! event. Small, fixed-seed versions of the figures in docs/detector.md.
+
+use std::path::PathBuf;
+
+use egograsp_host::detect::{self, Source};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn model() -> PathBuf {
+    root().join("models/detector-int8.onnx")
+}
+
+#[test]
+fn shipped_detector_on_held_out_renders() {
+    // Procedural backdrops (no photographs here): harder and still unseen.
+    let s =
+        detect::evaluate(&model(), &Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None }, 0.5, 2).unwrap();
+    eprintln!("{s:?}");
+    assert!(s.hands >= 80, "{s:?}");
+    // Measured with the shipped model: recall 0.64, side 0.99, no hand-free frame with a box
+    // (docs/detector.md); the bounds leave room for other CPUs' rounding, not for a regression.
+    assert!(s.recall_iou50 >= 0.55, "{s:?}");
+    assert!(s.side_accuracy >= 0.9, "{s:?}");
+    assert!(s.hand_free_frames >= 20 && s.hand_free_frames_with_detection <= 2, "{s:?}");
+}
+
+#[test]
+fn a_hand_free_clip_logs_no_event() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("clip");
+    let info = detect::frames::write_hand_free_clip(
+        &clip,
+        11,
+        8.0,
+        10.0,
+        2.0,
+        &egograsp_host::synth::look::Assets::default(),
+        2,
+    )
+    .unwrap();
+    assert_eq!(info.frames.len(), 80);
+    let log = dir.path().join("events.jsonl");
+    let opts = egograsp::app::RunOptions {
+        input: egograsp::app::Input::Replay(clip),
+        events: Some(log.clone()),
+        print_events: false,
+        stats_every_s: 0.0,
+        ..egograsp::app::RunOptions::demo(&root()).unwrap()
+    };
+    let s = egograsp::app::run(&opts).unwrap();
+    assert_eq!(s.frames, 80);
+    assert_eq!(s.events_total, 0, "{:?}", s.events);
+    assert!(s.hand_frames <= 4, "hand on {} of 80 hand-free frames", s.hand_frames);
+    assert!(egograsp::events::read_events(&log).map(|e| e.is_empty()).unwrap_or(true));
+}

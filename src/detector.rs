@@ -1,0 +1,403 @@
+//! The full-frame hand detector: the frame letterboxed and area-averaged into the model's
+//! small input, and a CenterNet-style decode of its output (a centre heatmap per hand side,
+//! box size, sub-cell offset) into at most `MAX_DETECTIONS` boxes with handedness.
+//!
+//! The output contract (`[1, 6, H, W]`, role `detections`, stride = input width / W):
+//! channel 0 and 1 are the centre logits of left and right hands, 2 and 3 are
+//! ln(box width / stride) and ln(box height / stride) in input pixels, 4 and 5 the centre's
+//! offset from the cell centre in cells. The box is the bounding box of the hand's 21 joints.
+//! The host's training and evaluation use this very decode.
+
+use tract_onnx::prelude::*;
+
+use crate::contract::{ModelKind, OutputRole};
+use crate::model::{LoadedModel, ModelError};
+use crate::preprocess::{Normalisation, RgbView};
+
+/// Output channels of a detector.
+pub const DET_CHANNELS: usize = 6;
+/// Boxes kept per frame (the strongest).
+pub const MAX_DETECTIONS: usize = 4;
+/// Two peaks of different sides closer than this IoU are one hand: the weaker side is dropped.
+pub const SAME_HAND_IOU: f32 = 0.3;
+
+/// One detected hand, in frame pixels (pixel-centre convention).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Detection {
+    pub cx: f32,
+    pub cy: f32,
+    pub w: f32,
+    pub h: f32,
+    /// Sigmoid of the centre logit.
+    pub score: f32,
+    pub left: bool,
+}
+
+impl Detection {
+    pub fn iou(&self, o: &Detection) -> f32 {
+        let ix =
+            ((self.cx + 0.5 * self.w).min(o.cx + 0.5 * o.w) - (self.cx - 0.5 * self.w).max(o.cx - 0.5 * o.w)).max(0.0);
+        let iy =
+            ((self.cy + 0.5 * self.h).min(o.cy + 0.5 * o.h) - (self.cy - 0.5 * self.h).max(o.cy - 0.5 * o.h)).max(0.0);
+        let inter = ix * iy;
+        let union = self.w * self.h + o.w * o.h - inter;
+        if union > 0.0 { inter / union } else { 0.0 }
+    }
+}
+
+/// Where the frame sits in the detector's input: uniformly scaled to fit, centred, the rest
+/// padded with the normalised mean (zero).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Letterbox {
+    /// Input pixels per frame pixel.
+    pub scale: f32,
+    /// Input position (pixel edges) of the frame's top-left corner.
+    pub offset: [f32; 2],
+}
+
+impl Letterbox {
+    pub fn fit(frame_w: usize, frame_h: usize, input_w: usize, input_h: usize) -> Letterbox {
+        let scale = (input_w as f32 / frame_w.max(1) as f32).min(input_h as f32 / frame_h.max(1) as f32);
+        let offset = [0.5 * (input_w as f32 - scale * frame_w as f32), 0.5 * (input_h as f32 - scale * frame_h as f32)];
+        Letterbox { scale, offset }
+    }
+
+    /// An input position (pixel edges) → frame pixel-centre coordinates.
+    pub fn to_frame(&self, x_in: f32, y_in: f32) -> [f32; 2] {
+        [(x_in - self.offset[0]) / self.scale - 0.5, (y_in - self.offset[1]) / self.scale - 0.5]
+    }
+
+    /// A frame pixel-centre position → input position (pixel edges).
+    pub fn to_input(&self, x: f32, y: f32) -> [f32; 2] {
+        [(x + 0.5) * self.scale + self.offset[0], (y + 0.5) * self.scale + self.offset[1]]
+    }
+}
+
+/// Fills the planar `3 x input_h x input_w` input with the letterboxed frame: each input pixel
+/// the mean of the frame pixels whose centres fall in its footprint (a box filter, which is
+/// what rendering at a higher resolution and averaging gives the training images).
+pub fn fill_input(
+    frame: RgbView<'_>,
+    lb: &Letterbox,
+    input_w: usize,
+    input_h: usize,
+    norm: &Normalisation,
+    out: &mut [f32],
+) {
+    let plane = input_w * input_h;
+    if out.len() < 3 * plane || frame.data.len() < frame.width * frame.height * 3 || frame.width == 0 {
+        return;
+    }
+    for k in 0..3 {
+        out[k * plane..(k + 1) * plane].fill(0.0);
+    }
+    // Frame pixel range [a, b) covering input column (or row) i.
+    let span = |i: usize, off: f32, n: usize| -> (usize, usize) {
+        let a = ((i as f32 - off) / lb.scale).ceil().max(0.0) as usize;
+        let b = ((((i + 1) as f32 - off) / lb.scale).ceil().max(0.0) as usize).min(n);
+        (a.min(n), b)
+    };
+    for y in 0..input_h {
+        let (y0, y1) = span(y, lb.offset[1], frame.height);
+        if y1 <= y0 {
+            continue;
+        }
+        for x in 0..input_w {
+            let (x0, x1) = span(x, lb.offset[0], frame.width);
+            if x1 <= x0 {
+                continue;
+            }
+            let mut acc = [0u32; 3];
+            for yy in y0..y1 {
+                let row = &frame.data[(yy * frame.width + x0) * 3..(yy * frame.width + x1) * 3];
+                for p in row.chunks_exact(3) {
+                    acc[0] += u32::from(p[0]);
+                    acc[1] += u32::from(p[1]);
+                    acc[2] += u32::from(p[2]);
+                }
+            }
+            let n = ((y1 - y0) * (x1 - x0)) as f32;
+            let i = y * input_w + x;
+            for k in 0..3 {
+                out[k * plane + i] = acc[k] as f32 / n * norm.scale[k] + norm.offset[k];
+            }
+        }
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Decodes a `[6, grid_h, grid_w]` output into the boxes scoring `min_score` or more, local
+/// maxima of their side's heatmap, strongest first, one side per hand.
+pub fn decode(
+    out: &[f32],
+    grid_w: usize,
+    grid_h: usize,
+    stride: f32,
+    lb: &Letterbox,
+    min_score: f32,
+    dets: &mut heapless::Vec<Detection, MAX_DETECTIONS>,
+) {
+    dets.clear();
+    let plane = grid_w * grid_h;
+    if out.len() < DET_CHANNELS * plane || min_score.is_nan() || min_score <= 0.0 {
+        return;
+    }
+    // Compare logits: sigmoid is monotonic.
+    let min_logit = (min_score / (1.0 - min_score).max(1e-6)).ln();
+    let mut found: heapless::Vec<Detection, 16> = heapless::Vec::new();
+    for side in 0..2 {
+        let map = &out[side * plane..(side + 1) * plane];
+        for gy in 0..grid_h {
+            for gx in 0..grid_w {
+                let v = map[gy * grid_w + gx];
+                // NaN compares false: a non-finite output is no peak.
+                if v.is_nan() || v < min_logit {
+                    continue;
+                }
+                let mut peak = true;
+                for ny in gy.saturating_sub(1)..(gy + 2).min(grid_h) {
+                    for nx in gx.saturating_sub(1)..(gx + 2).min(grid_w) {
+                        let u = map[ny * grid_w + nx];
+                        // Ties go to the first cell in scan order.
+                        if u > v || (u == v && (ny, nx) < (gy, gx)) {
+                            peak = false;
+                        }
+                    }
+                }
+                if !peak {
+                    continue;
+                }
+                let at = |c: usize| out[c * plane + gy * grid_w + gx];
+                let (lw, lh) = (at(2).clamp(-4.0, 6.0), at(3).clamp(-4.0, 6.0));
+                let xin = (gx as f32 + 0.5 + at(4)) * stride;
+                let yin = (gy as f32 + 0.5 + at(5)) * stride;
+                let [cx, cy] = lb.to_frame(xin, yin);
+                let d = Detection {
+                    cx,
+                    cy,
+                    w: lw.exp() * stride / lb.scale,
+                    h: lh.exp() * stride / lb.scale,
+                    score: sigmoid(v),
+                    left: side == 0,
+                };
+                if found.is_full() {
+                    // Keep the strongest 16 candidates.
+                    if let Some((i, weakest)) = found.iter().enumerate().min_by(|a, b| a.1.score.total_cmp(&b.1.score))
+                        && weakest.score < d.score
+                    {
+                        found[i] = d;
+                    }
+                } else {
+                    let _ = found.push(d);
+                }
+            }
+        }
+    }
+    found.sort_unstable_by(|a, b| b.score.total_cmp(&a.score));
+    for d in &found {
+        if dets.iter().any(|k| k.left != d.left && k.iou(d) > SAME_HAND_IOU) {
+            continue;
+        }
+        if dets.push(*d).is_err() {
+            break;
+        }
+    }
+}
+
+/// A detector model with its buffers, ready to run frame after frame.
+pub struct HandDetector {
+    model: LoadedModel,
+    name: String,
+    norm: Normalisation,
+    input_w: usize,
+    input_h: usize,
+    grid_w: usize,
+    grid_h: usize,
+    slot: usize,
+    input: Tensor,
+    /// Boxes scoring below this are not hands.
+    pub min_score: f32,
+}
+
+impl std::fmt::Debug for HandDetector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HandDetector").field("model", &self.model).field("min_score", &self.min_score).finish()
+    }
+}
+
+impl HandDetector {
+    pub fn new(model: LoadedModel, min_score: f32) -> Result<Self, ModelError> {
+        let card = &model.card;
+        let bad = |what: &str, want: &str| ModelError::Mismatch {
+            path: model.path.clone(),
+            what: what.into(),
+            card: want.into(),
+            model: "absent or different".into(),
+        };
+        if card.kind != ModelKind::Detector {
+            return Err(bad("the model kind", "detector"));
+        }
+        let Some((iw, ih)) = card.input_size() else { return Err(bad("the input shape", "[1, 3, H, W]")) };
+        let slot = model.output_index(OutputRole::Detections).ok_or_else(|| bad("the outputs", "detections"))?;
+        let (gw, gh) = match card.outputs[slot].shape.as_slice() {
+            [1, c, h, w] if *c == DET_CHANNELS => (*w, *h),
+            _ => return Err(bad("the detections output", "[1, 6, H, W]")),
+        };
+        let input = Tensor::zero::<f32>(&card.input.shape)
+            .map_err(|e| ModelError::Run { name: card.name.clone(), message: format!("{e:#}") })?;
+        Ok(HandDetector {
+            norm: Normalisation::from_input(&card.input),
+            input_w: iw,
+            input_h: ih,
+            grid_w: gw,
+            grid_h: gh,
+            slot,
+            input,
+            min_score,
+            name: card.name.clone(),
+            model,
+        })
+    }
+
+    pub fn load(path: &std::path::Path, min_score: f32) -> Result<Self, ModelError> {
+        Self::new(LoadedModel::load(path)?, min_score)
+    }
+
+    pub fn card(&self) -> &crate::contract::ModelCard {
+        &self.model.card
+    }
+
+    /// `(width, height)` of the model's input.
+    pub fn input_size(&self) -> (usize, usize) {
+        (self.input_w, self.input_h)
+    }
+
+    /// The hands in `frame`, strongest first, in `dets`.
+    pub fn detect(
+        &mut self,
+        frame: RgbView<'_>,
+        dets: &mut heapless::Vec<Detection, MAX_DETECTIONS>,
+    ) -> Result<(), ModelError> {
+        let name = &self.name;
+        let run_err = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
+        let lb = Letterbox::fit(frame.width, frame.height, self.input_w, self.input_h);
+        {
+            let mut view = self.input.try_as_plain_ram_mut().map_err(run_err)?;
+            let buf = view.as_slice_mut::<f32>().map_err(run_err)?;
+            fill_input(frame, &lb, self.input_w, self.input_h, &self.norm, buf);
+        }
+        let outputs = self.model.run(self.input.clone())?;
+        let out = outputs[self.slot].try_as_plain_ram().map_err(run_err)?.as_slice::<f32>().map_err(run_err)?;
+        let stride = self.input_w as f32 / self.grid_w as f32;
+        decode(out, self.grid_w, self.grid_h, stride, &lb, self.min_score, dets);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn letterbox_round_trips_and_centres_a_4_3_frame_in_a_5_4_input() {
+        let lb = Letterbox::fit(640, 480, 160, 128);
+        assert!((lb.scale - 0.25).abs() < 1e-6);
+        assert_eq!(lb.offset, [0.0, 4.0]);
+        let [x, y] = lb.to_frame(lb.to_input(100.0, 37.0)[0], lb.to_input(100.0, 37.0)[1]);
+        assert!((x - 100.0).abs() < 1e-4 && (y - 37.0).abs() < 1e-4);
+        // The frame's outer pixel edges land on the input's content edges.
+        assert_eq!(lb.to_input(-0.5, -0.5), [0.0, 4.0]);
+        assert_eq!(lb.to_input(639.5, 479.5), [160.0, 124.0]);
+    }
+
+    #[test]
+    fn fill_averages_4x4_blocks_and_pads_with_the_mean() {
+        let (w, h) = (16usize, 12usize);
+        let mut data = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                data[(y * w + x) * 3] = (x * 10) as u8;
+                data[(y * w + x) * 3 + 1] = 200;
+            }
+        }
+        let frame = RgbView { data: &data, width: w, height: h };
+        let lb = Letterbox::fit(w, h, 4, 4);
+        let norm = Normalisation { scale: [1.0; 3], offset: [0.0; 3] };
+        let mut out = vec![9.0; 3 * 16];
+        fill_input(frame, &lb, 4, 4, &norm, &mut out);
+        // 16x12 → 4x3 content, half a row of padding above and below: rows 0 and 3 read
+        // partly; input row 0 covers frame rows whose centres lie in [-2, 2): rows 0 and 1.
+        assert!((out[4] - 15.0).abs() < 1e-4, "{}", out[4]); // row 1, col 0: x 0..4 → mean 15
+        assert!((out[4 + 3] - 135.0).abs() < 1e-4); // col 3: x 12..16 → mean 135
+        assert!((out[16 + 5] - 200.0).abs() < 1e-4);
+        assert_eq!(lb.scale, 0.25);
+    }
+
+    fn grid_with_peak(gw: usize, gh: usize, side: usize, gx: usize, gy: usize, logit: f32) -> Vec<f32> {
+        let plane = gw * gh;
+        let mut out = vec![-10.0f32; DET_CHANNELS * plane];
+        for c in 2..DET_CHANNELS {
+            out[c * plane..(c + 1) * plane].fill(0.0);
+        }
+        out[side * plane + gy * gw + gx] = logit;
+        // 4 x 2 cells, offset a quarter cell right.
+        out[2 * plane + gy * gw + gx] = 4f32.ln();
+        out[3 * plane + gy * gw + gx] = 2f32.ln();
+        out[4 * plane + gy * gw + gx] = 0.25;
+        out
+    }
+
+    #[test]
+    fn decode_places_the_box_and_names_the_side() {
+        let (gw, gh) = (20, 16);
+        let out = grid_with_peak(gw, gh, 1, 5, 7, 2.0);
+        let lb = Letterbox::fit(640, 480, 160, 128);
+        let mut dets = heapless::Vec::new();
+        decode(&out, gw, gh, 8.0, &lb, 0.5, &mut dets);
+        assert_eq!(dets.len(), 1);
+        let d = dets[0];
+        assert!(!d.left);
+        assert!((d.score - sigmoid(2.0)).abs() < 1e-6);
+        // Input x = (5.75) * 8 = 46 → frame 46 * 4 - 0.5; y = 7.5 * 8 = 60 → (60 - 4) * 4 - 0.5.
+        assert!((d.cx - 183.5).abs() < 1e-3, "{}", d.cx);
+        assert!((d.cy - 223.5).abs() < 1e-3, "{}", d.cy);
+        assert!((d.w - 128.0).abs() < 1e-3 && (d.h - 64.0).abs() < 1e-3);
+        // Below the threshold: nothing.
+        decode(&out, gw, gh, 8.0, &lb, 0.95, &mut dets);
+        assert!(dets.is_empty());
+    }
+
+    #[test]
+    fn one_hand_seen_as_both_sides_keeps_the_stronger_and_two_hands_stay_two() {
+        let (gw, gh) = (20, 16);
+        let plane = gw * gh;
+        let mut out = grid_with_peak(gw, gh, 1, 5, 7, 2.0);
+        out[5 + 7 * gw] = 1.0; // the left map peaks on the same cell, weaker
+        let lb = Letterbox::fit(160, 128, 160, 128);
+        let mut dets = heapless::Vec::new();
+        decode(&out, gw, gh, 8.0, &lb, 0.5, &mut dets);
+        assert_eq!(dets.len(), 1);
+        assert!(!dets[0].left);
+        // A left hand elsewhere is a second detection.
+        out[15 + 3 * gw] = 3.0;
+        for c in 2..4 {
+            out[c * plane + 15 + 3 * gw] = 4f32.ln();
+        }
+        decode(&out, gw, gh, 8.0, &lb, 0.5, &mut dets);
+        assert_eq!(dets.len(), 2);
+        assert!(dets[0].left && dets[0].score > dets[1].score);
+    }
+
+    #[test]
+    fn non_finite_outputs_give_no_detection() {
+        let (gw, gh) = (4, 4);
+        let out = vec![f32::NAN; DET_CHANNELS * gw * gh];
+        let lb = Letterbox::fit(32, 32, 32, 32);
+        let mut dets = heapless::Vec::new();
+        decode(&out, gw, gh, 8.0, &lb, 0.5, &mut dets);
+        assert!(dets.is_empty());
+    }
+}

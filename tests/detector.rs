@@ -1,0 +1,130 @@
+//! The shipped hand detector on the bundled clip: it finds the right hand where the script
+//! holds one, names a mirrored frame's hand left, finds nothing on the clip's hand-free
+//! frames, and the pipeline it feeds trusts its "no hand".
+
+use std::path::PathBuf;
+
+use egograsp::detector::HandDetector;
+use egograsp::preprocess::RgbView;
+use egograsp::source::{FrameSource, ReplaySource};
+use serde::Deserialize;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[derive(Deserialize)]
+struct Scripted {
+    start_s: f64,
+    end_s: f64,
+}
+
+#[derive(Deserialize)]
+struct Clip {
+    frames: Vec<serde_json::Value>,
+    events: Vec<Scripted>,
+}
+
+/// The default board's detector, decoding down to the score that confirms a track, and the
+/// score that starts one.
+fn detector() -> (HandDetector, f32) {
+    let board = egograsp::app::load_board(egograsp::app::DEFAULT_BOARD).unwrap();
+    let d = board.detector.expect("the default board names a detector");
+    let keep = d.min_score * egograsp::pipeline::TRACK_SCORE_RATIO;
+    (HandDetector::load(&root().join(&d.model), keep).unwrap(), d.min_score)
+}
+
+/// Every frame of the bundled clip as (time, RGB).
+fn frames() -> (Vec<(f64, Vec<u8>)>, usize, usize) {
+    let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
+    let (w, h) = src.size();
+    let mut buf = egograsp::source::FrameBuf::new(w, h);
+    let mut out = Vec::new();
+    while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+        out.push((meta.time_s, buf.data.clone()));
+    }
+    (out, w, h)
+}
+
+#[test]
+fn detector_finds_the_held_hand_with_its_side_and_nothing_where_no_hand_is() {
+    let clip: Clip = serde_json::from_str(
+        &std::fs::read_to_string(root().join(egograsp::app::DEMO_CLIP).join("clip.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(!clip.frames.is_empty());
+    let (mut det, acquire) = detector();
+    let (frames, w, h) = frames();
+    let (mut held, mut held_found, mut held_strong, mut right_side, mut mirrored_left) = (0, 0, 0, 0, 0);
+    let (mut free, mut free_found) = (0, 0);
+    let mut dets = heapless::Vec::new();
+    let mut mirrored = vec![0u8; w * h * 3];
+    // The clip's script: holds, and the hand absent (more than 0.8 s from any hold: the
+    // approach and release phases sit in between).
+    for (t, rgb) in &frames {
+        let holding = clip.events.iter().any(|e| *t >= e.start_s + 0.1 && *t <= e.end_s - 0.1);
+        let absent = clip.events.iter().all(|e| *t < e.start_s - 0.8 || *t > e.end_s + 0.6);
+        if !(holding || absent) {
+            continue;
+        }
+        det.detect(RgbView { data: rgb, width: w, height: h }, &mut dets).unwrap();
+        if absent {
+            free += 1;
+            free_found += usize::from(dets.iter().any(|d| d.score >= acquire));
+            continue;
+        }
+        held += 1;
+        if let Some(d) = dets.first() {
+            held_found += 1;
+            held_strong += usize::from(d.score >= acquire);
+            right_side += usize::from(!d.left);
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let (a, b) = ((y * w + x) * 3, (y * w + (w - 1 - x)) * 3);
+                mirrored[a..a + 3].copy_from_slice(&rgb[b..b + 3]);
+            }
+        }
+        det.detect(RgbView { data: &mirrored, width: w, height: h }, &mut dets).unwrap();
+        mirrored_left += usize::from(dets.first().is_some_and(|d| d.left));
+    }
+    eprintln!(
+        "held {held_found}/{held} found ({held_strong} strong enough to start a track), {right_side} right, \
+         mirrored {mirrored_left} left; hand-free {free_found}/{free}"
+    );
+    // The clip is in the classic look (flat skin, procedural backdrop), not the detector's
+    // realistic training style: the held hand is confirmed on every frame and strong enough
+    // to be taken up on some; the same hand mirrored is a left one.
+    assert!(held >= 25 && free >= 15, "{held} held, {free} hand-free frames");
+    assert!(held_found as f64 >= 0.95 * held as f64, "found {held_found} of {held}");
+    assert!(held_strong as f64 >= 0.3 * held as f64, "strong {held_strong} of {held}");
+    assert!(right_side as f64 >= 0.95 * held_found as f64, "right {right_side} of {held_found}");
+    assert!(mirrored_left as f64 >= 0.9 * held as f64, "mirrored left {mirrored_left} of {held}");
+    assert_eq!(free_found, 0, "hands taken up on {free_found} hand-free frames");
+}
+
+#[test]
+fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
+    use egograsp::app::{RunOptions, build_pipeline};
+    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    let mut pipeline = build_pipeline(&opts, 0.0).unwrap();
+    assert!(pipeline.has_detector());
+    let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
+    let (w, h) = src.size();
+    let mut buf = egograsp::source::FrameBuf::new(w, h);
+    let mut event = None;
+    let (mut checked, mut hands, mut was_hand) = (0, 0, false);
+    while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+        let r = pipeline.process(&buf, meta, &mut event).unwrap();
+        hands += usize::from(r.hand);
+        checked += usize::from(r.detected);
+        // A hand is only ever taken up on a frame where the detector ran and found one.
+        if r.hand && !was_hand {
+            let strong = pipeline.detections().iter().any(|d| d.score >= pipeline.acquire_score());
+            assert!(r.detected && strong, "a hand taken up at {} s without a detection", meta.time_s);
+        }
+        was_hand = r.hand;
+    }
+    assert!(checked > 0 && hands > 0, "{checked} detector passes, {hands} hand frames");
+    assert_eq!(pipeline.drift_drops, 0, "the clip's single hand is never lost to a drift");
+}
