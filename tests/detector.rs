@@ -93,11 +93,11 @@ fn detector_finds_the_held_hand_with_its_side_and_nothing_where_no_hand_is() {
          mirrored {mirrored_left} left; hand-free {free_found}/{free}"
     );
     // The clip is in the classic look (flat skin, procedural backdrop), not the detector's
-    // realistic training style: the held hand is confirmed on every frame and strong enough
-    // to be taken up on some; the same hand mirrored is a left one.
+    // realistic training style. Measured: 28 of 28 held frames found, all strong enough to
+    // start a track, all right; mirrored, all left; no hand-free frame.
     assert!(held >= 25 && free >= 15, "{held} held, {free} hand-free frames");
     assert!(held_found as f64 >= 0.95 * held as f64, "found {held_found} of {held}");
-    assert!(held_strong as f64 >= 0.3 * held as f64, "strong {held_strong} of {held}");
+    assert!(held_strong as f64 >= 0.9 * held as f64, "strong {held_strong} of {held}");
     assert!(right_side as f64 >= 0.95 * held_found as f64, "right {right_side} of {held_found}");
     assert!(mirrored_left as f64 >= 0.9 * held as f64, "mirrored left {mirrored_left} of {held}");
     assert_eq!(free_found, 0, "hands taken up on {free_found} hand-free frames");

@@ -21,9 +21,9 @@ fn shipped_detector_on_held_out_renders() {
         detect::evaluate(&model(), &Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None }, 0.5, 2).unwrap();
     eprintln!("{s:?}");
     assert!(s.hands >= 80, "{s:?}");
-    // Measured with the shipped model: recall 0.64, side 0.99, no hand-free frame with a box
+    // Measured with the shipped model: recall 0.67, side 1.00, no hand-free frame with a box
     // (docs/detector.md); the bounds leave room for other CPUs' rounding, not for a regression.
-    assert!(s.recall_iou50 >= 0.55, "{s:?}");
+    assert!(s.recall_iou50 >= 0.58, "{s:?}");
     assert!(s.side_accuracy >= 0.9, "{s:?}");
     assert!(s.hand_free_frames >= 20 && s.hand_free_frames_with_detection <= 2, "{s:?}");
 }
