@@ -25,8 +25,11 @@ fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
         let shapes: Vec<Vec<usize>> = card.outputs.iter().map(|o| o.shape.clone()).collect();
         match card.kind {
             ModelKind::Keypoints => {
-                assert_eq!(card.input.shape, vec![1, 3, 128, 128], "{}", path.display());
-                assert_eq!(shapes, vec![vec![1, 21, 32, 32], vec![1, 63]], "{}", path.display());
+                // 128 px (`edge`) or 96 px (`edge96`) crops, heatmaps at a quarter of the side.
+                let s = card.input.shape[2];
+                assert!(s == 128 || s == 96, "{}: input {:?}", path.display(), card.input.shape);
+                assert_eq!(card.input.shape, vec![1, 3, s, s], "{}", path.display());
+                assert_eq!(shapes, vec![vec![1, 21, s / 4, s / 4], vec![1, 63]], "{}", path.display());
             }
             ModelKind::Grasp => {
                 assert_eq!(card.input.shape, vec![1, 63], "{}", path.display());
