@@ -92,7 +92,8 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
         board.camera.fps,
         board.camera.device
     ));
-    for rel in [&board.model.keypoints, &board.model.grasp] {
+    let detector = board.detector.as_ref().map(|d| &d.model);
+    for rel in [Some(&board.model.keypoints), Some(&board.model.grasp), detector].into_iter().flatten() {
         let path = root.join(rel);
         let card = load_card(&path)?;
         report(&format!("model {}: {} ({:?}, {:?})", path.display(), card.name, card.kind, card.precision));
