@@ -231,12 +231,7 @@ impl std::fmt::Debug for HandDetector {
 impl HandDetector {
     pub fn new(model: LoadedModel, min_score: f32) -> Result<Self, ModelError> {
         let card = &model.card;
-        let bad = |what: &str, want: &str| ModelError::Mismatch {
-            path: model.path.clone(),
-            what: what.into(),
-            card: want.into(),
-            model: "absent or different".into(),
-        };
+        let bad = |what: &str, want: &str| model.unfit(what, want);
         if card.kind != ModelKind::Detector {
             return Err(bad("the model kind", "detector"));
         }
@@ -246,8 +241,7 @@ impl HandDetector {
             [1, c, h, w] if *c == DET_CHANNELS => (*w, *h),
             _ => return Err(bad("the detections output", "[1, 6, H, W]")),
         };
-        let input = Tensor::zero::<f32>(&card.input.shape)
-            .map_err(|e| ModelError::Run { name: card.name.clone(), message: format!("{e:#}") })?;
+        let input = model.input_buffer()?;
         Ok(HandDetector {
             norm: Normalisation::from_input(&card.input),
             input_w: iw,

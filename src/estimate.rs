@@ -54,12 +54,7 @@ impl std::fmt::Debug for KeypointEstimator {
 impl KeypointEstimator {
     pub fn new(model: LoadedModel) -> Result<Self, ModelError> {
         let card = &model.card;
-        let bad = |what: &str, want: &str| ModelError::Mismatch {
-            path: model.path.clone(),
-            what: what.into(),
-            card: want.into(),
-            model: "absent or different".into(),
-        };
+        let bad = |what: &str, want: &str| model.unfit(what, want);
         if card.kind != ModelKind::Keypoints {
             return Err(bad("the model kind", "keypoints"));
         }
@@ -70,8 +65,7 @@ impl KeypointEstimator {
         }
         let heatmap_slot = model.output_index(OutputRole::Heatmaps).ok_or_else(|| bad("the outputs", "heatmaps"))?;
         let pose_slot = model.output_index(OutputRole::Pose3d);
-        let input = Tensor::zero::<f32>(&card.input.shape)
-            .map_err(|e| ModelError::Run { name: card.name.clone(), message: format!("{e:#}") })?;
+        let input = model.input_buffer()?;
         Ok(KeypointEstimator {
             norm: Normalisation::from_input(&card.input),
             input_size: ih,

@@ -92,8 +92,7 @@ impl GraspClassifier {
         }
         let taxonomy = card.taxonomy.ok_or_else(|| bad("the taxonomy"))?;
         let logits_slot = model.output_index(OutputRole::Logits).ok_or_else(|| bad("the outputs"))?;
-        let input = Tensor::zero::<f32>(&card.input.shape)
-            .map_err(|e| ModelError::Run { name: card.name.clone(), message: format!("{e:#}") })?;
+        let input = model.input_buffer()?;
         Ok(GraspClassifier {
             scale_mm: card.pose_scale_mm.unwrap_or(100.0),
             input,

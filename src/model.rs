@@ -134,6 +134,17 @@ impl LoadedModel {
         Ok(ordered)
     }
 
+    /// A zeroed tensor of the card's input shape: the buffer a runner fills frame after frame.
+    pub fn input_buffer(&self) -> Result<Tensor, ModelError> {
+        Tensor::zero::<f32>(&self.card.input.shape)
+            .map_err(|e| ModelError::Run { name: self.card.name.clone(), message: format!("{e:#}") })
+    }
+
+    /// The error of a model that is not what its runner needs: `what` should be `want`.
+    pub fn unfit(&self, what: &str, want: &str) -> ModelError {
+        mismatch(&self.path, what, want, "absent or different")
+    }
+
     /// Index in [`LoadedModel::run`]'s outputs of the output with `role`.
     pub fn output_index(&self, role: OutputRole) -> Option<usize> {
         self.card.outputs.iter().position(|o| o.role == role)

@@ -39,13 +39,7 @@ impl Square {
 
     /// The bounding square of the keypoints, enlarged by `ROI_MARGIN`.
     pub fn around(est: &HandEstimate, min_side: f32) -> Square {
-        let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-        for k in &est.keypoints {
-            for c in 0..2 {
-                lo[c] = lo[c].min(k.xy_px[c]);
-                hi[c] = hi[c].max(k.xy_px[c]);
-            }
-        }
+        let (lo, hi) = keypoint_bounds(est);
         let side = ((hi[0] - lo[0]).max(hi[1] - lo[1]) * ROI_MARGIN).max(min_side);
         Square { cx: 0.5 * (lo[0] + hi[0]), cy: 0.5 * (lo[1] + hi[1]), side }
     }
@@ -61,8 +55,8 @@ impl Square {
     }
 }
 
-/// The keypoints' bounding box as a detection-shaped box (for the drift check).
-fn keypoint_box(est: &HandEstimate) -> Detection {
+/// Lowest and highest keypoint coordinates (frame pixels).
+fn keypoint_bounds(est: &HandEstimate) -> ([f32; 2], [f32; 2]) {
     let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
     for k in &est.keypoints {
         for c in 0..2 {
@@ -70,6 +64,12 @@ fn keypoint_box(est: &HandEstimate) -> Detection {
             hi[c] = hi[c].max(k.xy_px[c]);
         }
     }
+    (lo, hi)
+}
+
+/// The keypoints' bounding box as a detection-shaped box (for the drift check).
+fn keypoint_box(est: &HandEstimate) -> Detection {
+    let (lo, hi) = keypoint_bounds(est);
     Detection {
         cx: 0.5 * (lo[0] + hi[0]),
         cy: 0.5 * (lo[1] + hi[1]),
@@ -465,7 +465,7 @@ impl Pipeline {
     /// `DRIFT_MISSES` checks in a row without one it is dropped (a drift) and the strongest box
     /// taken instead, of the board's side if there is one.
     fn find_with_detector(&mut self, frame: &FrameBuf, conf: &mut f32, min_side: f32) -> Result<bool, ModelError> {
-        let mut tracking = self.roi.is_some() && *conf >= self.cfg.min_hand_confidence;
+        let tracking = self.roi.is_some() && *conf >= self.cfg.min_hand_confidence;
         let check = tracking && self.cfg.detect_every > 0 && self.since_check + 1 >= self.cfg.detect_every;
         if tracking && !check {
             self.since_check += 1;
@@ -491,9 +491,7 @@ impl Pipeline {
                 return Ok(true);
             }
             self.drift_drops += 1;
-            tracking = false;
         }
-        debug_assert!(!tracking);
         self.check_misses = 0;
         self.roi = None;
         *conf = 0.0;

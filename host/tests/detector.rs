@@ -55,5 +55,5 @@ fn a_hand_free_clip_logs_no_event() {
     assert_eq!(s.frames, 80);
     assert_eq!(s.events_total, 0, "{:?}", s.events);
     assert!(s.hand_frames <= 4, "hand on {} of 80 hand-free frames", s.hand_frames);
-    assert!(egograsp::events::read_events(&log).map(|e| e.is_empty()).unwrap_or(true));
+    assert!(egograsp::events::read_events(&log).unwrap().is_empty());
 }

@@ -295,10 +295,7 @@ fn save(
     step: usize,
 ) -> Result<(), DetectError> {
     let write = |name: &str, bytes: &[u8]| -> Result<(), DetectError> {
-        let tmp = dir.join(format!(".{name}.tmp"));
-        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-        let dst = dir.join(name);
-        std::fs::rename(&tmp, &dst).map_err(io(&dst))
+        crate::train::write_replacing(dir, name, bytes).map_err(|(path, source)| DetectError::Io { path, source })
     };
     let ck = |e: burn::store::RecordError| DetectError::Checkpoint { path: dir.into(), message: e.to_string() };
     write("config.json", serde_json::to_string_pretty(cfg).unwrap_or_default().as_bytes())?;
@@ -343,7 +340,17 @@ fn lr_at(cfg: &DetTrainConfig, step: usize) -> f64 {
     cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
 }
 
-/// Prepared validation or test frames: rendered with the held-out assets, unaugmented.
+/// Held-out frames as validation and tests see them: every second one mirrored (left hands).
+fn held_out_frames(seed: u64, count: usize, assets: &Arc<Assets>, workers: usize) -> Vec<DetFrame> {
+    let mut frames = frames::render_frames(seed, 0, count, assets, workers);
+    for f in frames.iter_mut().skip(1).step_by(2) {
+        image::imageops::flip_horizontal_in_place(&mut f.rgb);
+        f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
+    }
+    frames
+}
+
+/// Prepared validation or calibration frames: rendered with the held-out assets, unaugmented.
 fn prepared(
     seed: u64,
     count: usize,
@@ -351,18 +358,9 @@ fn prepared(
     assets: &Arc<Assets>,
     workers: usize,
 ) -> Vec<(Vec<f32>, Vec<HandBox>, [usize; 2])> {
-    frames::render_frames(seed, 0, count, assets, workers)
+    held_out_frames(seed, count, assets, workers)
         .into_iter()
-        .enumerate()
-        .map(|(i, f)| {
-            // Half of them mirrored: left hands.
-            let mut f = f;
-            if i % 2 == 1 {
-                image::imageops::flip_horizontal_in_place(&mut f.rgb);
-                f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
-            }
-            (input_of(&f.rgb, cfg), f.hands, [FRAME_W as usize, FRAME_H as usize])
-        })
+        .map(|f| (input_of(&f.rgb, cfg), f.hands, [FRAME_W as usize, FRAME_H as usize]))
         .collect()
 }
 
@@ -788,11 +786,7 @@ pub fn evaluate_with_overlays(
     match source {
         Source::Synthetic { seed, count, backgrounds } => {
             let (_, held) = load_assets(backgrounds.as_deref())?;
-            for (i, mut f) in frames::render_frames(*seed, 0, *count, &held, workers).into_iter().enumerate() {
-                if i % 2 == 1 {
-                    image::imageops::flip_horizontal_in_place(&mut f.rgb);
-                    f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
-                }
+            for f in held_out_frames(*seed, *count, &held, workers) {
                 run(&f.rgb, &f.hands, &mut det)?;
             }
         }

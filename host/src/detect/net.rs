@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::frames::HandBox;
-use crate::train::export::{ExportError, Ir, Node, fold, fold_cb, fold_upsample};
+use crate::train::export::{ExportError, Ir, IrBuilder, Node, fold, fold_cb, fold_upsample};
 use crate::train::model::{Block, ConvBn, Upsample};
 use egograsp::detector::{DET_CHANNELS, Letterbox};
 
@@ -121,55 +121,27 @@ impl DetNet {
 
     /// The export IR: the same graph as nodes with batch norm folded.
     pub fn ir(&self, cfg: &DetConfig) -> Result<Ir, ExportError> {
-        let mut nodes = Vec::new();
-        let mut next = 1usize;
-        let mut fresh = || {
-            next += 1;
-            next - 1
-        };
-        let t1 = fresh();
-        nodes.push(Node::Conv { x: 0, conv: fold_cb("c1", &self.c1)?, relu: true, out: t1 });
-        let mut y = fresh();
-        nodes.push(Node::Conv { x: t1, conv: fold_cb("c2", &self.c2)?, relu: true, out: y });
-        let mut blocks =
-            |list: &[Block], prefix: &str, mut y: usize, nodes: &mut Vec<Node>| -> Result<usize, ExportError> {
-                for (b, block) in list.iter().enumerate() {
-                    let name = format!("{prefix}.{b}");
-                    let skip = match &block.downsample {
-                        Some(d) => {
-                            let t = fresh();
-                            nodes.push(Node::Conv { x: y, conv: fold_cb(&name, d)?, relu: false, out: t });
-                            t
-                        }
-                        None => y,
-                    };
-                    let h = fresh();
-                    nodes.push(Node::Conv { x: y, conv: fold_cb(&name, &block.conv1)?, relu: true, out: h });
-                    let h2 = fresh();
-                    nodes.push(Node::Conv { x: h, conv: fold_cb(&name, &block.conv2)?, relu: false, out: h2 });
-                    let o = fresh();
-                    nodes.push(Node::AddRelu { a: h2, b: skip, out: o });
-                    y = o;
-                }
-                Ok(y)
-            };
-        y = blocks(&self.s8, "s8", y, &mut nodes)?;
-        let s8 = y;
-        y = blocks(&self.s16, "s16", y, &mut nodes)?;
+        let mut ir = IrBuilder::new();
+        let t1 = ir.fresh();
+        ir.nodes.push(Node::Conv { x: 0, conv: fold_cb("c1", &self.c1)?, relu: true, out: t1 });
+        let y = ir.fresh();
+        ir.nodes.push(Node::Conv { x: t1, conv: fold_cb("c2", &self.c2)?, relu: true, out: y });
+        let s8 = ir.push_blocks(&self.s8, "s8", y)?;
+        let s16 = ir.push_blocks(&self.s16, "s16", s8)?;
         // The upsampling's ReLU is in its phases; the sum then has one of its own.
-        let u = fresh();
-        nodes.push(Node::Upsample { x: y, phases: fold_upsample("up", &self.up)?, out: u });
-        let m = fresh();
-        nodes.push(Node::AddRelu { a: u, b: s8, out: m });
-        let f = fresh();
-        nodes.push(Node::Conv { x: m, conv: fold_cb("fuse", &self.fuse)?, relu: true, out: f });
-        let head = fresh();
-        nodes.push(Node::Conv { x: f, conv: fold("head", &self.head, None)?, relu: false, out: head });
+        let u = ir.fresh();
+        ir.nodes.push(Node::Upsample { x: s16, phases: fold_upsample("up", &self.up)?, out: u });
+        let m = ir.fresh();
+        ir.nodes.push(Node::AddRelu { a: u, b: s8, out: m });
+        let f = ir.fresh();
+        ir.nodes.push(Node::Conv { x: m, conv: fold_cb("fuse", &self.fuse)?, relu: true, out: f });
+        let head = ir.fresh();
+        ir.nodes.push(Node::Conv { x: f, conv: fold("head", &self.head, None)?, relu: false, out: head });
         let (gw, gh) = cfg.grid();
         Ok(Ir {
-            nodes,
+            tensors: ir.tensors(),
+            nodes: ir.nodes,
             heatmaps: head,
-            tensors: head + 1,
             input_hw: [cfg.input_h, cfg.input_w],
             head_name: "detections",
             head_shape: vec![1, DET_CHANNELS, gh, gw],

@@ -11,7 +11,7 @@ use burn::module::Module;
 use burn::tensor::Tensor;
 use tract_onnx::prelude::*;
 
-use super::model::{ConvBn, HandNet, NetConfig, Upsample, phase_padding};
+use super::model::{Block, ConvBn, HandNet, NetConfig, Upsample, phase_padding};
 use crate::onnx::{Attr, GraphBuilder};
 use egograsp::skeleton::NUM_JOINTS;
 
@@ -138,42 +138,67 @@ pub(crate) fn fold_upsample(name: &str, up: &Upsample) -> Result<Vec<FoldedConv>
     Ok(out)
 }
 
+/// Nodes under construction with their tensor numbering (0 is the image).
+pub(crate) struct IrBuilder {
+    pub nodes: Vec<Node>,
+    next: usize,
+}
+
+impl IrBuilder {
+    pub fn new() -> Self {
+        IrBuilder { nodes: Vec::new(), next: 1 }
+    }
+
+    /// A new tensor number.
+    pub fn fresh(&mut self) -> usize {
+        self.next += 1;
+        self.next - 1
+    }
+
+    /// Tensors numbered so far (the IR's `tensors`).
+    pub fn tensors(&self) -> usize {
+        self.next
+    }
+
+    /// ResNet basic blocks on tensor `y` (batch norm folded), named `<prefix>.<index>`;
+    /// returns the last block's output.
+    pub fn push_blocks(&mut self, blocks: &[Block], prefix: &str, mut y: usize) -> Result<usize, ExportError> {
+        for (b, block) in blocks.iter().enumerate() {
+            let name = format!("{prefix}.{b}");
+            let skip = match &block.downsample {
+                Some(d) => {
+                    let t = self.fresh();
+                    self.nodes.push(Node::Conv { x: y, conv: fold_cb(&name, d)?, relu: false, out: t });
+                    t
+                }
+                None => y,
+            };
+            let h = self.fresh();
+            self.nodes.push(Node::Conv { x: y, conv: fold_cb(&name, &block.conv1)?, relu: true, out: h });
+            let h2 = self.fresh();
+            self.nodes.push(Node::Conv { x: h, conv: fold_cb(&name, &block.conv2)?, relu: false, out: h2 });
+            let o = self.fresh();
+            self.nodes.push(Node::AddRelu { a: h2, b: skip, out: o });
+            y = o;
+        }
+        Ok(y)
+    }
+}
+
 impl Ir {
     /// Folds the trained network (inference statistics) into export nodes.
     pub fn from_net(net: &HandNet, cfg: &NetConfig) -> Result<Ir, ExportError> {
-        let mut nodes = Vec::new();
-        let mut next = 1usize;
-        let mut fresh = || {
-            next += 1;
-            next - 1
-        };
-        let stem = fresh();
-        nodes.push(Node::Conv { x: 0, conv: fold_cb("stem", &net.stem)?, relu: true, out: stem });
-        let mut y = fresh();
-        nodes.push(Node::MaxPool { x: stem, out: y });
+        let mut ir = IrBuilder::new();
+        let stem = ir.fresh();
+        ir.nodes.push(Node::Conv { x: 0, conv: fold_cb("stem", &net.stem)?, relu: true, out: stem });
+        let mut y = ir.fresh();
+        ir.nodes.push(Node::MaxPool { x: stem, out: y });
         for (s, stage) in net.stages.iter().enumerate() {
-            for (b, block) in stage.iter().enumerate() {
-                let name = format!("stages.{s}.{b}");
-                let skip = match &block.downsample {
-                    Some(d) => {
-                        let t = fresh();
-                        nodes.push(Node::Conv { x: y, conv: fold_cb(&name, d)?, relu: false, out: t });
-                        t
-                    }
-                    None => y,
-                };
-                let h = fresh();
-                nodes.push(Node::Conv { x: y, conv: fold_cb(&name, &block.conv1)?, relu: true, out: h });
-                let h2 = fresh();
-                nodes.push(Node::Conv { x: h, conv: fold_cb(&name, &block.conv2)?, relu: false, out: h2 });
-                let o = fresh();
-                nodes.push(Node::AddRelu { a: h2, b: skip, out: o });
-                y = o;
-            }
+            y = ir.push_blocks(stage, &format!("stages.{s}"), y)?;
         }
         let enc = y;
         let cin = *cfg.stage_channels.last().unwrap_or(&0);
-        nodes.push(Node::Pose {
+        ir.nodes.push(Node::Pose {
             x: enc,
             w1: values("pose1", net.pose1.weight.val())?,
             b1: match &net.pose1.bias {
@@ -189,17 +214,17 @@ impl Ir {
             cin,
         });
         for (i, up) in net.decoder.iter().enumerate() {
-            let o = fresh();
-            nodes.push(Node::Upsample { x: y, phases: fold_upsample(&format!("decoder.{i}"), up)?, out: o });
+            let o = ir.fresh();
+            ir.nodes.push(Node::Upsample { x: y, phases: fold_upsample(&format!("decoder.{i}"), up)?, out: o });
             y = o;
         }
-        let hm = fresh();
-        nodes.push(Node::Conv { x: y, conv: fold("head", &net.head, None)?, relu: false, out: hm });
+        let hm = ir.fresh();
+        ir.nodes.push(Node::Conv { x: y, conv: fold("head", &net.head, None)?, relu: false, out: hm });
         let hs = cfg.heatmap_size();
         Ok(Ir {
-            nodes,
+            tensors: ir.tensors(),
+            nodes: ir.nodes,
             heatmaps: hm,
-            tensors: next,
             input_hw: [cfg.input_size; 2],
             head_name: "heatmaps",
             head_shape: vec![1, NUM_JOINTS, hs, hs],

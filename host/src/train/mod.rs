@@ -542,6 +542,15 @@ pub struct TrainState {
     pub images_seen: u64,
 }
 
+/// Writes `dir/name` through a temporary file and a rename, so a reader never sees half of it;
+/// the error names the file that failed.
+pub fn write_replacing(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), (std::path::PathBuf, std::io::Error)> {
+    let tmp = dir.join(format!(".{name}.tmp"));
+    std::fs::write(&tmp, bytes).map_err(|e| (tmp.clone(), e))?;
+    let dst = dir.join(name);
+    std::fs::rename(&tmp, &dst).map_err(|e| (dst, e))
+}
+
 pub fn save_checkpoint(
     dir: &Path,
     cfg: &TrainConfig,
@@ -551,10 +560,7 @@ pub fn save_checkpoint(
 ) -> Result<(), TrainError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let write = |name: &str, bytes: &[u8]| -> Result<(), TrainError> {
-        let tmp = dir.join(format!(".{name}.tmp"));
-        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-        let dst = dir.join(name);
-        std::fs::rename(&tmp, &dst).map_err(io(&dst))
+        write_replacing(dir, name, bytes).map_err(|(path, source)| TrainError::Io { path, source })
     };
     let ck = |e: burn::store::RecordError| TrainError::Checkpoint { path: dir.into(), message: e.to_string() };
     let model = net.clone().into_record().into_bytes().map_err(ck)?;
