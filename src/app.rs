@@ -368,6 +368,29 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     Ok(summary)
 }
 
+/// A fixed input of the card's shape for timing: a smooth ramp in the normalised range rather
+/// than zeros, because int8 kernels can take shortcuts on constant input.
+fn ramp_input(m: &crate::model::LoadedModel) -> Result<tract_onnx::prelude::Tensor, AppError> {
+    let shape = &m.card.input.shape;
+    let n: usize = shape.iter().product();
+    let data: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 / 48.0) - 1.0).collect();
+    Ok(tract_onnx::prelude::Tensor::from_shape(shape, &data)
+        .map_err(|e| ModelError::Run { name: m.card.name.clone(), message: format!("{e:#}") })?)
+}
+
+/// The per-node profile of each model (`egograsp bench --models ... --profile`): every node's
+/// median time over `runs` runs on the ramp input, slowest first.
+pub fn profile_models(paths: &[PathBuf], runs: usize) -> Result<Vec<Vec<crate::model::NodeTime>>, AppError> {
+    paths
+        .iter()
+        .map(|p| {
+            let mut m = crate::model::LoadedModel::load(p)?;
+            let input = ramp_input(&m)?;
+            Ok(m.profile(&input, runs)?)
+        })
+        .collect()
+}
+
 /// One model's timing in `egograsp bench --models`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelTiming {
@@ -384,13 +407,7 @@ pub fn bench_models(paths: &[PathBuf], rounds: usize, runs_per_round: usize) -> 
     let mut models = Vec::new();
     for p in paths {
         let m = LoadedModel::load(p)?;
-        let shape = m.card.input.shape.clone();
-        let n: usize = shape.iter().product();
-        // A smooth ramp in the normalised range rather than zeros: int8 kernels can take
-        // shortcuts on constant input.
-        let data: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 / 48.0) - 1.0).collect();
-        let input = tract_onnx::prelude::Tensor::from_shape(&shape, &data)
-            .map_err(|e| ModelError::Run { name: m.card.name.clone(), message: format!("{e:#}") })?;
+        let input = ramp_input(&m)?;
         models.push((m, input, Vec::with_capacity(rounds * runs_per_round)));
     }
     // One warm-up run each (first runs pay for lazy allocations).

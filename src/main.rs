@@ -46,6 +46,10 @@ enum Command {
         /// Rounds of the interleaved model timing (20 runs of each model per round).
         #[arg(long, default_value_t = 10)]
         rounds: usize,
+        /// With --models: time every node of each model through tract's evaluation hook and
+        /// print the time per operator kind and the slowest nodes.
+        #[arg(long)]
+        profile: bool,
     },
     /// Loop the replay (default: the bundled clip) through the emulated MJPEG camera for a
     /// given time; print RSS, latency p50/p95 and allocator counts per window and the drift
@@ -154,6 +158,30 @@ fn options(
     })
 }
 
+fn print_profile(path: &std::path::Path, rows: &[egograsp::model::NodeTime]) {
+    let total: f64 = rows.iter().map(|r| r.median_ms).sum();
+    println!("{} (sum of node medians {:.2} ms, {} nodes)", path.display(), total, rows.len());
+    let mut by_op: Vec<(String, f64, usize)> = Vec::new();
+    for r in rows {
+        match by_op.iter_mut().find(|(op, _, _)| *op == r.op) {
+            Some(e) => {
+                e.1 += r.median_ms;
+                e.2 += 1;
+            }
+            None => by_op.push((r.op.clone(), r.median_ms, 1)),
+        }
+    }
+    by_op.sort_by(|a, b| b.1.total_cmp(&a.1));
+    println!("  {:<28} {:>9} {:>7} {:>6}", "operator", "ms", "share", "nodes");
+    for (op, ms, n) in &by_op {
+        println!("  {:<28} {:>9.3} {:>6.1}% {:>6}", op, ms, 100.0 * ms / total.max(1e-12), n);
+    }
+    println!("  {:<60} {:<20} {:>9}", "slowest nodes", "operator", "ms");
+    for r in rows.iter().take(12) {
+        println!("  {:<60} {:<20} {:>9.3}", r.node, r.op, r.median_ms);
+    }
+}
+
 fn print_summary(s: &app::RunSummary) {
     eprintln!(
         "{} frames in {:.2} s ({:.1} fps): hand in {}, {} detection passes, {} undecodable, {} dropped, {} events",
@@ -196,8 +224,17 @@ fn run(cli: Cli) -> Result<(), AppError> {
             let opts = options(&args, &root, true, DefaultInput::BoardCamera)?;
             print_summary(&app::run(&opts)?);
         }
-        Some(Command::Bench { args, models, rounds }) => {
+        Some(Command::Bench { args, models, rounds, profile }) => {
             let opts = options(&args, &root, false, DefaultInput::DemoClip)?;
+            if profile {
+                if models.is_empty() {
+                    return Err(AppError::Usage("--profile needs --models FILE[,FILE...]".into()));
+                }
+                for (path, rows) in models.iter().zip(app::profile_models(&models, rounds * 20)?) {
+                    print_profile(path, &rows);
+                }
+                return Ok(());
+            }
             if !models.is_empty() {
                 let timings = app::bench_models(&models, rounds, 20)?;
                 println!(

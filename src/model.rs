@@ -57,6 +57,16 @@ pub fn load_card(model: &Path) -> Result<ModelCard, ModelError> {
 
 type Plan = TypedSimplePlan;
 
+/// One node's share of a run in [`LoadedModel::profile`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeTime {
+    /// The node's name in the optimised graph (the ONNX node's name plus tract's suffixes).
+    pub node: String,
+    /// The tract operator that runs it (`Conv`, `OptMatMul`, `Add`, ...).
+    pub op: String,
+    pub median_ms: f64,
+}
+
 /// A model optimised for its card's input shape, with the output order resolved by role.
 pub struct LoadedModel {
     pub card: ModelCard,
@@ -132,6 +142,43 @@ impl LoadedModel {
             ordered.push(std::mem::replace(&mut out[slot], Tensor::default().into_tvalue()));
         }
         Ok(ordered)
+    }
+
+    /// Times every node of the optimised graph over `runs` runs of `input` (after one warm-up
+    /// run), through tract's own evaluation hook: the per-op profile of `egograsp bench
+    /// --profile`. Each node's figure is its median over the runs, so the rows add up to about
+    /// one run's time and a slow outlier run does not skew one op.
+    pub fn profile(&mut self, input: &Tensor, runs: usize) -> Result<Vec<NodeTime>, ModelError> {
+        let name = self.card.name.clone();
+        let fail = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
+        self.state.run(tvec!(input.clone().into_tvalue())).map_err(fail)?;
+        let nodes = self.state.model().nodes().len();
+        let mut times: Vec<Vec<f64>> = vec![Vec::with_capacity(runs); nodes];
+        for _ in 0..runs.max(1) {
+            self.state
+                .run_plan_with_eval(tvec!(input.clone().into_tvalue()), |ctx, state, node, inputs| {
+                    let start = std::time::Instant::now();
+                    let out = tract_onnx::tract_core::plan::eval(ctx, state, node, inputs);
+                    if let Some(t) = times.get_mut(node.id) {
+                        t.push(start.elapsed().as_secs_f64() * 1e3);
+                    }
+                    out
+                })
+                .map_err(fail)?;
+        }
+        let model = self.state.model();
+        let mut rows: Vec<NodeTime> = model
+            .nodes()
+            .iter()
+            .zip(times.iter_mut())
+            .filter(|(_, t)| !t.is_empty())
+            .map(|(node, t)| {
+                t.sort_by(f64::total_cmp);
+                NodeTime { node: node.name.clone(), op: node.op().name().to_string(), median_ms: t[t.len() / 2] }
+            })
+            .collect();
+        rows.sort_by(|a, b| b.median_ms.total_cmp(&a.median_ms));
+        Ok(rows)
     }
 
     /// A zeroed tensor of the card's input shape: the buffer a runner fills frame after frame.

@@ -142,3 +142,18 @@ fn a_missing_camera_is_exit_code_5_naming_the_device() {
     let out = egograsp(&["run", "--source", "rtsp://cam"], repo);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
 }
+
+#[test]
+fn bench_profile_prints_the_time_per_operator_and_needs_models() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = egograsp(&["bench", "--profile", "--rounds", "1", "--models", "models/detector-int8.onnx"], root);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.starts_with("models/detector-int8.onnx (sum of node medians "), "{stdout}");
+    for op in ["Im2col", "OptMatMul", "QuantizeLinearU8"] {
+        assert!(stdout.lines().any(|l| l.trim_start().starts_with(op)), "{op} missing:\n{stdout}");
+    }
+    let out = egograsp(&["bench", "--profile"], root);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
+    assert!(text(&out).1.contains("--profile needs --models"), "{}", text(&out).1);
+}

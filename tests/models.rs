@@ -48,3 +48,27 @@ fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
         }
     }
 }
+
+#[test]
+fn the_profile_times_every_node_and_leaves_the_model_as_it_was() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/detector-int8.onnx");
+    let mut m = LoadedModel::load(&path).unwrap();
+    let shape = m.card.input.shape.clone();
+    let n: usize = shape.iter().product();
+    let data: Vec<f32> = (0..n).map(|i| ((i % 89) as f32 / 44.0) - 1.0).collect();
+    let input = Tensor::from_shape(&shape, &data).unwrap();
+    let before = m.run(input.clone()).unwrap()[0].clone().into_tensor();
+    let rows = m.profile(&input, 3).unwrap();
+    // The int8 detector: 15 QLinearConv im2col nodes and 18 integer matmuls (the 1x1 convs and
+    // the phase-upsampling convs take no im2col), every node timed once per run.
+    assert!(rows.len() > 50, "{} nodes", rows.len());
+    assert_eq!(rows.iter().filter(|r| r.op == "Im2col").count(), 15);
+    assert_eq!(rows.iter().filter(|r| r.op == "OptMatMul").count(), 18);
+    assert!(rows.iter().all(|r| r.median_ms >= 0.0 && r.median_ms.is_finite()));
+    assert!(rows.windows(2).all(|w| w[0].median_ms >= w[1].median_ms), "slowest first");
+    let total: f64 = rows.iter().map(|r| r.median_ms).sum();
+    assert!(total > 0.1, "sum of node medians {total} ms");
+    // The hook evaluates the same ops: the outputs after profiling are the same bits.
+    let after = m.run(input).unwrap()[0].clone().into_tensor();
+    assert_eq!(before, after);
+}
