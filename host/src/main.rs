@@ -89,6 +89,10 @@ enum Command {
         /// The look of hand crops (pairs, grasps), as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
+        /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
+        /// scene, camera): the ablation of docs/models.md.
+        #[arg(long, default_value = "", value_parser = parse_omit)]
+        style_omit: egograsp_host::synth::look::LookOmit,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -142,6 +146,10 @@ enum Command {
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
+        /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
+        /// scene, camera): the ablation of docs/models.md.
+        #[arg(long, default_value = "", value_parser = parse_omit)]
+        style_omit: egograsp_host::synth::look::LookOmit,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -285,6 +293,10 @@ enum Command {
         /// The synthetic images' look, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
+        /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
+        /// scene, camera): the ablation of docs/models.md.
+        #[arg(long, default_value = "", value_parser = parse_omit)]
+        style_omit: egograsp_host::synth::look::LookOmit,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -396,12 +408,26 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
+    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default())
+}
+
+/// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`).
+fn backgrounds_and_assets_omitting(
+    dir: Option<&std::path::Path>,
+    omit: egograsp_host::synth::look::LookOmit,
+) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
         None => Vec::new(),
     };
     let all = named.iter().map(|(_, img)| img.clone()).collect();
-    Ok((std::sync::Arc::new(all), std::sync::Arc::new(egograsp_host::synth::look::Assets::from_named(named))))
+    let mut assets = egograsp_host::synth::look::Assets::from_named(named);
+    assets.omit = omit;
+    Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
+}
+
+fn parse_omit(list: &str) -> std::result::Result<egograsp_host::synth::look::LookOmit, String> {
+    egograsp_host::synth::look::LookOmit::parse(list)
 }
 
 fn main() -> std::process::ExitCode {
@@ -427,11 +453,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
-        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style } => {
+        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style, style_omit } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -560,6 +586,7 @@ fn run(cli: Cli) -> Result<()> {
             augment,
             no_augment,
             style,
+            style_omit,
             val_every,
             val_pairs,
             workers,
@@ -592,6 +619,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.workers = workers;
             cfg.init_from = init;
             cfg.style = style;
+            cfg.style_omit = style_omit;
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -626,7 +654,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -900,9 +928,9 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::AugmentPreview { seed, backgrounds, style, augment, out } => {
+        Command::AugmentPreview { seed, backgrounds, style, style_omit, augment, out } => {
             use egograsp_host::train::sample::{Augment, augment_preview};
-            let (bgs, assets) = backgrounds_and_assets(backgrounds.as_deref())?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
             augment_preview(&out, seed, &Augment::at(augment, bgs).with_assets(assets), style)?;
             println!("wrote {}", out.display());
         }

@@ -29,6 +29,65 @@ use egograsp::skeleton::NUM_JOINTS;
 pub struct Assets {
     pub photos: Vec<Arc<RgbImage>>,
     pub textures: Vec<Arc<RgbImage>>,
+    /// Parts of the style left out (the ablation of `train --style-omit`); none by default.
+    pub omit: LookOmit,
+}
+
+/// Parts of the realistic style that can be left out one by one, to measure what each buys
+/// (`train --style-omit views,skin,...`, the ablation in docs/models.md). Every random draw of
+/// the style is still made with a part left out, so the rest of each image (pose, object,
+/// the other parts) is the same as with it: rows of the ablation differ by one part only.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct LookOmit {
+    /// Pronation and supination of the hand, and the larger objects: the classic views.
+    pub views: bool,
+    /// Blotches, pores, flush, creases and nails: a flat skin of the same tone.
+    pub skin: bool,
+    /// Coloured key, fill and environment light, soft shadows, sheen, wrapped diffuse and
+    /// blended normals: the classic Lambert shading.
+    pub light: bool,
+    /// Sleeves and watches: every forearm bare.
+    pub arm: bool,
+    /// Photographs and textures behind the hand, textured objects and distractors: procedural
+    /// backdrops and plain-coloured objects, as in the classic style.
+    pub scene: bool,
+    /// Lens distortion, white balance, exposure, gamma, vignetting, defocus, motion blur,
+    /// noise and JPEG: a clean camera.
+    pub camera: bool,
+}
+
+impl LookOmit {
+    pub const PARTS: [&'static str; 6] = ["views", "skin", "light", "arm", "scene", "camera"];
+
+    /// Parses a comma-separated list of [`LookOmit::PARTS`] (empty: nothing left out).
+    pub fn parse(list: &str) -> Result<LookOmit, String> {
+        let mut o = LookOmit::default();
+        for part in list.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            match part {
+                "views" => o.views = true,
+                "skin" => o.skin = true,
+                "light" => o.light = true,
+                "arm" => o.arm = true,
+                "scene" => o.scene = true,
+                "camera" => o.camera = true,
+                other => {
+                    return Err(format!("unknown style part `{other}` (known: {})", LookOmit::PARTS.join(", ")));
+                }
+            }
+        }
+        Ok(o)
+    }
+
+    /// The parts left out, comma-separated (empty for none).
+    pub fn names(&self) -> String {
+        let on = [self.views, self.skin, self.light, self.arm, self.scene, self.camera];
+        LookOmit::PARTS.iter().zip(on).filter(|(_, o)| *o).map(|(n, _)| *n).collect::<Vec<_>>().join(",")
+    }
+
+    pub fn is_none(&self) -> bool {
+        *self == LookOmit::default()
+    }
 }
 
 impl Assets {
@@ -179,6 +238,24 @@ pub struct CameraEffects {
     pub shot_noise: f32,
     /// JPEG quality 1..=100; 0 for none.
     pub jpeg_quality: u8,
+}
+
+impl CameraEffects {
+    /// A camera without faults: `develop` leaves the image as rendered.
+    pub fn clean() -> CameraEffects {
+        CameraEffects {
+            white_balance: [1.0; 3],
+            exposure: 1.0,
+            gamma: 1.0,
+            vignette: 0.0,
+            defocus_px: 0.0,
+            motion_px: 0.0,
+            motion_angle: 0.0,
+            read_noise: 0.0,
+            shot_noise: 0.0,
+            jpeg_quality: 0,
+        }
+    }
 }
 
 /// What the realistic style adds to a moment.
@@ -385,18 +462,34 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
         let roll = DMat3::from_axis_angle(along, angle);
         let tilt = DMat3::from_axis_angle(rot0 * DVec3::X, rng.range(-0.5, 0.5));
         let r = tilt * roll;
-        let rot = r * rot0;
-        let rv = crate::synth::scene::rotation_vector(rot);
-        let t = wrist + r * (moment.params.translation_mm() - wrist);
-        moment.params.phi = [rv.x, rv.y, rv.z, t.x, t.y, t.z];
-        moment.joints_mm = hand::forward(geometry, &moment.params);
-        moment.object = rotate_shape(&moment.object, r, wrist);
+        // Left out, the classic view stays untouched (not re-derived through an identity
+        // rotation, which would move joints by rounding).
+        if !assets.omit.views {
+            let rot = r * rot0;
+            let rv = crate::synth::scene::rotation_vector(rot);
+            let t = wrist + r * (moment.params.translation_mm() - wrist);
+            moment.params.phi = [rv.x, rv.y, rv.z, t.x, t.y, t.z];
+            moment.joints_mm = hand::forward(geometry, &moment.params);
+            moment.object = rotate_shape(&moment.object, r, wrist);
+        }
     }
     if rng.f64() < 0.5 {
-        moment.object = grasps::place_object(geometry, &moment.params, grasps::grasp(moment.feix), rng.range(1.1, 1.6));
+        let scale = rng.range(1.1, 1.6);
+        if !assets.omit.views {
+            moment.object = grasps::place_object(geometry, &moment.params, grasps::grasp(moment.feix), scale);
+        }
     }
     let rot = hand::rotation_matrix(moment.params.rotation());
-    let skin = Arc::new(skin_look(&moment.joints_mm, rot, rng));
+    let mut skin_parts = skin_look(&moment.joints_mm, rot, rng);
+    if assets.omit.skin {
+        skin_parts.flush = skin_parts.tone;
+        skin_parts.blotch_amount = 0.0;
+        skin_parts.pore_amount = 0.0;
+        skin_parts.creases.clear();
+        skin_parts.nails.clear();
+        skin_parts.knuckles_mm.clear();
+    }
+    let skin = Arc::new(skin_parts);
     moment.skin = skin.tone;
     let forearm = match rng.below(10) {
         0..=3 => Forearm::Bare,
@@ -411,10 +504,13 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
         },
         _ => Forearm::Watch { band: range3(rng, 0.02, 0.5), face: range3(rng, 0.05, 0.9) },
     };
+    let forearm = if assets.omit.arm { Forearm::Bare } else { forearm };
     let object_surface = match rng.below(4) {
         0 => Surface::Solid(range3(rng, 0.05, 0.95)),
         _ => material(assets, rng, moment.joints_mm[9]),
     };
+    // Without the scene part the object keeps the classic moment's plain colour.
+    let object_surface = if assets.omit.scene { Surface::Solid(moment.object_colour) } else { object_surface };
     // Distractors and a table top behind the hand: textured clutter with depth and shading.
     let far = moment.joints_mm.iter().map(|j| j.length()).fold(0.0, f64::max) + 60.0;
     let aim = (moment.joints_mm.iter().copied().sum::<DVec3>() / NUM_JOINTS as f64).normalize_or(DVec3::Z);
@@ -456,7 +552,15 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
             blend_mm: rng.range(2.5, 5.0),
         }),
     };
-    moment.background = background(assets, size, size, rng);
+    if assets.omit.light {
+        moment.light.rich = None;
+    }
+    let photographed = background(assets, size, size, rng);
+    if assets.omit.scene {
+        distractors.clear();
+    } else {
+        moment.background = photographed;
+    }
     let camera = CameraEffects {
         white_balance: [rng.range(0.8, 1.2) as f32, 1.0, rng.range(0.8, 1.2) as f32],
         exposure: rng.range(0.65, 1.4) as f32,
@@ -470,6 +574,7 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
         jpeg_quality: if rng.f64() < 0.7 { rng.range(35.0, 95.0) as u8 } else { 0 },
     };
     let k1 = rng.range(-0.25, 0.05);
+    let (camera, k1) = if assets.omit.camera { (CameraEffects::clean(), 0.0) } else { (camera, k1) };
     moment.realism = Some(Arc::new(Realism { skin, forearm, object_surface, distractors, camera, k1 }));
 }
 
@@ -581,6 +686,62 @@ pub fn develop(img: &mut RgbImage, fx: &CameraEffects, rng: &mut Rng) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn realized(seed: u64, omit: LookOmit) -> (Moment, Moment) {
+        let geometry = HandGeometry::default();
+        let mut rng = Rng::new(seed);
+        let classic = crate::synth::scene::sample_moment(&geometry, None, &mut rng);
+        let mut m = classic.clone();
+        let assets = Assets { omit, ..Assets::default() };
+        realize(&mut m, &geometry, &assets, 256, &mut Rng::new(seed ^ 0xABC));
+        (classic, m)
+    }
+
+    #[test]
+    fn each_omitted_part_is_left_out_and_the_rest_of_the_image_stays_the_same() {
+        assert_eq!(LookOmit::parse("").unwrap(), LookOmit::default());
+        let all = LookOmit::parse("views, skin,light,arm,scene,camera").unwrap();
+        assert_eq!(all.names(), "views,skin,light,arm,scene,camera");
+        assert!(LookOmit::parse("skin,hair").unwrap_err().contains("`hair`"));
+        let mut bare_arms = 0;
+        for seed in 0..12 {
+            let (classic, full) = realized(seed, LookOmit::default());
+            let full_r = full.realism.clone().unwrap();
+            for part in LookOmit::PARTS {
+                let (_, m) = realized(seed, LookOmit::parse(part).unwrap());
+                let r = m.realism.clone().unwrap();
+                // What the part does not touch is drawn exactly as with it.
+                if part != "views" {
+                    assert_eq!(m.joints_mm, full.joints_mm, "{part}");
+                }
+                if part != "camera" {
+                    assert_eq!(r.camera, full_r.camera, "{part}");
+                }
+                if part != "skin" {
+                    assert_eq!(r.skin.creases.len(), full_r.skin.creases.len(), "{part}");
+                }
+                match part {
+                    "views" => assert_eq!(m.joints_mm, classic.joints_mm),
+                    "skin" => {
+                        assert!(r.skin.creases.is_empty() && r.skin.nails.is_empty());
+                        assert_eq!((r.skin.tone, r.skin.blotch_amount), (full_r.skin.tone, 0.0));
+                    }
+                    "light" => assert!(m.light.rich.is_none() && full.light.rich.is_some()),
+                    "arm" => {
+                        bare_arms += usize::from(!matches!(full_r.forearm, Forearm::Bare));
+                        assert!(matches!(r.forearm, Forearm::Bare));
+                    }
+                    "scene" => {
+                        assert!(r.distractors.is_empty());
+                        assert!(matches!(r.object_surface, Surface::Solid(c) if c == classic.object_colour));
+                    }
+                    "camera" => assert_eq!((r.camera.clone(), r.k1), (CameraEffects::clean(), 0.0)),
+                    _ => unreachable!(),
+                }
+            }
+        }
+        assert!(bare_arms > 0, "no sleeve or watch in 12 moments: the arm test saw nothing to remove");
+    }
 
     #[test]
     fn value_noise_is_smooth_bounded_and_seeded() {

@@ -79,6 +79,9 @@ pub struct TrainConfig {
     /// The synthetic images' look; checkpoints from before the styles are classic.
     #[serde(default, skip_serializing_if = "is_classic")]
     pub style: sample::Style,
+    /// Parts of the realistic style left out (`--style-omit`, the ablation); none by default.
+    #[serde(default, skip_serializing_if = "crate::synth::look::LookOmit::is_none")]
+    pub style_omit: crate::synth::look::LookOmit,
     /// Datasets on disk that training draws from (`--data`), with their content hashes and
     /// splits; empty: synthetic pairs only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -123,6 +126,7 @@ impl TrainConfig {
             workers: 1,
             init_from: None,
             style: sample::Style::Classic,
+            style_omit: crate::synth::look::LookOmit::default(),
             data: Vec::new(),
             val_data: Vec::new(),
             synthetic_share: 0.0,
