@@ -36,7 +36,7 @@ fn missing_model_is_a_clear_error_with_exit_code_4() {
     let out = egograsp(&[], dir.path());
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("models/edge-int8.onnx: not found"), "{stderr}");
+    assert!(stderr.contains("models/edge96-real-int8.onnx: not found"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
@@ -45,12 +45,12 @@ fn malformed_model_card_names_the_card() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     std::fs::create_dir(&models).unwrap();
-    std::fs::write(models.join("edge-int8.onnx"), b"x").unwrap();
-    std::fs::write(models.join("edge-int8.json"), br#"{"format_version": 1, "name": 3}"#).unwrap();
+    std::fs::write(models.join("edge96-real-int8.onnx"), b"x").unwrap();
+    std::fs::write(models.join("edge96-real-int8.json"), br#"{"format_version": 1, "name": 3}"#).unwrap();
     let out = egograsp(&[], dir.path());
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("model card ") && stderr.contains("models/edge-int8.json"), "{stderr}");
+    assert!(stderr.contains("model card ") && stderr.contains("models/edge96-real-int8.json"), "{stderr}");
     assert!(stderr.contains("not a valid model card"), "{stderr}");
 }
 
