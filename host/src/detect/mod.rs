@@ -164,6 +164,10 @@ pub struct DetScores {
     pub hands: usize,
     /// Hands matched by a detection at IoU ≥ 0.5 (one detection per hand, strongest first).
     pub recall_iou50: f64,
+    /// Hands that some detection overlaps at IoU ≥ 0.3: found, if loosely boxed. The gap to
+    /// `recall_iou50` is the localisation's share of the misses, the rest the score's.
+    #[serde(default)]
+    pub recall_iou30: f64,
     /// Of the matched hands, the share whose side (left / right) is right.
     pub side_accuracy: f64,
     /// Mean IoU of the matched hands.
@@ -182,6 +186,7 @@ pub struct Tally {
     frames: usize,
     hands: usize,
     matched: usize,
+    loose: usize,
     side_ok: usize,
     iou_sum: f64,
     detections: usize,
@@ -204,6 +209,7 @@ impl Tally {
             }
         }
         self.hands += wanted.len();
+        self.loose += wanted.iter().filter(|h| dets.iter().any(|d| d.iou(h) >= 0.3)).count();
         let mut taken = vec![false; wanted.len()];
         for d in dets {
             let best = wanted
@@ -239,6 +245,7 @@ impl Tally {
             frames: self.frames,
             hands: self.hands,
             recall_iou50: r(self.matched, self.hands),
+            recall_iou30: r(self.loose, self.hands),
             side_accuracy: r(self.side_ok, self.matched),
             mean_iou: if self.matched > 0 { self.iou_sum / self.matched as f64 } else { 0.0 },
             false_detection_share: r(self.unmatched, self.detections),
@@ -628,6 +635,7 @@ pub fn export(
             )?;
             for (k, v) in [
                 ("recall_iou50", s.recall_iou50),
+                ("recall_iou30", s.recall_iou30),
                 ("side_accuracy", s.side_accuracy),
                 ("mean_iou", s.mean_iou),
                 ("false_detection_share", s.false_detection_share),
@@ -821,12 +829,16 @@ mod tests {
         t.add(&[hb(20.0, 20.0, 30.0, 30.0, true)], &[]);
         t.add(&[], &[good]);
         t.add(&[], &[]);
+        // A 20x20 box around a 12x12 hand: IoU 0.36, found only loosely.
+        let loose = Detection { cx: 6.0, cy: 6.0, w: 20.0, h: 20.0, score: 0.7, left: false };
+        t.add(&[hb(0.0, 0.0, 12.0, 12.0, false)], &[loose]);
         let s = t.scores(0.5);
-        assert_eq!((s.frames, s.hands), (4, 2));
-        assert!((s.recall_iou50 - 0.5).abs() < 1e-9);
+        assert_eq!((s.frames, s.hands), (5, 3));
+        assert!((s.recall_iou50 - 1.0 / 3.0).abs() < 1e-9);
+        assert!((s.recall_iou30 - 2.0 / 3.0).abs() < 1e-9);
         assert!((s.side_accuracy - 1.0).abs() < 1e-9);
-        // The twin and the hand-free frame's box match nothing: 2 of 3 detections.
-        assert!((s.false_detection_share - 2.0 / 3.0).abs() < 1e-9);
+        // The twin, the hand-free frame's box and the loose box match nothing: 3 of 4.
+        assert!((s.false_detection_share - 3.0 / 4.0).abs() < 1e-9);
         assert_eq!((s.hand_free_frames, s.hand_free_frames_with_detection), (2, 1));
     }
 
