@@ -59,8 +59,8 @@ fn the_profile_times_every_node_and_leaves_the_model_as_it_was() {
     let input = Tensor::from_shape(&shape, &data).unwrap();
     let before = m.run(input.clone()).unwrap()[0].clone().into_tensor();
     let rows = m.profile(&input, 3).unwrap();
-    // The int8 detector: 15 QLinearConv im2col nodes and 18 integer matmuls (the 1x1 convs and
-    // the phase-upsampling convs take no im2col), every node timed once per run.
+    // The int8 detector: 18 integer matmuls, 15 behind an im2col (the 3 1x1 convolutions are
+    // packed without one), every node timed once per run.
     assert!(rows.len() > 50, "{} nodes", rows.len());
     assert_eq!(rows.iter().filter(|r| r.op == "Im2col").count(), 15);
     assert_eq!(rows.iter().filter(|r| r.op == "OptMatMul").count(), 18);

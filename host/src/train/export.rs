@@ -596,11 +596,14 @@ pub struct ExportReport {
     pub macs: u64,
 }
 
-/// `, style realistic` for the styles that are not the classic one (which older cards imply).
-fn style_note(style: super::sample::Style) -> String {
-    match style {
+/// `, style realistic` for the styles that are not the classic one (which older cards imply),
+/// with the parts an ablation run left out (`--style-omit`).
+fn style_note(cfg: &super::TrainConfig) -> String {
+    let omitted =
+        if cfg.style_omit.is_none() { String::new() } else { format!(", without {}", cfg.style_omit.names()) };
+    match cfg.style {
         super::sample::Style::Classic => String::new(),
-        other => format!(", style {} (photographs and textures from --backgrounds)", other.name()),
+        other => format!(", style {} (photographs and textures from --backgrounds{omitted})", other.name()),
     }
 }
 
@@ -638,7 +641,7 @@ fn lineage(cfg: &super::TrainConfig) -> String {
             2 * base.pairs_per_step,
             base.mode.name(),
             base.augment.name(),
-            style_note(base.style),
+            style_note(&base),
             base.learning_rate
         ));
         if !base.data.is_empty() {
@@ -841,7 +844,7 @@ pub fn export_checkpoint(
                 2 * cfg.pairs_per_step,
                 cfg.mode.name(),
                 cfg.augment.name(),
-                style_note(cfg.style),
+                style_note(&cfg),
                 calib.len()
             ),
             seed: cfg.seed,
@@ -905,6 +908,19 @@ mod tests {
         std::fs::write(dir.join("config.json"), serde_json::to_string(cfg).unwrap()).unwrap();
         let state = TrainState { step, images_seen: 0 };
         std::fs::write(dir.join("state.json"), serde_json::to_string(&state).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn the_style_note_names_the_style_and_what_an_ablation_left_out() {
+        let mut cfg = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 10, 1);
+        assert_eq!(style_note(&cfg), "");
+        cfg.style = crate::train::sample::Style::Realistic;
+        assert_eq!(style_note(&cfg), ", style realistic (photographs and textures from --backgrounds)");
+        cfg.style_omit = crate::synth::look::LookOmit::parse("camera,arm").unwrap();
+        assert_eq!(
+            style_note(&cfg),
+            ", style realistic (photographs and textures from --backgrounds, without arm,camera)"
+        );
     }
 
     #[test]
