@@ -405,6 +405,7 @@ impl Renderer {
         &self,
         scene: &Scene,
         locals: &[(Local, [u32; 4])],
+        skin: Option<&SkinUnion>,
         id_buf: &[u32],
         rgb: &image::RgbImage,
         shade: &dyn Fn(usize, DVec3, f64, DVec3) -> [f32; 3],
@@ -473,12 +474,23 @@ impl Renderer {
                     let dy = (sy as f64 + 0.5) / ss as f64 - 0.5;
                     let ray = ray_at(dx, dy);
                     let mut best: Option<(f64, usize, DVec3)> = None;
+                    let mut near_skin = false;
                     for &i in &candidates[..count] {
+                        // The skin's surface is its smooth union, not its primitives.
+                        if skin.is_some_and(|s| s.is_part[i as usize]) {
+                            near_skin = true;
+                            continue;
+                        }
                         if let Some((t, nrm)) = intersect(&locals[i as usize].0, ray)
                             && best.is_none_or(|(bt, _, _)| t < bt)
                         {
                             best = Some((t, i as usize, nrm));
                         }
+                    }
+                    if let Some(s) = skin.filter(|_| near_skin)
+                        && let Some(hit) = s.hit(ray, best.map_or(f64::INFINITY, |b| b.0))
+                    {
+                        best = Some(hit);
                     }
                     let c = match best {
                         Some((t, i, nrm)) => shade(i, ray, t, nrm),
@@ -494,6 +506,32 @@ impl Renderer {
             out.push((k, acc));
         }
         out
+    }
+
+    /// Replaces the skin's primitives in the z-buffer by their smooth union: every pixel whose
+    /// ray passes near the skin is traced again against `skin`'s field, and keeps whichever of
+    /// that surface and the nearest other primitive comes first.
+    #[inline(never)]
+    fn smooth_skin_pass(&self, skin: &SkinUnion, t_buf: &mut [f64], id_buf: &mut [u32], normals: &mut [DVec3]) {
+        let (w, h) = (self.width(), self.height());
+        let mut near = vec![false; (w * h) as usize];
+        for part in &skin.parts {
+            let bx = self.screen_box(part.centre, part.bound, w, h);
+            for y in bx[1]..bx[3] {
+                let row = (y * w) as usize;
+                near[row + bx[0] as usize..row + bx[2] as usize].fill(true);
+            }
+        }
+        for (k, _) in near.iter().enumerate().filter(|(_, n)| **n) {
+            // The union's own hit bounds the smooth one (which encloses it) from behind.
+            let behind =
+                if id_buf[k] != u32::MAX && skin.is_part[id_buf[k] as usize] { t_buf[k] + 1e-6 } else { t_buf[k] };
+            if let Some((t, prim, nrm)) = skin.hit(self.rays[k], behind) {
+                t_buf[k] = t;
+                id_buf[k] = prim as u32;
+                normals[k] = nrm;
+            }
+        }
     }
 
     /// Pixel box `[x0, y0, x1, y1)` that a camera-frame bounding sphere can cover.
@@ -557,6 +595,10 @@ impl Renderer {
                 }
             }
         }
+        let skin = SkinUnion::of(scene, &locals);
+        if let Some(skin) = &skin {
+            self.smooth_skin_pass(skin, &mut t_buf, &mut id_buf, &mut normals);
+        }
         let shader = Shader::new(self, scene, &locals);
         let mut out = Render {
             rgb: image::RgbImage::new(w, h),
@@ -584,7 +626,7 @@ impl Renderer {
         if self.supersample > 1 {
             let shade =
                 |prim: usize, ray: DVec3, t: f64, normal: DVec3| -> [f32; 3] { shader.shade(prim, ray, t, normal, 0) };
-            for (k, c) in self.supersample_edges(scene, &locals, &id_buf, &out.rgb, &shade) {
+            for (k, c) in self.supersample_edges(scene, &locals, skin.as_ref(), &id_buf, &out.rgb, &shade) {
                 out.rgb.put_pixel(
                     (k as u32) % w,
                     (k as u32) / w,
@@ -765,6 +807,174 @@ impl<'a> Shader<'a> {
     }
 }
 
+/// The hand's organic surface: the smooth union of the primitives with a `Surface::Skin`
+/// whose look asks for one (`SkinLook::organic_mm` > 0), the zero set of
+/// `-k ln Σ exp(-d_i / k)` over their signed distances `d_i`. Fingers then grow into the palm
+/// with webs between them, phalanges of different radii join without steps, and the outline
+/// stops being a chain of capsules; the normal is the field's gradient. The field is at most
+/// every `d_i` and 1-Lipschitz, so sphere tracing it is safe; it lies at most `k ln n` outside
+/// the plain union (n primitives at one point), and primitives more than `REACH` k away
+/// weigh under e^-4 and are left out.
+struct SkinUnion {
+    k: f64,
+    parts: Vec<SkinPart>,
+    /// By scene primitive: whether it is one of `parts`.
+    is_part: Vec<bool>,
+}
+
+struct SkinPart {
+    prim: usize,
+    shape: Local,
+    /// The shape grown by `REACH` k: rays that miss it miss the smooth surface near it.
+    grown: Local,
+    centre: DVec3,
+    /// Bounding-sphere radius of `grown`.
+    bound: f64,
+}
+
+impl SkinUnion {
+    const REACH: f64 = 4.0;
+    const MAX_STEPS: usize = 96;
+    /// How close (mm) to the zero set counts as a hit.
+    const HIT_MM: f64 = 0.01;
+
+    fn of(scene: &Scene, locals: &[(Local, [u32; 4])]) -> Option<SkinUnion> {
+        let k = scene
+            .primitives
+            .iter()
+            .filter_map(|p| match &p.surface {
+                Surface::Skin(look) => Some(look.organic_mm),
+                _ => None,
+            })
+            .fold(0.0, f64::max);
+        if k <= 0.0 {
+            return None;
+        }
+        let mut parts = Vec::new();
+        let mut is_part = vec![false; scene.primitives.len()];
+        for (i, p) in scene.primitives.iter().enumerate() {
+            if !matches!(p.surface, Surface::Skin(_)) {
+                continue;
+            }
+            let by = Self::REACH * k;
+            let grown = match locals[i].0 {
+                Local::Sphere { c, r } => Local::Sphere { c, r: r + by },
+                Local::Capsule { a, b, r } => Local::Capsule { a, b, r: r + by },
+                Local::Ellipsoid { c, inv } => {
+                    // The shape grown by `by` lies inside the ellipsoid with each semi-axis
+                    // `by` longer.
+                    let axes = inv.inverse();
+                    let grow = |v: DVec3| v * ((v.length() + by) / v.length().max(1e-9));
+                    let grown = DMat3::from_cols(grow(axes.x_axis), grow(axes.y_axis), grow(axes.z_axis));
+                    Local::Ellipsoid { c, inv: grown.inverse() }
+                }
+                // No distance for these: they stay plain primitives.
+                Local::Cylinder { .. } | Local::Cuboid { .. } => continue,
+            };
+            let (centre, bound) = match grown {
+                Local::Sphere { c, r } => (c, r),
+                Local::Capsule { a, b, r } => (0.5 * (a + b), 0.5 * a.distance(b) + r),
+                Local::Ellipsoid { c, inv } => {
+                    let axes = inv.inverse();
+                    (c, axes.x_axis.length().max(axes.y_axis.length()).max(axes.z_axis.length()))
+                }
+                Local::Cylinder { .. } | Local::Cuboid { .. } => continue,
+            };
+            is_part[i] = true;
+            parts.push(SkinPart { prim: i, shape: locals[i].0.clone(), grown, centre, bound });
+        }
+        (!parts.is_empty()).then_some(SkinUnion { k, parts, is_part })
+    }
+
+    /// The field at `p` over `near` (indices into `parts`), and with `grad` the nearest
+    /// primitive and the field's unit gradient.
+    fn field(&self, p: DVec3, near: &[u16], grad: bool) -> (f64, usize, DVec3) {
+        let mut d_min = f64::INFINITY;
+        let mut nearest = 0usize;
+        let mut ds = [0.0f64; 64];
+        let mut gs = [DVec3::ZERO; 64];
+        for (j, &i) in near.iter().enumerate() {
+            let (d, g) = distance_gradient(&self.parts[i as usize].shape, p).unwrap_or((f64::INFINITY, DVec3::ZERO));
+            ds[j] = d;
+            gs[j] = g;
+            if d < d_min {
+                d_min = d;
+                nearest = self.parts[i as usize].prim;
+            }
+        }
+        let mut sum = 0.0;
+        let mut g_sum = DVec3::ZERO;
+        for j in 0..near.len() {
+            if ds[j] - d_min > Self::REACH * self.k {
+                continue;
+            }
+            let wgt = (-(ds[j] - d_min) / self.k).exp();
+            sum += wgt;
+            if grad {
+                g_sum += gs[j] * wgt;
+            }
+        }
+        (d_min - self.k * sum.max(1.0).ln(), nearest, g_sum.normalize_or_zero())
+    }
+
+    /// The first point of the smooth surface along the unit camera-frame ray `d` before
+    /// `t_limit`: (ray parameter, nearest primitive, normal).
+    fn hit(&self, d: DVec3, t_limit: f64) -> Option<(f64, usize, DVec3)> {
+        let mut near = [0u16; 64];
+        let mut count = 0;
+        let (mut t0, mut t1) = (f64::INFINITY, 0.0f64);
+        for (i, part) in self.parts.iter().enumerate() {
+            let along = part.centre.dot(d);
+            if part.centre.length_squared() - along * along > part.bound * part.bound || count == near.len() {
+                continue;
+            }
+            if let Some((t_in, _)) = intersect(&part.grown, d) {
+                near[count] = i as u16;
+                count += 1;
+                t0 = t0.min(t_in);
+                t1 = t1.max(along + part.bound);
+            }
+        }
+        if count == 0 {
+            return None;
+        }
+        if count == 1 {
+            // One primitive within reach: the field is its own distance, the surface itself.
+            let part = &self.parts[near[0] as usize];
+            return intersect(&part.shape, d).filter(|(t, _)| *t <= t_limit).map(|(t, n)| (t, part.prim, n));
+        }
+        let near = &near[..count];
+        let t_end = t1.min(t_limit);
+        let mut t = t0.max(0.0);
+        let mut before = t;
+        for _ in 0..Self::MAX_STEPS {
+            if t > t_end {
+                return None;
+            }
+            let (f, _, _) = self.field(d * t, near, false);
+            if f < Self::HIT_MM {
+                if f < -Self::HIT_MM {
+                    // Stepped in (the ellipsoid's distance is first-order): bisect back out.
+                    let (mut lo, mut hi) = (before, t);
+                    for _ in 0..12 {
+                        let mid = 0.5 * (lo + hi);
+                        if self.field(d * mid, near, false).0 > 0.0 { lo = mid } else { hi = mid }
+                    }
+                    t = hi;
+                }
+                if t > t_limit {
+                    return None;
+                }
+                let (_, prim, n) = self.field(d * t, near, true);
+                return Some((t, prim, if n == DVec3::ZERO { -d } else { n }));
+            }
+            before = t;
+            t += f;
+        }
+        None
+    }
+}
+
 /// `l` moved so that `o` is the origin (rays from `o`).
 fn shifted(l: &Local, o: DVec3) -> Local {
     match *l {
@@ -906,6 +1116,74 @@ mod tests {
             assert_eq!(out.rgb.get_pixel(0, 0).0, [0, 255, 0]);
             assert_eq!(out.depth_mm[0], 0.0);
         }
+    }
+
+    fn skin(organic_mm: f64) -> Surface {
+        Surface::Skin(Arc::new(crate::synth::look::SkinLook {
+            tone: [0.8, 0.6, 0.5],
+            flush: [0.8, 0.6, 0.5],
+            blotch_amount: 0.0,
+            blotch_mm: 10.0,
+            pore_amount: 0.0,
+            seed: 1,
+            creases: Vec::new(),
+            nails: Vec::new(),
+            nail_colour: [0.9; 3],
+            knuckles_mm: Vec::new(),
+            organic_mm,
+        }))
+    }
+
+    #[test]
+    fn organic_skin_grows_a_web_where_primitives_meet_and_nowhere_else() {
+        // Two fingers in a V that meet at the bottom, seen from the front, 1 px = 0.78 mm.
+        let camera = Camera::look_at(Intrinsics::from_fov(128, 128, 0.4), DVec3::ZERO, DVec3::Z, DVec3::NEG_Y);
+        let r = Renderer::new(camera);
+        let v = |organic_mm: f64| {
+            let finger = |x: f64| Primitive {
+                shape: Shape::Capsule { a: DVec3::new(0.0, 15.0, 250.0), b: DVec3::new(x, -30.0, 250.0), radius: 6.0 },
+                surface: skin(organic_mm),
+                label: Label::Hand { joints: [1, 2, 255] },
+            };
+            let mut s = scene(vec![finger(-25.0), finger(25.0)]);
+            s.background = Background::Colour([0.0, 0.0, 1.0]);
+            r.render(&s)
+        };
+        let (plain, organic) = (v(0.0), v(3.0));
+        let hand = |out: &Render| (0..128 * 128).filter(|&k| out.hand_mask.as_raw()[k] == 255).count();
+        let row_width = |out: &Render, y: u32| (0..128).filter(|&x| out.hand_mask.get_pixel(x, y)[0] == 255).count();
+        let px = |mm: f64| (mm * 64.0 / (250.0 * 0.2f64.tan()) + 63.5).round() as u32;
+        // On the centre line 14 mm above the junction the capsules are 0.8 mm away: background
+        // between plain capsules, inside the web (which reaches 3 ln 2 = 2.1 mm out there).
+        let crotch = px(15.0 - 14.0);
+        assert_eq!(plain.hand_mask.get_pixel(64, crotch)[0], 0);
+        assert_eq!(organic.hand_mask.get_pixel(64, crotch)[0], 255);
+        // Far from the junction each finger keeps its width (one primitive: no growth)...
+        let far = px(-22.0);
+        let (w0, w1) = (row_width(&plain, far), row_width(&organic, far));
+        assert!(w0 > 10 && w1.abs_diff(w0) <= 1, "widths {w0} vs {w1}");
+        // ...and its depth: the centre line of the left finger at that row.
+        let x = (0..64).find(|&x| plain.hand_mask.get_pixel(x, far)[0] == 255).unwrap() + (w0 / 4) as u32;
+        let k = (far * 128 + x) as usize;
+        assert!(
+            (plain.depth_mm[k] - organic.depth_mm[k]).abs() < 0.05,
+            "{} vs {}",
+            plain.depth_mm[k],
+            organic.depth_mm[k]
+        );
+        // The web adds a few percent of area, not a blob.
+        let (a0, a1) = (hand(&plain), hand(&organic));
+        assert!(a1 > a0 + 10 && (a1 as f64) < 1.1 * a0 as f64, "area {a0} -> {a1}");
+        // Plain skin renders exactly as before the organic surface existed.
+        let mut s = scene(vec![Primitive {
+            shape: Shape::Capsule { a: DVec3::new(0.0, 15.0, 250.0), b: DVec3::new(-25.0, -30.0, 250.0), radius: 6.0 },
+            surface: Surface::Solid([0.8, 0.6, 0.5]),
+            label: Label::Hand { joints: [1, 2, 255] },
+        }]);
+        s.background = Background::Colour([0.0, 0.0, 1.0]);
+        let solid = r.render(&s);
+        s.primitives[0].surface = skin(0.0);
+        assert_eq!(solid.depth_mm, r.render(&s).depth_mm);
     }
 
     #[test]

@@ -55,10 +55,13 @@ pub struct LookOmit {
     /// Lens distortion, white balance, exposure, gamma, vignetting, defocus, motion blur,
     /// noise and JPEG: a clean camera.
     pub camera: bool,
+    /// The organic hand surface (the smooth union of the hand's primitives, webs between the
+    /// fingers): the plain union of capsules and the palm's ellipsoid.
+    pub shape: bool,
 }
 
 impl LookOmit {
-    pub const PARTS: [&'static str; 6] = ["views", "skin", "light", "arm", "scene", "camera"];
+    pub const PARTS: [&'static str; 7] = ["views", "skin", "light", "arm", "scene", "camera", "shape"];
 
     /// Parses a comma-separated list of [`LookOmit::PARTS`] (empty: nothing left out).
     pub fn parse(list: &str) -> Result<LookOmit, String> {
@@ -71,6 +74,7 @@ impl LookOmit {
                 "arm" => o.arm = true,
                 "scene" => o.scene = true,
                 "camera" => o.camera = true,
+                "shape" => o.shape = true,
                 other => {
                     return Err(format!("unknown style part `{other}` (known: {})", LookOmit::PARTS.join(", ")));
                 }
@@ -81,7 +85,7 @@ impl LookOmit {
 
     /// The parts left out, comma-separated (empty for none).
     pub fn names(&self) -> String {
-        let on = [self.views, self.skin, self.light, self.arm, self.scene, self.camera];
+        let on = [self.views, self.skin, self.light, self.arm, self.scene, self.camera, self.shape];
         LookOmit::PARTS.iter().zip(on).filter(|(_, o)| *o).map(|(n, _)| *n).collect::<Vec<_>>().join(",")
     }
 
@@ -180,6 +184,9 @@ pub struct SkinLook {
     pub nail_colour: [f32; 3],
     /// Knuckle centres, for the flush.
     pub knuckles_mm: Vec<DVec3>,
+    /// Smoothing radius (mm) of the organic surface: the renderer draws the smooth union of
+    /// the primitives wearing this skin (`render::SkinUnion`); 0 keeps their plain union.
+    pub organic_mm: f64,
 }
 
 impl SkinLook {
@@ -360,6 +367,7 @@ fn skin_look(joints: &[DVec3; NUM_JOINTS], rot: DMat3, rng: &mut Rng) -> SkinLoo
         nails,
         nail_colour: [rng.range(0.85, 1.0) as f32, rng.range(0.7, 0.8) as f32, rng.range(0.68, 0.78) as f32],
         knuckles_mm: knuckles,
+        organic_mm: 0.0,
     }
 }
 
@@ -441,6 +449,11 @@ pub fn rotate_shape(shape: &Shape, r: DMat3, pivot: DVec3) -> Shape {
     }
 }
 
+/// Range (mm) of the organic surface's smoothing radius: 1.5 mm keeps the fingers apart and
+/// rounds the joints; 4 mm grows webs a few millimetres deep and fills small gaps between
+/// touching fingers.
+pub const ORGANIC_MM: (f64, f64) = (1.5, 4.0);
+
 /// Turns `moment` into its realistic version, drawing from `rng` only. `size` is the crop's
 /// side in pixels (for the background patch).
 pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, size: u32, rng: &mut Rng) {
@@ -481,6 +494,13 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
     }
     let rot = hand::rotation_matrix(moment.params.rotation());
     let mut skin_parts = skin_look(&moment.joints_mm, rot, rng);
+    // Drawn from the look's own seed, not from `rng`: every other draw stays as it was before
+    // the organic surface existed, so `--style-omit shape` renders the former style exactly.
+    skin_parts.organic_mm = if assets.omit.shape {
+        0.0
+    } else {
+        Rng::derive(skin_parts.seed, 0x0F6A_41C5).range(ORGANIC_MM.0, ORGANIC_MM.1)
+    };
     if assets.omit.skin {
         skin_parts.flush = skin_parts.tone;
         skin_parts.blotch_amount = 0.0;
@@ -700,8 +720,8 @@ mod tests {
     #[test]
     fn each_omitted_part_is_left_out_and_the_rest_of_the_image_stays_the_same() {
         assert_eq!(LookOmit::parse("").unwrap(), LookOmit::default());
-        let all = LookOmit::parse("views, skin,light,arm,scene,camera").unwrap();
-        assert_eq!(all.names(), "views,skin,light,arm,scene,camera");
+        let all = LookOmit::parse("views, skin,light,arm,scene,camera,shape").unwrap();
+        assert_eq!(all.names(), "views,skin,light,arm,scene,camera,shape");
         assert!(LookOmit::parse("skin,hair").unwrap_err().contains("`hair`"));
         let mut bare_arms = 0;
         for seed in 0..12 {
@@ -736,6 +756,10 @@ mod tests {
                         assert!(matches!(r.object_surface, Surface::Solid(c) if c == classic.object_colour));
                     }
                     "camera" => assert_eq!((r.camera.clone(), r.k1), (CameraEffects::clean(), 0.0)),
+                    "shape" => {
+                        assert_eq!(r.skin.organic_mm, 0.0);
+                        assert!((ORGANIC_MM.0..ORGANIC_MM.1).contains(&full_r.skin.organic_mm));
+                    }
                     _ => unreachable!(),
                 }
             }
@@ -776,6 +800,7 @@ mod tests {
             nails: vec![Nail { tip_mm: DVec3::ZERO, axis: DVec3::Y, dorsal: DVec3::Z, radius_mm: 7.0, length_mm: 8.0 }],
             nail_colour: [0.95, 0.75, 0.72],
             knuckles_mm: Vec::new(),
+            organic_mm: 0.0,
         };
         let lum = |c: [f32; 3]| c[0] + c[1] + c[2];
         let back = look.albedo(DVec3::new(0.0, -3.0, 6.5));
