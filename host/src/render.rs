@@ -3,8 +3,12 @@
 //! Primitives (spheres, capsules, ellipsoids, capped cylinders, boxes, the textured ArUco
 //! cube) are given in the world frame. For each camera they are moved into the camera frame,
 //! each is intersected only with the rays of the pixels its projected bounding box covers
-//! (a z-buffer), and the nearest hit is shaded Lambert plus ambient. Every pixel's ray is
-//! computed once per camera, distortion included, so projection and rendering agree exactly.
+//! (a z-buffer), and the nearest hit is shaded Lambert plus ambient (or the realistic style's
+//! rich light). A hand whose skin asks for it is drawn as the smooth union of its primitives
+//! (`SkinUnion`, sphere-traced where two or more come within reach of a ray). Every pixel's
+//! ray is computed once per camera, distortion included, so projection and rendering agree
+//! exactly. `trace` (joint visibility, shadows) keeps the plain union: the organic surface is
+//! at most a few millimetres outside it.
 
 use std::sync::Arc;
 
@@ -514,19 +518,50 @@ impl Renderer {
     #[inline(never)]
     fn smooth_skin_pass(&self, skin: &SkinUnion, t_buf: &mut [f64], id_buf: &mut [u32], normals: &mut [DVec3]) {
         let (w, h) = (self.width(), self.height());
-        let mut near = vec![false; (w * h) as usize];
-        for part in &skin.parts {
+        let n = (w * h) as usize;
+        // Which parts each pixel's ray comes within reach of, gathered part by part over its
+        // screen box (most are small), then grouped by pixel.
+        let mut reached: Vec<(u32, u16, f32, f32)> = Vec::new();
+        let mut count = vec![0u32; n + 1];
+        for (i, part) in skin.parts.iter().enumerate() {
             let bx = self.screen_box(part.centre, part.bound, w, h);
             for y in bx[1]..bx[3] {
-                let row = (y * w) as usize;
-                near[row + bx[0] as usize..row + bx[2] as usize].fill(true);
+                for x in bx[0]..bx[2] {
+                    let k = (y * w + x) as usize;
+                    if let Some((t_in, t_far)) = part.reach(self.rays[k]) {
+                        reached.push((k as u32, i as u16, t_in as f32, t_far as f32));
+                        count[k + 1] += 1;
+                    }
+                }
             }
         }
-        for (k, _) in near.iter().enumerate().filter(|(_, n)| **n) {
+        for k in 0..n {
+            count[k + 1] += count[k];
+        }
+        let mut fill = count.clone();
+        let mut slots = vec![(0u16, 0.0f32, 0.0f32); reached.len()];
+        for &(k, i, t_in, t_far) in &reached {
+            slots[fill[k as usize] as usize] = (i, t_in, t_far);
+            fill[k as usize] += 1;
+        }
+        let mut near = [0u16; 64];
+        for k in 0..n {
+            let these = &slots[count[k] as usize..count[k + 1] as usize];
+            // With one part or none in reach the z-buffer's answer is already the surface.
+            if these.len() < 2 {
+                continue;
+            }
+            let (mut t0, mut t1) = (f64::INFINITY, 0.0f64);
+            let m = these.len().min(near.len());
+            for (slot, &(i, t_in, t_far)) in near.iter_mut().zip(these) {
+                *slot = i;
+                t0 = t0.min(f64::from(t_in));
+                t1 = t1.max(f64::from(t_far));
+            }
             // The union's own hit bounds the smooth one (which encloses it) from behind.
             let behind =
                 if id_buf[k] != u32::MAX && skin.is_part[id_buf[k] as usize] { t_buf[k] + 1e-6 } else { t_buf[k] };
-            if let Some((t, prim, nrm)) = skin.hit(self.rays[k], behind) {
+            if let Some((t, prim, nrm)) = skin.march(self.rays[k], &near[..m], t0, t1, behind) {
                 t_buf[k] = t;
                 id_buf[k] = prim as u32;
                 normals[k] = nrm;
@@ -832,6 +867,17 @@ struct SkinPart {
     bound: f64,
 }
 
+impl SkinPart {
+    /// Where the unit ray `d` enters the grown shape, and a ray parameter past all of it.
+    fn reach(&self, d: DVec3) -> Option<(f64, f64)> {
+        let along = self.centre.dot(d);
+        if self.centre.length_squared() - along * along > self.bound * self.bound {
+            return None;
+        }
+        intersect(&self.grown, d).map(|(t_in, _)| (t_in, along + self.bound))
+    }
+}
+
 impl SkinUnion {
     const REACH: f64 = 4.0;
     const MAX_STEPS: usize = 96;
@@ -924,26 +970,31 @@ impl SkinUnion {
         let mut count = 0;
         let (mut t0, mut t1) = (f64::INFINITY, 0.0f64);
         for (i, part) in self.parts.iter().enumerate() {
-            let along = part.centre.dot(d);
-            if part.centre.length_squared() - along * along > part.bound * part.bound || count == near.len() {
-                continue;
+            if count == near.len() {
+                break;
             }
-            if let Some((t_in, _)) = intersect(&part.grown, d) {
+            if let Some((t_in, t_far)) = part.reach(d) {
                 near[count] = i as u16;
                 count += 1;
                 t0 = t0.min(t_in);
-                t1 = t1.max(along + part.bound);
+                t1 = t1.max(t_far);
             }
         }
-        if count == 0 {
-            return None;
+        self.march(d, &near[..count], t0, t1, t_limit)
+    }
+
+    /// `hit` for a ray whose parts within reach are `near` (indices into `parts`), entered
+    /// first at `t0` and all behind at `t1`.
+    fn march(&self, d: DVec3, near: &[u16], t0: f64, t1: f64, t_limit: f64) -> Option<(f64, usize, DVec3)> {
+        match near {
+            [] => return None,
+            [only] => {
+                // One primitive within reach: the field is its own distance, the surface itself.
+                let part = &self.parts[*only as usize];
+                return intersect(&part.shape, d).filter(|(t, _)| *t <= t_limit).map(|(t, n)| (t, part.prim, n));
+            }
+            _ => {}
         }
-        if count == 1 {
-            // One primitive within reach: the field is its own distance, the surface itself.
-            let part = &self.parts[near[0] as usize];
-            return intersect(&part.shape, d).filter(|(t, _)| *t <= t_limit).map(|(t, n)| (t, part.prim, n));
-        }
-        let near = &near[..count];
         let t_end = t1.min(t_limit);
         let mut t = t0.max(0.0);
         let mut before = t;
