@@ -108,6 +108,14 @@ enum Command {
         /// Seconds each grasp is held.
         #[arg(long, default_value_t = 2.0)]
         hold: f64,
+        /// The frames' look: classic (the bundled clip's) or realistic (the training style,
+        /// with the world of a still head camera: one photograph, light and camera for the clip).
+        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
+        style: egograsp_host::train::sample::Style,
+        /// Photographs and textures for the realistic style; the clip draws from the fifth the
+        /// detector never trains on (docs/detector.md).
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
     },
     /// Datasets: validation and statistics.
     Dataset {
@@ -488,13 +496,19 @@ fn run(cli: Cli) -> Result<()> {
                 start.elapsed().as_secs_f64()
             );
         }
-        Command::Clip { out, seed, fps, grasps, hold } => {
+        Command::Clip { out, seed, fps, grasps, hold, style, backgrounds } => {
+            use egograsp_host::train::sample::Style;
+            let held = match style {
+                Style::Classic => None,
+                Style::Realistic => Some(egograsp_host::detect::load_assets(backgrounds.as_deref())?.1),
+                Style::Mixed => anyhow::bail!("--style mixed: a clip is classic or realistic"),
+            };
             let holds = grasps
                 .iter()
                 .map(|&n| egograsp::taxonomy::Feix::new(n).map_err(|e| anyhow::anyhow!("--grasps: {e}")))
                 .collect::<Result<Vec<_>>>()?;
             let script = egograsp_host::synth::clip::default_script(&holds, hold);
-            let info = egograsp_host::synth::clip::write_clip(&out, seed, &script, fps, 640, 480)?;
+            let info = egograsp_host::synth::clip::write_clip(&out, seed, &script, fps, 640, 480, held.as_deref())?;
             println!("wrote {} frames ({} scripted events) to {}", info.frames.len(), info.events.len(), out.display());
         }
         Command::Dataset { command: DatasetCommand::Check { dir, kind, json } } => {

@@ -57,3 +57,32 @@ fn a_hand_free_clip_logs_no_event() {
     assert!(s.hand_frames <= 4, "hand on {} of 80 hand-free frames", s.hand_frames);
     assert!(egograsp::events::read_events(&log).unwrap().is_empty());
 }
+
+#[test]
+fn the_detector_finds_the_hand_of_a_realistic_clip_and_nothing_while_it_is_away() {
+    use egograsp::taxonomy::Feix;
+    use egograsp_host::synth::clip::{Phase, write_clip};
+    let dir = tempfile::tempdir().unwrap();
+    // 1 s without the hand, a grasp held 2 s, 1 s without: frames 0-9, 10-29, 30-39 at 10 fps.
+    let script = [(1.0, Phase::Absent), (2.0, Phase::Hold(Feix::new(1).unwrap())), (1.0, Phase::Absent)];
+    let assets = egograsp_host::synth::look::Assets::default();
+    let info = write_clip(dir.path(), 5, &script, 10.0, 640, 480, Some(&assets)).unwrap();
+    assert_eq!(info.frames.len(), 40);
+    let mut det = egograsp::detector::HandDetector::load(&model(), 0.5).unwrap();
+    let mut dets = heapless::Vec::new();
+    let (mut held_found, mut away_found) = (0, 0);
+    for (i, f) in info.frames.iter().enumerate() {
+        let rgb = image::open(dir.path().join(&f.file)).unwrap().to_rgb8();
+        let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+        det.detect(egograsp::preprocess::RgbView { data: rgb.as_raw(), width: w, height: h }, &mut dets).unwrap();
+        if (10..30).contains(&i) {
+            held_found += usize::from(!dets.is_empty());
+        } else {
+            away_found += usize::from(!dets.is_empty());
+        }
+    }
+    eprintln!("held {held_found}/20 found, away {away_found}/20");
+    // Measured (docs/detector.md): all 20 held frames, none of the 20 without the hand.
+    assert!(held_found >= 16, "found the held hand on {held_found} of 20 frames");
+    assert_eq!(away_found, 0, "a hand on {away_found} of 20 frames without one");
+}

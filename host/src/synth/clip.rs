@@ -70,6 +70,11 @@ pub fn clip_camera(width: u32, height: u32) -> Camera {
     Camera::look_at(Intrinsics::from_fov(width, height, 1.1), DVec3::ZERO, DVec3::new(35.0, 100.0, 400.0), DVec3::NEG_Y)
 }
 
+/// The classic clip's light (the hand-free frames of the classic look).
+fn classic_light() -> crate::render::Light {
+    crate::render::Light { direction: DVec3::new(0.0, 1.0, 0.5).normalize(), ambient: 0.35, diffuse: 0.6, rich: None }
+}
+
 fn smooth(t: f64) -> f64 {
     let t = t.clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
@@ -90,7 +95,19 @@ fn posed(geometry: &HandGeometry, grip: &Moment, progress: f64) -> Moment {
     m
 }
 
-/// Renders the script at `fps` into `out` (JPEG frames and clip.json).
+/// The clip's world in the realistic style, fixed for the whole clip as a still head camera
+/// sees it: one photograph behind, one set of distractors, one light, one camera's faults.
+struct RealisticWorld {
+    background: crate::render::Background,
+    light: crate::render::Light,
+    distractors: Vec<crate::render::Primitive>,
+    camera: crate::synth::look::CameraEffects,
+}
+
+/// Renders the script at `fps` into `out` (JPEG frames and clip.json): in the classic look, or
+/// with `realistic` in the realistic style drawing from those assets (each grip's hand, skin,
+/// forearm and object dressed as training dresses them; the world of the first grip for all
+/// frames).
 pub fn write_clip(
     out: &Path,
     seed: u64,
@@ -98,6 +115,7 @@ pub fn write_clip(
     fps: f64,
     width: u32,
     height: u32,
+    realistic: Option<&crate::synth::look::Assets>,
 ) -> Result<ClipInfo, DatasetError> {
     std::fs::create_dir_all(out).map_err(|source| DatasetError::Io { path: out.into(), source })?;
     let geometry = HandGeometry::default();
@@ -113,13 +131,47 @@ pub fn write_clip(
             let mut rng = Rng::derive(seed, k as u64);
             let mut m = sample_moment(&geometry, Some(f), &mut rng);
             m.background = crate::render::Background::Procedural { seed: seed % 10_000, base: [0.45, 0.42, 0.38] };
+            if let Some(assets) = realistic {
+                crate::synth::look::realize(&mut m, &geometry, assets, width.max(height), &mut rng);
+            }
             grips.push((k, m));
             events.push(ScriptedEvent { start_s: t0, end_s: t0 + d, feix: f.number(), feix_name: f.name().into() });
         }
         t0 += d;
     }
+    let world = match (realistic, grips.first().and_then(|(_, m)| m.realism.clone())) {
+        (Some(assets), Some(first)) => {
+            let mut rng = Rng::derive(seed ^ 0x5EA1_C11F, 0);
+            // A photograph (or texture, or procedural clutter), never the keying green screen.
+            let mut background = crate::synth::look::background(assets, width, height, &mut rng);
+            for _ in 0..8 {
+                if !matches!(background, crate::render::Background::Colour(_)) {
+                    break;
+                }
+                background = crate::synth::look::background(assets, width, height, &mut rng);
+            }
+            let light = grips.first().map_or_else(classic_light, |(_, m)| m.light.clone());
+            // The board encodes JPEG itself (below): no second compression in the faults.
+            let camera = crate::synth::look::CameraEffects { jpeg_quality: 0, ..first.camera.clone() };
+            Some(RealisticWorld { background, light, distractors: first.distractors.clone(), camera })
+        }
+        _ => None,
+    };
+    if let Some(w) = &world {
+        for (_, m) in grips.iter_mut() {
+            m.background = w.background.clone();
+            m.light = w.light.clone();
+            if let Some(r) = m.realism.as_mut() {
+                let r = std::sync::Arc::make_mut(r);
+                r.distractors = w.distractors.clone();
+            }
+        }
+    }
     let grip_for = |k: usize| grips.iter().find(|(i, _)| i.abs_diff(k) <= 1).map(|(_, m)| m);
-    let background = crate::render::Background::Procedural { seed: seed % 10_000, base: [0.45, 0.42, 0.38] };
+    let background = match &world {
+        Some(w) => w.background.clone(),
+        None => crate::render::Background::Procedural { seed: seed % 10_000, base: [0.45, 0.42, 0.38] },
+    };
     let mut frames = Vec::with_capacity(n);
     let mut rng = Rng::new(seed ^ 0xC11F);
     for i in 0..n {
@@ -140,19 +192,20 @@ pub fn write_clip(
             Some((m, obj)) => renderer.render(&m.scene(obj)).rgb,
             None => {
                 let empty = crate::render::Scene {
-                    primitives: Vec::new(),
-                    light: crate::render::Light {
-                        direction: DVec3::new(0.0, 1.0, 0.5).normalize(),
-                        ambient: 0.35,
-                        diffuse: 0.6,
-                        rich: None,
+                    primitives: world.as_ref().map_or_else(Vec::new, |w| w.distractors.clone()),
+                    light: match &world {
+                        Some(w) => w.light.clone(),
+                        None => classic_light(),
                     },
                     background: background.clone(),
                 };
                 renderer.render(&empty).rgb
             }
         };
-        crate::synth::scene::degrade(&mut img, 2.0, false, &mut rng);
+        match &world {
+            Some(w) => crate::synth::look::develop(&mut img, &w.camera, &mut rng),
+            None => crate::synth::scene::degrade(&mut img, 2.0, false, &mut rng),
+        }
         let file = format!("{i:06}.jpg");
         let path = out.join(&file);
         let mut buf = std::io::Cursor::new(Vec::new());
@@ -168,7 +221,11 @@ pub fn write_clip(
         fps,
         frames,
         events,
-        generator: format!("egograsp-host synth --scene clip --seed {seed} ({})", egograsp::build_info::GIT_DESCRIBE),
+        generator: format!(
+            "egograsp-host clip --seed {seed}{} ({})",
+            if realistic.is_some() { " --style realistic" } else { "" },
+            egograsp::build_info::GIT_DESCRIBE
+        ),
     };
     let path = out.join("clip.json");
     std::fs::write(&path, serde_json::to_string_pretty(&info).unwrap_or_default())
