@@ -903,27 +903,21 @@ impl SkinUnion {
                 continue;
             }
             let by = Self::REACH * k;
-            let grown = match locals[i].0 {
-                Local::Sphere { c, r } => Local::Sphere { c, r: r + by },
-                Local::Capsule { a, b, r } => Local::Capsule { a, b, r: r + by },
+            let (grown, centre, bound) = match locals[i].0 {
+                Local::Sphere { c, r } => (Local::Sphere { c, r: r + by }, c, r + by),
+                Local::Capsule { a, b, r } => {
+                    (Local::Capsule { a, b, r: r + by }, 0.5 * (a + b), 0.5 * a.distance(b) + r + by)
+                }
                 Local::Ellipsoid { c, inv } => {
                     // The shape grown by `by` lies inside the ellipsoid with each semi-axis
                     // `by` longer.
                     let axes = inv.inverse();
                     let grow = |v: DVec3| v * ((v.length() + by) / v.length().max(1e-9));
                     let grown = DMat3::from_cols(grow(axes.x_axis), grow(axes.y_axis), grow(axes.z_axis));
-                    Local::Ellipsoid { c, inv: grown.inverse() }
+                    let bound = grown.x_axis.length().max(grown.y_axis.length()).max(grown.z_axis.length());
+                    (Local::Ellipsoid { c, inv: grown.inverse() }, c, bound)
                 }
                 // No distance for these: they stay plain primitives.
-                Local::Cylinder { .. } | Local::Cuboid { .. } => continue,
-            };
-            let (centre, bound) = match grown {
-                Local::Sphere { c, r } => (c, r),
-                Local::Capsule { a, b, r } => (0.5 * (a + b), 0.5 * a.distance(b) + r),
-                Local::Ellipsoid { c, inv } => {
-                    let axes = inv.inverse();
-                    (c, axes.x_axis.length().max(axes.y_axis.length()).max(axes.z_axis.length()))
-                }
                 Local::Cylinder { .. } | Local::Cuboid { .. } => continue,
             };
             is_part[i] = true;
@@ -1170,19 +1164,8 @@ mod tests {
     }
 
     fn skin(organic_mm: f64) -> Surface {
-        Surface::Skin(Arc::new(crate::synth::look::SkinLook {
-            tone: [0.8, 0.6, 0.5],
-            flush: [0.8, 0.6, 0.5],
-            blotch_amount: 0.0,
-            blotch_mm: 10.0,
-            pore_amount: 0.0,
-            seed: 1,
-            creases: Vec::new(),
-            nails: Vec::new(),
-            nail_colour: [0.9; 3],
-            knuckles_mm: Vec::new(),
-            organic_mm,
-        }))
+        let plain = crate::synth::look::SkinLook::plain([0.8, 0.6, 0.5]);
+        Surface::Skin(Arc::new(crate::synth::look::SkinLook { organic_mm, ..plain }))
     }
 
     #[test]

@@ -139,8 +139,9 @@ pub fn write_clip(
         }
         t0 += d;
     }
-    let world = match (realistic, grips.first().and_then(|(_, m)| m.realism.clone())) {
-        (Some(assets), Some(first)) => {
+    let first = grips.first().and_then(|(_, m)| Some((m.light.clone(), m.realism.clone()?)));
+    let world = match (realistic, first) {
+        (Some(assets), Some((light, first))) => {
             let mut rng = Rng::derive(seed ^ 0x5EA1_C11F, 0);
             // A photograph (or texture, or procedural clutter), never the keying green screen.
             let mut background = crate::synth::look::background(assets, width, height, &mut rng);
@@ -150,7 +151,6 @@ pub fn write_clip(
                 }
                 background = crate::synth::look::background(assets, width, height, &mut rng);
             }
-            let light = grips.first().map_or_else(classic_light, |(_, m)| m.light.clone());
             // The board encodes JPEG itself (below): no second compression in the faults.
             let camera = crate::synth::look::CameraEffects { jpeg_quality: 0, ..first.camera.clone() };
             Some(RealisticWorld { background, light, distractors: first.distractors.clone(), camera })

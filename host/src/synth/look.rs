@@ -190,6 +190,23 @@ pub struct SkinLook {
 }
 
 impl SkinLook {
+    /// An even skin of `tone`: no blotches, pores, creases, nails or flush, the plain union.
+    pub fn plain(tone: [f32; 3]) -> SkinLook {
+        SkinLook {
+            tone,
+            flush: tone,
+            blotch_amount: 0.0,
+            blotch_mm: 10.0,
+            pore_amount: 0.0,
+            seed: 1,
+            creases: Vec::new(),
+            nails: Vec::new(),
+            nail_colour: [0.9; 3],
+            knuckles_mm: Vec::new(),
+            organic_mm: 0.0,
+        }
+    }
+
     pub fn albedo(&self, p: DVec3) -> [f32; 3] {
         for n in &self.nails {
             let q = p - n.tip_mm;
@@ -784,12 +801,7 @@ mod tests {
     #[test]
     fn nails_sit_on_the_back_of_the_fingertip_and_creases_darken_the_joints() {
         let look = SkinLook {
-            tone: [0.8, 0.6, 0.5],
             flush: [0.8, 0.5, 0.4],
-            blotch_amount: 0.0,
-            blotch_mm: 10.0,
-            pore_amount: 0.0,
-            seed: 1,
             creases: vec![Crease {
                 centre_mm: DVec3::new(0.0, 20.0, 0.0),
                 axis: DVec3::Y,
@@ -799,8 +811,7 @@ mod tests {
             }],
             nails: vec![Nail { tip_mm: DVec3::ZERO, axis: DVec3::Y, dorsal: DVec3::Z, radius_mm: 7.0, length_mm: 8.0 }],
             nail_colour: [0.95, 0.75, 0.72],
-            knuckles_mm: Vec::new(),
-            organic_mm: 0.0,
+            ..SkinLook::plain([0.8, 0.6, 0.5])
         };
         let lum = |c: [f32; 3]| c[0] + c[1] + c[2];
         let back = look.albedo(DVec3::new(0.0, -3.0, 6.5));
