@@ -86,6 +86,31 @@ pub fn begin_steady_state() {
     }
 }
 
+/// Fixes glibc's mmap and trim thresholds at 128 KiB, for the start of a process that loads
+/// models. Left alone, glibc raises its mmap threshold each time a large mmapped block is
+/// freed (up to 32 MiB), so that the model loader's later buffers (file bytes, parsed
+/// tensors, the graphs before and after optimisation) come from the heap, and what they free
+/// stays resident behind live blocks. Fixed, every block of 128 KiB or more is its own
+/// mapping and goes back to the system when freed: the start-up peak of plain `egograsp` fell
+/// by 3-6 MB (docs/speed.md). The frame loop makes no system allocation, so it does not pay
+/// for the extra mappings.
+pub fn fix_system_thresholds() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        unsafe extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        // glibc's malloc.h: M_TRIM_THRESHOLD -1, M_MMAP_THRESHOLD -3.
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_MMAP_THRESHOLD: i32 = -3;
+        // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 128 << 10);
+            mallopt(M_TRIM_THRESHOLD, 128 << 10);
+        }
+    }
+}
+
 impl Default for PoolAllocator {
     fn default() -> Self {
         Self::new()

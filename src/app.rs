@@ -97,6 +97,9 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
         let path = root.join(rel);
         let card = load_card(&path)?;
         report(&format!("model {}: {} ({:?}, {:?})", path.display(), card.name, card.kind, card.precision));
+        if let (crate::contract::Precision::Int8, Some(why)) = (card.precision, crate::model::int8_slow_here()) {
+            report(&format!("  note: {why}"));
+        }
     }
     let device = Path::new(&board.camera.device);
     if !device.exists() {
@@ -134,6 +137,10 @@ pub struct RunOptions {
     pub detector_model: Option<PathBuf>,
     /// The window search even where the profile names a detector.
     pub no_detector: bool,
+    /// Run the keypoint model and the detector in this precision instead of the profile's:
+    /// each model file's `-int8.onnx` / `-f32.onnx` sibling. On x86 CPUs with AVX2 but no
+    /// AVX-512 VNNI, tract's int8 kernels run 30-50x slower than its f32 ones (docs/speed.md).
+    pub precision: Option<crate::contract::Precision>,
     pub print_events: bool,
     pub stats_every_s: f64,
 }
@@ -151,6 +158,7 @@ impl RunOptions {
             keypoint_model: None,
             detector_model: None,
             no_detector: false,
+            precision: None,
             print_events: true,
             stats_every_s: 10.0,
         })
@@ -174,6 +182,11 @@ pub struct RunSummary {
     pub events_total: u64,
     /// Frames whose timestamp was repeated or stepped back (held at the previous time).
     pub time_repairs: u64,
+    /// Tracks dropped by a periodic check that found no box on them (`Pipeline::drift_drops`).
+    pub drift_drops: u64,
+    /// Weak tracks re-seeded from a box on them, and weak tracks dropped for want of one.
+    pub weak_reseeds: u64,
+    pub weak_drops: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -207,7 +220,38 @@ impl RunOptions {
         }
         let profile = self.board.detector.as_ref();
         let path = self.detector_model.clone().or_else(|| profile.map(|d| self.root.join(&d.model)))?;
+        let path = self.precision.map_or(path.clone(), |p| with_precision(&path, p));
         Some((path, profile.map_or(0.5, |d| d.min_score), profile.map_or(10, |d| d.every_frames)))
+    }
+
+    /// The keypoint model: `--model`, else the profile's, in the asked precision.
+    pub fn keypoint_path(&self) -> PathBuf {
+        let path = self.keypoint_model.clone().unwrap_or_else(|| self.root.join(&self.board.model.keypoints));
+        self.precision.map_or(path.clone(), |p| with_precision(&path, p))
+    }
+}
+
+/// The file of a model in another precision: the shipped models come in pairs named
+/// `NAME-int8.onnx` and `NAME-f32.onnx`. A name without either suffix is kept (its card's
+/// precision is checked at load, so a mismatch is still refused).
+pub fn with_precision(path: &Path, precision: crate::contract::Precision) -> PathBuf {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else { return path.to_path_buf() };
+    let Some(stem) = name.strip_suffix("-int8.onnx").or_else(|| name.strip_suffix("-f32.onnx")) else {
+        return path.to_path_buf();
+    };
+    path.with_file_name(format!("{stem}-{}.onnx", precision.name()))
+}
+
+/// Refuses a model whose card says another precision than the run asked for.
+fn check_precision(opts: &RunOptions, card: &crate::contract::ModelCard, path: &Path) -> Result<(), AppError> {
+    match opts.precision {
+        Some(p) if card.precision != p => Err(AppError::Usage(format!(
+            "{}: --precision {} asked, but its card says {}",
+            path.display(),
+            p.name(),
+            card.precision.name()
+        ))),
+        _ => Ok(()),
     }
 }
 
@@ -216,8 +260,13 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
     use crate::estimate::KeypointEstimator;
     use crate::grasp::GraspClassifier;
     use crate::model::LoadedModel;
-    let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
-    let estimator = KeypointEstimator::new(LoadedModel::load(&kp)?)?;
+    let kp = opts.keypoint_path();
+    let kp_model = LoadedModel::load(&kp)?;
+    check_precision(opts, &kp_model.card, &kp)?;
+    if let (crate::contract::Precision::Int8, Some(why)) = (kp_model.card.precision, crate::model::int8_slow_here()) {
+        log::warn!("{}: {why}", kp.display());
+    }
+    let estimator = KeypointEstimator::new(kp_model)?;
     let classifier = GraspClassifier::new(LoadedModel::load(&opts.root.join(&opts.board.model.grasp))?)?;
     let g = &opts.board.grasp;
     let cfg = crate::pipeline::PipelineConfig {
@@ -233,7 +282,11 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
         detect_every: opts.detector().map_or(0, |d| d.2),
     };
     let detector = match opts.detector() {
-        Some((path, min_score, _)) => Some(crate::detector::HandDetector::load(&path, min_score)?),
+        Some((path, min_score, _)) => {
+            let d = crate::detector::HandDetector::load(&path, min_score)?;
+            check_precision(opts, d.card(), &path)?;
+            Some(d)
+        }
         None => None,
     };
     Ok(crate::pipeline::Pipeline::with_detector(cfg, estimator, detector, classifier))
@@ -244,11 +297,13 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
 pub fn run(opts: &RunOptions) -> Result<RunSummary, AppError> {
     use crate::capture::ThreadedSource;
     use crate::source::{PacedSource, ReplaySource};
-    let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
-    load_card(&kp)?;
+    let kp = opts.keypoint_path();
+    // Cards first: a missing file, a bad card or a precision the run did not ask for is
+    // refused before the source opens.
+    check_precision(opts, &load_card(&kp)?, &kp)?;
     load_card(&opts.root.join(&opts.board.model.grasp))?;
     if let Some((det, _, _)) = opts.detector() {
-        load_card(&det)?;
+        check_precision(opts, &load_card(&det)?, &det)?;
     }
     match &opts.input {
         Input::Replay(dir) => {
@@ -312,7 +367,22 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
             break;
         };
         let t1 = std::time::Instant::now();
-        pipeline.process(&frame, meta, &mut event)?;
+        let time_s = meta.time_s;
+        let r = pipeline.process(&frame, meta, &mut event)?;
+        if log::log_enabled!(log::Level::Trace) {
+            // RUST_LOG=egograsp::app=trace: why a hand was or was not taken up, frame by frame
+            // (`box`: the best box of the last frame the detector ran on).
+            let best = pipeline.detections().first().map_or((0.0, false), |d| (d.score, d.left));
+            log::trace!(
+                "frame t={time_s:.3} hand={} detected={} conf={:.3} class={:?} box={:.3}{}",
+                r.hand,
+                r.detected,
+                r.confidence,
+                r.class,
+                best.0,
+                if best.1 { "L" } else { "R" }
+            );
+        }
         let t2 = std::time::Instant::now();
         if let Some(e) = event.take() {
             emit(e, &mut log, &mut summary);
@@ -356,6 +426,9 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
     summary.hand_frames = pipeline.hand_frames;
     summary.detections = pipeline.detections;
     summary.time_repairs = pipeline.time_repairs;
+    summary.drift_drops = pipeline.drift_drops;
+    summary.weak_reseeds = pipeline.weak_reseeds;
+    summary.weak_drops = pipeline.weak_drops;
     summary.decode_failures = source.decode_failures();
     summary.dropped = source.dropped();
     summary.elapsed_s = start.elapsed().as_secs_f64();

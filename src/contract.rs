@@ -35,6 +35,16 @@ pub enum Precision {
     Int8,
 }
 
+impl Precision {
+    /// The name used in cards, file names and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Int8 => "int8",
+        }
+    }
+}
+
 /// Order of the colour channels the model expects.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -99,6 +99,17 @@ struct RunArgs {
     /// Search for hands with the keypoint model over fixed windows instead of the detector.
     #[arg(long)]
     no_detector: bool,
+    /// Run the keypoint model and the detector in this precision (each model's -int8 / -f32
+    /// sibling file). f32 is the fast one on x86 CPUs with AVX2 but no AVX-512 VNNI, where
+    /// tract's int8 kernels are slow; int8 uses less memory (docs/speed.md).
+    #[arg(long, value_enum)]
+    precision: Option<PrecisionArg>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum PrecisionArg {
+    Int8,
+    F32,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -153,6 +164,10 @@ fn options(
         keypoint_model: args.model.clone(),
         detector_model: args.detector.clone(),
         no_detector: args.no_detector,
+        precision: args.precision.map(|p| match p {
+            PrecisionArg::Int8 => egograsp::contract::Precision::Int8,
+            PrecisionArg::F32 => egograsp::contract::Precision::F32,
+        }),
         print_events,
         stats_every_s: 10.0,
     })
@@ -194,9 +209,16 @@ fn print_summary(s: &app::RunSummary) {
         s.dropped,
         s.events_total
     );
+    if s.drift_drops + s.weak_reseeds + s.weak_drops > 0 {
+        eprintln!(
+            "tracking: {} weak tracks re-seeded by the detector, {} weak and {} drifted tracks dropped",
+            s.weak_reseeds, s.weak_drops, s.drift_drops
+        );
+    }
 }
 
 fn main() -> ExitCode {
+    egograsp::alloc::fix_system_thresholds();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     let cli = Cli::parse();
     match run(cli) {
@@ -256,7 +278,7 @@ fn run(cli: Cli) -> Result<(), AppError> {
             let mut opts = opts;
             opts.stats_every_s = 0.0;
             let s = app::run(&opts)?;
-            let kp = opts.keypoint_model.clone().unwrap_or_else(|| opts.root.join(&opts.board.model.keypoints));
+            let kp = opts.keypoint_path();
             let alone = app::bench_models(std::slice::from_ref(&kp), 5, 20)?;
             print_summary(&s);
             println!("{:<32} {:>9} {:>9} {:>8}", "stage", "p50 ms", "p95 ms", "frames");

@@ -91,6 +91,13 @@ pub const TRACK_SCORE_RATIO: f32 = 0.5;
 /// Checks in a row that find no box on the track before it counts as a drift and is dropped.
 pub const DRIFT_MISSES: u32 = 2;
 
+/// A track whose keypoint confidence is under this multiple of `min_hand_confidence` is weak:
+/// the keypoint model is barely holding it (a hand moving fast, half out of its square), so
+/// the detector runs on that frame instead of waiting for the periodic check, as MediaPipe
+/// re-runs its palm detector on a low landmark score. A box on the track then re-seeds the
+/// square; a weak track with no box on it is dropped at once.
+pub const WEAK_TRACK_RATIO: f32 = 1.5;
+
 /// Detection windows evaluated per frame while no hand is tracked. The search is spread over
 /// frames (the large windows first) so that a frame without a hand costs a few model runs,
 /// not all of them: the frame rate holds while the wearer's hand is out of view.
@@ -283,6 +290,10 @@ pub struct Pipeline {
     pub multi_hand_frames: u64,
     /// Tracks dropped because the detector saw no hand where they were.
     pub drift_drops: u64,
+    /// Weak tracks (`WEAK_TRACK_RATIO`) that the detector re-seeded from a box on them.
+    pub weak_reseeds: u64,
+    /// Weak tracks dropped because the detector saw no hand where they were.
+    pub weak_drops: u64,
     last_time_s: f64,
 }
 
@@ -317,6 +328,8 @@ impl Pipeline {
             acquire_score,
             multi_hand_frames: 0,
             drift_drops: 0,
+            weak_reseeds: 0,
+            weak_drops: 0,
             classifier,
             roi: None,
             search_cursor: 0,
@@ -466,8 +479,9 @@ impl Pipeline {
     /// taken instead, of the board's side if there is one.
     fn find_with_detector(&mut self, frame: &FrameBuf, conf: &mut f32, min_side: f32) -> Result<bool, ModelError> {
         let tracking = self.roi.is_some() && *conf >= self.cfg.min_hand_confidence;
+        let weak = tracking && *conf < self.cfg.min_hand_confidence * WEAK_TRACK_RATIO;
         let check = tracking && self.cfg.detect_every > 0 && self.since_check + 1 >= self.cfg.detect_every;
-        if tracking && !check {
+        if tracking && !check && !weak {
             self.since_check += 1;
             return Ok(false);
         }
@@ -481,16 +495,25 @@ impl Pipeline {
         if tracking {
             let track = keypoint_box(&self.estimate);
             let roi = self.roi.unwrap_or(Square { cx: track.cx, cy: track.cy, side: 0.0 });
-            let on_track = self.dets.iter().any(|d| d.iou(&track) >= TRACK_MATCH_IOU || roi.contains(d.cx, d.cy));
-            if on_track {
+            let on_track = |d: &&Detection| d.iou(&track) >= TRACK_MATCH_IOU || roi.contains(d.cx, d.cy);
+            // The boxes are sorted by score: the first on the track is its best.
+            if let Some(d) = self.dets.iter().find(on_track).copied() {
                 self.check_misses = 0;
+                if weak {
+                    self.weak_reseeds += 1;
+                    self.reseed(frame, &d, conf, min_side)?;
+                }
                 return Ok(true);
             }
             self.check_misses += 1;
-            if self.check_misses < DRIFT_MISSES {
+            if !weak && self.check_misses < DRIFT_MISSES {
                 return Ok(true);
             }
-            self.drift_drops += 1;
+            if weak {
+                self.weak_drops += 1;
+            } else {
+                self.drift_drops += 1;
+            }
         }
         self.check_misses = 0;
         self.roi = None;
@@ -512,6 +535,21 @@ impl Pipeline {
             *conf = self.estimate.mean_confidence();
         }
         Ok(true)
+    }
+
+    /// A weak track's square re-seeded from the box on it: the keypoint model runs on the
+    /// box's square, and its estimate replaces the track's when it is the more confident.
+    fn reseed(&mut self, frame: &FrameBuf, d: &Detection, conf: &mut f32, min_side: f32) -> Result<(), ModelError> {
+        let size = self.estimator.input_size();
+        let roi = Square::of_detection(d, min_side);
+        self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.candidate)?;
+        let c = self.candidate.mean_confidence();
+        if c > *conf {
+            std::mem::swap(&mut self.estimate, &mut self.candidate);
+            self.track_left = d.left;
+            *conf = c;
+        }
+        Ok(())
     }
 
     fn to_event(&self, e: crate::smoothing::SmoothedEvent) -> Option<GraspEvent> {

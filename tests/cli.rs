@@ -157,3 +157,31 @@ fn bench_profile_prints_the_time_per_operator_and_needs_models() {
     assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
     assert!(text(&out).1.contains("--profile needs --models"), "{}", text(&out).1);
 }
+
+#[test]
+fn precision_takes_each_models_sibling_and_refuses_a_card_that_disagrees() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    for f in ["edge96-real-int8", "detector-int8", "grasp-feix33-96"] {
+        for ext in ["onnx", "json"] {
+            std::fs::copy(repo.join(format!("models/{f}.{ext}")), models.join(format!("{f}.{ext}"))).unwrap();
+        }
+    }
+    // Only the int8 files are here: --precision f32 names the f32 sibling it looked for.
+    let out = egograsp(&["run", "--replay", "nowhere", "--precision", "f32"], dir.path());
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("models/edge96-real-f32.onnx: not found"), "{stderr}");
+    // A file without the -int8 / -f32 suffix is kept, and its card's precision is checked.
+    std::fs::copy(models.join("edge96-real-int8.onnx"), models.join("mine.onnx")).unwrap();
+    let card = std::fs::read_to_string(models.join("edge96-real-int8.json")).unwrap();
+    std::fs::write(models.join("mine.json"), card.replace("\"edge96-real-int8.onnx\"", "\"mine.onnx\"")).unwrap();
+    let out =
+        egograsp(&["run", "--replay", "nowhere", "--model", "models/mine.onnx", "--precision", "f32"], dir.path());
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("models/mine.onnx: --precision f32 asked, but its card says int8"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

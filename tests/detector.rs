@@ -114,10 +114,19 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     let mut buf = egograsp::source::FrameBuf::new(w, h);
     let mut event = None;
     let (mut checked, mut hands, mut was_hand) = (0, 0, false);
+    let weak_below = opts.board.grasp.min_hand_confidence * egograsp::pipeline::WEAK_TRACK_RATIO;
     while let Some(meta) = src.next_frame(&mut buf).unwrap() {
         let r = pipeline.process(&buf, meta, &mut event).unwrap();
         hands += usize::from(r.hand);
         checked += usize::from(r.detected);
+        // A weak track does not wait for the periodic check: the detector runs on its frame
+        // (where it does not, the confidence is the track's own).
+        assert!(
+            !r.hand || r.detected || r.confidence >= weak_below,
+            "a weak track (confidence {}) at {} s went on without the detector",
+            r.confidence,
+            meta.time_s
+        );
         // A hand is only ever taken up on a frame where the detector ran and found one.
         if r.hand && !was_hand {
             let strong = pipeline.detections().iter().any(|d| d.score >= pipeline.acquire_score());
@@ -127,4 +136,9 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     }
     assert!(checked > 0 && hands > 0, "{checked} detector passes, {hands} hand frames");
     assert_eq!(pipeline.drift_drops, 0, "the clip's single hand is never lost to a drift");
+    // Measured (int8 pair): 4 weak tracks re-seeded during the approaches, none dropped (the
+    // hand is always under a box). None would mean the weak path no longer runs.
+    eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
+    assert!((1..=10).contains(&pipeline.weak_reseeds), "{} weak tracks re-seeded", pipeline.weak_reseeds);
+    assert_eq!(pipeline.weak_drops, 0, "the clip's hand is never lost to a weak track");
 }

@@ -25,12 +25,25 @@ fn root() -> PathBuf {
 
 #[test]
 fn events_on_the_bundled_clip_match_its_script() {
+    script_matches(None);
+}
+
+/// The f32 pair (`--precision f32`: `edge96-real-f32` and `detector-f32`), the fast form on
+/// x86 CPUs without AVX-512 VNNI, logs the same two holds. Before weak tracks were re-seeded
+/// by the detector it logged a third, spurious 6-frame event (docs/detector.md).
+#[test]
+fn the_f32_pair_matches_the_script_too() {
+    script_matches(Some(egograsp::contract::Precision::F32));
+}
+
+fn script_matches(precision: Option<egograsp::contract::Precision>) {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("events.jsonl");
     let opts = RunOptions {
         events: Some(log.clone()),
         print_events: false,
         stats_every_s: 0.0,
+        precision,
         ..RunOptions::demo(&root()).unwrap()
     };
     let summary = app::run(&opts).unwrap();

@@ -71,7 +71,8 @@ pub enum DetectorCommand {
         val_every: usize,
         #[arg(long)]
         backgrounds: Option<PathBuf>,
-        /// Start from this run's weights (a fresh optimiser and learning-rate schedule).
+        /// Start from this run's weights, or from an f32 export such as models/detector-f32.onnx
+        /// (a fresh optimiser and learning-rate schedule).
         #[arg(long)]
         init: Option<PathBuf>,
         /// Rendering threads (default: every core).

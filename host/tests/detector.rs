@@ -21,10 +21,10 @@ fn shipped_detector_on_held_out_renders() {
         detect::evaluate(&model(), &Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None }, 0.5, 2).unwrap();
     eprintln!("{s:?}");
     assert!(s.hands >= 80, "{s:?}");
-    // Measured with the shipped model: recall 0.66 (0.67 before the organic hand surface),
-    // side 0.99, no hand-free frame with a box (docs/detector.md); the bounds leave room for
-    // other CPUs' rounding, not for a regression.
-    assert!(s.recall_iou50 >= 0.58, "{s:?}");
+    // Measured with the shipped model (s3 of session 16): recall 0.731, side 0.962, no
+    // hand-free frame with a box (s2 before it: 0.657, side 0.99; docs/detector.md); the
+    // bounds leave room for other CPUs' rounding, not for a fall back to s2.
+    assert!(s.recall_iou50 >= 0.68, "{s:?}");
     assert!(s.side_accuracy >= 0.9, "{s:?}");
     assert!(s.hand_free_frames >= 20 && s.hand_free_frames_with_detection <= 2, "{s:?}");
 }

@@ -41,6 +41,8 @@ pub enum DetectError {
     Model(#[from] egograsp::model::ModelError),
     #[error("{}: {message}", path.display())]
     Labels { path: PathBuf, message: String },
+    #[error(transparent)]
+    Import(#[from] crate::train::import::ImportError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DetectError + '_ {
@@ -399,6 +401,11 @@ pub fn train(
     } else {
         device.seed(cfg.seed);
         let net = match &cfg.init_from {
+            // Shapes are checked now; the statistics are measured once frames are rendered.
+            Some(init) if crate::train::is_onnx_init(init) => {
+                crate::train::import::det_net_from_onnx(init, &cfg.net, &[], &Device::flex())?;
+                DetNet::new(&cfg.net, &device)
+            }
             Some(init) => {
                 let base = read_config(init)?;
                 if base.net != cfg.net {
@@ -418,6 +425,15 @@ pub fn train(
     let t0 = Instant::now();
     let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
+    if step == 0
+        && let Some(init) = cfg.init_from.as_ref().filter(|p| crate::train::is_onnx_init(p))
+    {
+        let calibration: Vec<Vec<f32>> = frames.iter().take(64).map(|f| input_of(&f.rgb, &cfg.net)).collect();
+        log::info!("initialising from {} (batch norm measured on {} frames)", init.display(), calibration.len());
+        let imported = crate::train::import::det_net_from_onnx(init, &cfg.net, &calibration, &Device::flex())?;
+        // Through a record, so that the parameters are the tracked leaves a backward pass needs.
+        net = DetNet::new(&cfg.net, &device).load_record(imported.into_record());
+    }
     let val = prepared(VALIDATION_SEED, cfg.val_frames, &cfg.net, &held, workers);
     let log_path = dir.join("metrics.jsonl");
     let mut log_file = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).map_err(io(&log_path))?;
@@ -474,6 +490,11 @@ fn lineage(cfg: &DetTrainConfig) -> String {
     // A longer chain is a loop of configs naming each other.
     for _ in 0..16 {
         let Some(init) = next else { break };
+        if crate::train::is_onnx_init(&init) {
+            // The file's own card says how it was made.
+            out.push_str(&format!(", fine-tuned from {}", init.display()));
+            break;
+        }
         match (read_config(&init), read_step(&init)) {
             (Ok(base), Ok(step)) => {
                 out.push_str(&format!(
@@ -580,8 +601,7 @@ pub fn export(
         test_int8: DetScores::default(),
     };
     for (precision, bytes) in [(Precision::F32, &f32_bytes), (Precision::Int8, &int8_bytes)] {
-        let tag = if precision == Precision::F32 { "f32" } else { "int8" };
-        let name = format!("{stem}-{tag}");
+        let name = format!("{stem}-{}", precision.name());
         let path = parent.join(format!("{name}.onnx"));
         std::fs::write(&path, bytes).map_err(io(&path))?;
         let mut card = ModelCard {

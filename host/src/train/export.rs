@@ -827,8 +827,7 @@ pub fn export_checkpoint(
         test_int8: Vec::new(),
     };
     for (precision, bytes) in [(Precision::F32, &f32_bytes), (Precision::Int8, &int8_bytes)] {
-        let tag = if precision == Precision::F32 { "f32" } else { "int8" };
-        let name = format!("{stem}-{tag}");
+        let name = format!("{stem}-{}", precision.name());
         let path = parent.join(format!("{name}.onnx"));
         let provenance = Provenance {
             command: command.into(),

@@ -22,7 +22,9 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use prost::Message;
 
-use super::model::{ConvBn, HandNet, NetConfig};
+use super::model::{Block, ConvBn, HandNet, NetConfig, Upsample};
+use crate::detect::net::{DetConfig, DetNet};
+use egograsp::detector::DET_CHANNELS;
 use egograsp::skeleton::NUM_JOINTS;
 
 /// Why an ONNX file cannot be read back into a network.
@@ -131,6 +133,22 @@ impl Reader<'_> {
         }
         Ok(layer)
     }
+
+    /// Every weighted layer of the file was taken: it is the configuration's network.
+    fn finish(&self, config_name: &str) -> Result<(), ImportError> {
+        let left = self.layers.len();
+        if left == 0 {
+            return Ok(());
+        }
+        Err(ImportError::Graph {
+            path: self.path.into(),
+            message: format!(
+                "holds {} weighted layers, configuration `{config_name}` has {}",
+                self.index + left,
+                self.index
+            ),
+        })
+    }
 }
 
 fn param<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Param<Tensor<D>> {
@@ -169,6 +187,15 @@ fn load_conv_bn(r: &mut Reader<'_>, cb: &mut ConvBn, what: &str, device: &Device
     Ok(())
 }
 
+/// A residual block's layers in the order `IrBuilder::push_blocks` wrote them.
+fn load_block(r: &mut Reader<'_>, block: &mut Block, what: &str, device: &Device) -> Result<(), ImportError> {
+    if let Some(d) = block.downsample.as_mut() {
+        load_conv_bn(r, d, &format!("{what} downsample"), device)?;
+    }
+    load_conv_bn(r, &mut block.conv1, &format!("{what} conv1"), device)?;
+    load_conv_bn(r, &mut block.conv2, &format!("{what} conv2"), device)
+}
+
 /// Reads `path` (an f32 export of a network with configuration `cfg`) into a `HandNet`, with
 /// batch norm statistics measured on `calibration` images ([3, S, S] each, normalised).
 pub fn net_from_onnx(
@@ -177,18 +204,12 @@ pub fn net_from_onnx(
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<HandNet, ImportError> {
-    let layers = read_layers(path)?;
-    let total = layers.len();
-    let mut r = Reader { path, layers: layers.into_iter(), index: 0 };
+    let mut r = Reader { path, layers: read_layers(path)?.into_iter(), index: 0 };
     let mut net = HandNet::new(cfg, device);
     load_conv_bn(&mut r, &mut net.stem, "the stem", device)?;
     for (s, stage) in net.stages.iter_mut().enumerate() {
         for (b, block) in stage.iter_mut().enumerate() {
-            if let Some(d) = block.downsample.as_mut() {
-                load_conv_bn(&mut r, d, &format!("stage {s} block {b} downsample"), device)?;
-            }
-            load_conv_bn(&mut r, &mut block.conv1, &format!("stage {s} block {b} conv1"), device)?;
-            load_conv_bn(&mut r, &mut block.conv2, &format!("stage {s} block {b} conv2"), device)?;
+            load_block(&mut r, block, &format!("stage {s} block {b}"), device)?;
         }
     }
     let enc = *cfg.stage_channels.last().unwrap_or(&0);
@@ -199,33 +220,12 @@ pub fn net_from_onnx(
     net.pose2.weight = param(p2.weight, [cfg.pose_hidden, 3 * NUM_JOINTS], device);
     net.pose2.bias = Some(param(p2.bias, [3 * NUM_JOINTS], device));
     for (i, up) in net.decoder.iter_mut().enumerate() {
-        let mut bias: Option<Vec<f32>> = None;
-        for p in 0..4 {
-            let what = format!("decoder stage {i} phase {p}");
-            let layer = r.next("Conv", &conv_dims(&up.phases[p]), &what)?;
-            set_conv(&mut up.phases[p], layer.weight, device);
-            // The four phases share one batch norm, so the export gave them one bias.
-            if let Some(b0) = &bias
-                && b0.iter().zip(&layer.bias).any(|(a, b)| (a - b).abs() > 1e-5 * (1.0 + a.abs()))
-            {
-                return Err(ImportError::Graph {
-                    path: path.into(),
-                    message: format!("{what}: its bias differs from phase 0's; not a phase-split export"),
-                });
-            }
-            bias.get_or_insert(layer.bias);
-        }
-        set_bn(&mut up.bn, bias.unwrap_or_default(), device);
+        load_upsample(&mut r, path, up, &format!("decoder stage {i}"), device)?;
     }
     let head = r.next("Conv", &conv_dims(&net.head), "the heatmap head")?;
     set_conv(&mut net.head, head.weight, device);
     net.head.bias = Some(param(head.bias, [NUM_JOINTS], device));
-    if r.index != total {
-        return Err(ImportError::Graph {
-            path: path.into(),
-            message: format!("holds {total} weighted layers, configuration `{}` has {}", cfg.name, r.index),
-        });
-    }
+    r.finish(&cfg.name)?;
     reinflate(&mut net, cfg, calibration, device);
     Ok(net)
 }
@@ -276,22 +276,11 @@ impl Moments {
 /// The forward pass of `HandNet::forward` (inference), recording each batch norm's input in
 /// a fixed order: stem, then per block downsample, conv1, conv2, then the decoder stages.
 fn record(net: &HandNet, x: Tensor<4>, m: &mut Moments) {
-    fn bn(cb: &ConvBn, x: Tensor<4>, m: &mut Moments, k: &mut usize) -> Tensor<4> {
-        let y = cb.conv.forward(x);
-        m.add(*k, &y);
-        *k += 1;
-        cb.bn.forward(y)
-    }
     let mut k = 0usize;
-    let mut y = net.pool.forward(relu(bn(&net.stem, x, m, &mut k)));
+    let mut y = net.pool.forward(relu(record_conv_bn(&net.stem, x, m, &mut k)));
     for stage in &net.stages {
         for block in stage {
-            let skip = match &block.downsample {
-                Some(d) => bn(d, y.clone(), m, &mut k),
-                None => y.clone(),
-            };
-            let h = relu(bn(&block.conv1, y, m, &mut k));
-            y = relu(bn(&block.conv2, h, m, &mut k) + skip);
+            y = record_block(block, y, m, &mut k);
         }
     }
     for up in &net.decoder {
@@ -302,16 +291,52 @@ fn record(net: &HandNet, x: Tensor<4>, m: &mut Moments) {
     }
 }
 
+/// A convolution and its batch norm, recording the batch norm's input as entry `k`.
+fn record_conv_bn(cb: &ConvBn, x: Tensor<4>, m: &mut Moments, k: &mut usize) -> Tensor<4> {
+    let y = cb.conv.forward(x);
+    m.add(*k, &y);
+    *k += 1;
+    cb.bn.forward(y)
+}
+
+/// `Block::forward`, recording downsample, conv1, conv2 (the order of `block_bns`).
+fn record_block(block: &Block, y: Tensor<4>, m: &mut Moments, k: &mut usize) -> Tensor<4> {
+    let skip = match &block.downsample {
+        Some(d) => record_conv_bn(d, y.clone(), m, k),
+        None => y.clone(),
+    };
+    let h = relu(record_conv_bn(&block.conv1, y, m, k));
+    relu(record_conv_bn(&block.conv2, h, m, k) + skip)
+}
+
+fn block_bns<'a>(block: &'a mut Block, out: &mut Vec<&'a mut BatchNorm>) {
+    if let Some(d) = block.downsample.as_mut() {
+        out.push(&mut d.bn);
+    }
+    out.push(&mut block.conv1.bn);
+    out.push(&mut block.conv2.bn);
+}
+
+/// The statistics `record` gathers over `calibration` inputs of `[3, h, w]`, 16 at a time.
+fn measure(
+    calibration: &[Vec<f32>],
+    [h, w]: [usize; 2],
+    device: &Device,
+    mut record: impl FnMut(Tensor<4>, &mut Moments),
+) -> Moments {
+    let mut m = Moments::default();
+    for chunk in calibration.chunks(16) {
+        let data: Vec<f32> = chunk.iter().flatten().copied().collect();
+        // Inference is exact whatever the statistics, so one pass measures every layer.
+        record(Tensor::<4>::from_data(TensorData::new(data, [chunk.len(), 3, h, w]), device), &mut m);
+    }
+    m
+}
+
 fn bn_list(net: &mut HandNet) -> Vec<&mut BatchNorm> {
     let mut out = vec![&mut net.stem.bn];
-    for stage in net.stages.iter_mut() {
-        for block in stage.iter_mut() {
-            if let Some(d) = block.downsample.as_mut() {
-                out.push(&mut d.bn);
-            }
-            out.push(&mut block.conv1.bn);
-            out.push(&mut block.conv2.bn);
-        }
+    for block in net.stages.iter_mut().flatten() {
+        block_bns(block, &mut out);
     }
     for up in net.decoder.iter_mut() {
         out.push(&mut up.bn);
@@ -326,14 +351,13 @@ fn reinflate(net: &mut HandNet, cfg: &NetConfig, calibration: &[Vec<f32>], devic
         return;
     }
     let s = cfg.input_size;
-    let mut m = Moments::default();
-    for chunk in calibration.chunks(16) {
-        let data: Vec<f32> = chunk.iter().flatten().copied().collect();
-        let x = Tensor::<4>::from_data(TensorData::new(data, [chunk.len(), 3, s, s]), device);
-        // Inference is exact whatever the statistics, so one pass measures every layer.
-        record(net, x, &mut m);
-    }
-    for (k, bn) in bn_list(net).into_iter().enumerate() {
+    let m = measure(calibration, [s, s], device, |x, m| record(net, x, m));
+    apply_moments(bn_list(net), &m, device);
+}
+
+/// Rewrites the `k`-th batch norm from the `k`-th recorded statistics (see the module's comment).
+fn apply_moments(bns: Vec<&mut BatchNorm>, m: &Moments, device: &Device) {
+    for (k, bn) in bns.into_iter().enumerate() {
         let (mean, var) = m.mean_var(k);
         let n = mean.len();
         let eps = bn.epsilon as f32;
@@ -343,6 +367,92 @@ fn reinflate(net: &mut HandNet, cfg: &NetConfig, calibration: &[Vec<f32>], devic
         bn.running_mean = state(mean, device);
         bn.running_var = state(var, device);
     }
+}
+
+/// Reads `path` (an f32 export of a detector of configuration `cfg`, as `detector export`
+/// writes it) into a `DetNet`, with batch norm statistics measured on `calibration` inputs
+/// ([3, H, W] each, normalised): what lets a fresh checkout fine-tune the shipped detector
+/// (`detector train --init models/detector-f32.onnx`) without the run folder it came from.
+pub fn det_net_from_onnx(
+    path: &Path,
+    cfg: &DetConfig,
+    calibration: &[Vec<f32>],
+    device: &Device,
+) -> Result<DetNet, ImportError> {
+    let mut r = Reader { path, layers: read_layers(path)?.into_iter(), index: 0 };
+    let mut net = DetNet::new(cfg, device);
+    load_conv_bn(&mut r, &mut net.c1, "the first convolution", device)?;
+    load_conv_bn(&mut r, &mut net.c2, "the second convolution", device)?;
+    for (name, blocks) in [("stride 8", &mut net.s8), ("stride 16", &mut net.s16)] {
+        for (b, block) in blocks.iter_mut().enumerate() {
+            load_block(&mut r, block, &format!("{name} block {b}"), device)?;
+        }
+    }
+    load_upsample(&mut r, path, &mut net.up, "the upsampling", device)?;
+    load_conv_bn(&mut r, &mut net.fuse, "the fusing convolution", device)?;
+    let head = r.next("Conv", &conv_dims(&net.head), "the detection head")?;
+    set_conv(&mut net.head, head.weight, device);
+    net.head.bias = Some(param(head.bias, [DET_CHANNELS], device));
+    r.finish(&cfg.name)?;
+    if !calibration.is_empty() {
+        let m = measure(calibration, [cfg.input_h, cfg.input_w], device, |x, m| record_det(&net, x, m));
+        let mut bns = vec![&mut net.c1.bn, &mut net.c2.bn];
+        for block in net.s8.iter_mut().chain(net.s16.iter_mut()) {
+            block_bns(block, &mut bns);
+        }
+        bns.push(&mut net.up.bn);
+        bns.push(&mut net.fuse.bn);
+        apply_moments(bns, &m, device);
+    }
+    Ok(net)
+}
+
+/// The four phases of an upsampling and the one batch norm they share.
+fn load_upsample(
+    r: &mut Reader<'_>,
+    path: &Path,
+    up: &mut Upsample,
+    what: &str,
+    device: &Device,
+) -> Result<(), ImportError> {
+    let mut bias: Option<Vec<f32>> = None;
+    for p in 0..4 {
+        let what = format!("{what} phase {p}");
+        let layer = r.next("Conv", &conv_dims(&up.phases[p]), &what)?;
+        set_conv(&mut up.phases[p], layer.weight, device);
+        // The four phases share one batch norm, so the export gave them one bias.
+        if let Some(b0) = &bias
+            && b0.iter().zip(&layer.bias).any(|(a, b)| (a - b).abs() > 1e-5 * (1.0 + a.abs()))
+        {
+            return Err(ImportError::Graph {
+                path: path.into(),
+                message: format!("{what}: its bias differs from phase 0's; not a phase-split export"),
+            });
+        }
+        bias.get_or_insert(layer.bias);
+    }
+    set_bn(&mut up.bn, bias.unwrap_or_default(), device);
+    Ok(())
+}
+
+/// `DetNet::forward` (inference), recording each batch norm's input in the order of
+/// `det_net_from_onnx`'s list.
+fn record_det(net: &DetNet, x: Tensor<4>, m: &mut Moments) {
+    let mut k = 0usize;
+    let y = relu(record_conv_bn(&net.c1, x, m, &mut k));
+    let mut s8 = relu(record_conv_bn(&net.c2, y, m, &mut k));
+    for block in &net.s8 {
+        s8 = record_block(block, s8, m, &mut k);
+    }
+    let mut s16 = s8.clone();
+    for block in &net.s16 {
+        s16 = record_block(block, s16, m, &mut k);
+    }
+    let pre = net.up.interleaved(s16);
+    m.add(k, &pre);
+    k += 1;
+    let u = relu(net.up.bn.forward(pre));
+    let _ = record_conv_bn(&net.fuse, relu(u + s8), m, &mut k);
 }
 
 #[cfg(test)]
@@ -409,5 +519,56 @@ mod tests {
         std::fs::write(&junk, b"not a model").expect("write");
         let e = net_from_onnx(&junk, &NetConfig::tiny(), &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("junk.onnx") && e.contains("not an ONNX model"), "{e}");
+    }
+
+    #[test]
+    fn a_detector_export_reads_back_into_the_same_detector() {
+        use crate::detect::net::{DetConfig, DetNet};
+        let device = Device::flex();
+        let cfg = DetConfig::tiny();
+        device.seed(5);
+        let (w, h) = (cfg.input_w, cfg.input_h);
+        let mut rng = crate::rng::Rng::new(8);
+        let images: Vec<Vec<f32>> =
+            (0..6).map(|_| (0..3 * w * h).map(|_| rng.range(-1.5, 1.5) as f32).collect()).collect();
+        let flat: Vec<f32> = images.iter().flatten().copied().collect();
+        let ad = device.clone().autodiff();
+        let trained = DetNet::new(&cfg, &device).to_device(&ad);
+        for _ in 0..3 {
+            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
+            let _ = trained.forward(x);
+        }
+        let net = trained.valid();
+        let bytes = net.ir(&cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("d-f32.onnx");
+        std::fs::write(&path, &bytes).expect("write");
+        let back = det_net_from_onnx(&path, &cfg, &images, &device).expect("import");
+        let out = |n: &DetNet| {
+            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &device);
+            n.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
+        };
+        let (o0, o1) = (out(&net), out(&back));
+        assert_eq!(o0.len(), 6 * 6 * (h / 8) * (w / 8));
+        assert!(max_diff(&o0, &o1) < 1e-4, "outputs differ by {}", max_diff(&o0, &o1));
+        // Training-mode batch norm on the calibration batch stays close to inference.
+        let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
+        let train_mode = back.to_device(&ad).forward(x).into_data().try_to_vec::<f32>().unwrap_or_default();
+        let scale = o1.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-3);
+        assert!(
+            max_diff(&train_mode, &o1) < 0.05 * scale,
+            "training mode moves outputs by {}",
+            max_diff(&train_mode, &o1)
+        );
+        // A keypoint export is not a detector: refused naming the layer.
+        let kp = HandNet::new(&NetConfig::tiny(), &device);
+        let kp_path = dir.path().join("kp.onnx");
+        std::fs::write(
+            &kp_path,
+            Ir::from_net(&kp, &NetConfig::tiny()).map(|ir| ir.to_f32_onnx("k", false)).expect("export"),
+        )
+        .expect("write");
+        let e = det_net_from_onnx(&kp_path, &cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("kp.onnx") && e.contains("weighted layer 1 (the first convolution)"), "{e}");
     }
 }
