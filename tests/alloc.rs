@@ -4,6 +4,11 @@
 //! take every block from the pool and none from the system, so memory stays where the
 //! warm-up left it. The allocator is the binary's: `deferred`, pooling from the end of
 //! model loading.
+//!
+//! A test without libtest's harness (`harness = false` in Cargo.toml): the allocator counts
+//! every thread, and the harness's monitor thread allocates when a test runs past 60 seconds
+//! (as this one does on a CPU where tract's int8 kernels are slow), which CI once saw as one
+//! system allocation in the frame loop's count. Here the frame loop is the only thread.
 
 use egograsp::alloc::PoolAllocator;
 use egograsp::app::{self, RunOptions};
@@ -13,7 +18,46 @@ use egograsp::source::{FrameBuf, FrameMeta, FrameSource, ReplaySource};
 #[global_allocator]
 static ALLOC: PoolAllocator = PoolAllocator::deferred();
 
-#[test]
+fn main() {
+    // Test binaries are run with the harness's flags (`cargo test -- --list`, filters, `--skip`):
+    // listing names the one check, a filter that does not match it (or a `--skip` that does)
+    // skips it, and the values of the other flags are not filters.
+    const NAME: &str = "no_system_allocation_per_frame_after_warm_up";
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "--list") {
+        println!("{NAME}: test");
+        return;
+    }
+    if !selected(NAME, &args) {
+        println!("test {NAME} ... filtered out");
+        return;
+    }
+    // The frame loop's count starts later; nothing of the arguments stays allocated.
+    drop(args);
+    println!("test {NAME} ...");
+    no_system_allocation_per_frame_after_warm_up();
+    println!("test {NAME} ... ok");
+}
+
+/// libtest's selection: a name filter (substring, or whole with `--exact`) and `--skip`.
+fn selected(name: &str, args: &[String]) -> bool {
+    let exact = args.iter().any(|a| a == "--exact");
+    let (mut filters, mut skipped) = (Vec::new(), false);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--skip" => skipped |= it.next().is_some_and(|s| name.contains(s.as_str())),
+            "--test-threads" | "--color" | "--format" | "--logfile" | "-Z" => {
+                it.next();
+            }
+            _ if a.starts_with('-') => {}
+            _ => filters.push(a.as_str()),
+        }
+    }
+    let matches = |f: &&str| if exact { name == *f } else { name.contains(*f) };
+    !skipped && (filters.is_empty() || filters.iter().any(matches))
+}
+
 fn no_system_allocation_per_frame_after_warm_up() {
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root).unwrap() };
@@ -55,6 +99,11 @@ fn no_system_allocation_per_frame_after_warm_up() {
     }
     let warm_events = events;
     let before = ALLOC.stats();
+    // A fixed array, not a Vec: a block held through the count would itself be missed by the pool.
+    let mut classes_before = [0u64; 64];
+    for (size, blocks) in ALLOC.classes() {
+        classes_before[size.trailing_zeros() as usize] = blocks;
+    }
     // Over 100 frames, covering both scripted holds of the next loop (kept short: CI runs it
     // under qemu too).
     let counted = 110;
@@ -62,6 +111,15 @@ fn no_system_allocation_per_frame_after_warm_up() {
         step(i, &mut events);
     }
     let after = ALLOC.stats();
+    // Which block sizes the system served, for the failure message: the first clue to the
+    // buffer that grew.
+    let grown: Vec<String> = ALLOC
+        .classes()
+        .filter_map(|(size, blocks)| {
+            let was = classes_before[size.trailing_zeros() as usize];
+            (blocks > was).then(|| format!("{} x {size} B", blocks - was))
+        })
+        .collect();
     let calls_per_frame = (after.calls - before.calls) as f64 / counted as f64;
     eprintln!(
         "{counted} frames: {} system allocations, {calls_per_frame:.0} pooled allocator calls per frame \
@@ -71,7 +129,11 @@ fn no_system_allocation_per_frame_after_warm_up() {
         after.pooled_bytes as f64 / 1e6
     );
     assert!(events > warm_events, "the counted frames must include grasp events");
-    assert_eq!(after.system - before.system, 0, "system allocations in the steady state");
+    assert_eq!(
+        after.system - before.system,
+        0,
+        "system allocations in the steady state; new blocks by class: {grown:?} (none listed: larger than the classes)"
+    );
     assert_eq!(after.pooled_bytes, before.pooled_bytes);
     // The pool is in use (tract allocates per run): the test would pass vacuously otherwise.
     assert!(calls_per_frame >= 1.0);
