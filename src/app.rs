@@ -143,6 +143,11 @@ pub struct RunOptions {
     pub precision: Option<crate::contract::Precision>,
     pub print_events: bool,
     pub stats_every_s: f64,
+    /// Passes over a replayed clip whose latencies count (`bench --loops`); at least one.
+    pub replay_passes: u32,
+    /// Passes before those, run and logged but left out of the latencies (`bench`'s warm-up:
+    /// the first runs of a model pay for lazy allocations and cold caches).
+    pub warm_up_passes: u32,
 }
 
 impl RunOptions {
@@ -161,6 +166,8 @@ impl RunOptions {
             precision: None,
             print_events: true,
             stats_every_s: 10.0,
+            replay_passes: 1,
+            warm_up_passes: 0,
         })
     }
 }
@@ -307,11 +314,18 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, AppError> {
     }
     match &opts.input {
         Input::Replay(dir) => {
-            let source = ReplaySource::open(dir, f64::from(opts.board.camera.fps)).map_err(source_error)?;
+            let source = ReplaySource::open(dir, f64::from(opts.board.camera.fps))
+                .map_err(source_error)?
+                .looped(opts.warm_up_passes + opts.replay_passes.max(1));
+            let warm_up_frames = u64::from(opts.warm_up_passes) * source.len() as u64;
             if opts.realtime {
-                run_source(opts, &mut ThreadedSource::spawn(PacedSource::new(source)).map_err(source_error)?)
+                run_frames(
+                    opts,
+                    &mut ThreadedSource::spawn(PacedSource::new(source)).map_err(source_error)?,
+                    warm_up_frames,
+                )
             } else {
-                run_source(opts, &mut { source })
+                run_frames(opts, &mut { source }, warm_up_frames)
             }
         }
         Input::Camera(device) => {
@@ -332,6 +346,15 @@ fn source_error(e: crate::source::SourceError) -> AppError {
 
 /// The frame loop over any source until it ends.
 pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource) -> Result<RunSummary, AppError> {
+    run_frames(opts, source, 0)
+}
+
+/// The frame loop; the latencies of the first `warm_up_frames` frames are dropped.
+fn run_frames(
+    opts: &RunOptions,
+    source: &mut dyn crate::source::FrameSource,
+    warm_up_frames: u64,
+) -> Result<RunSummary, AppError> {
     use crate::events::EventLog;
     use crate::pipeline::{STAGES, Stage};
     use crate::source::FrameBuf;
@@ -397,6 +420,9 @@ pub fn run_source(opts: &RunOptions, source: &mut dyn crate::source::FrameSource
         pipeline.latencies.record(Stage::Process, ms(t1, t2));
         pipeline.latencies.record(Stage::Log, ms(t2, t3));
         pipeline.latencies.record(Stage::Total, ms(t0, t3));
+        if pipeline.frames == warm_up_frames {
+            pipeline.latencies.clear();
+        }
         if opts.stats_every_s > 0.0 && last_stats.elapsed().as_secs_f64() >= opts.stats_every_s {
             last_stats = std::time::Instant::now();
             let fps = pipeline.frames as f64 / start.elapsed().as_secs_f64().max(1e-9);

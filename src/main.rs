@@ -46,6 +46,10 @@ enum Command {
         /// Rounds of the interleaved model timing (20 runs of each model per round).
         #[arg(long, default_value_t = 10)]
         rounds: usize,
+        /// Passes over the replayed clip that are timed, after one warm-up pass that is not
+        /// (as dev-tools/mediapipe-bench.py times MediaPipe).
+        #[arg(long, default_value_t = 3)]
+        loops: u32,
         /// With --models: time every node of each model through tract's evaluation hook and
         /// print the time per operator kind and the slowest nodes.
         #[arg(long)]
@@ -170,6 +174,8 @@ fn options(
         }),
         print_events,
         stats_every_s: 10.0,
+        replay_passes: 1,
+        warm_up_passes: 0,
     })
 }
 
@@ -246,7 +252,7 @@ fn run(cli: Cli) -> Result<(), AppError> {
             let opts = options(&args, &root, true, DefaultInput::BoardCamera)?;
             print_summary(&app::run(&opts)?);
         }
-        Some(Command::Bench { args, models, rounds, profile }) => {
+        Some(Command::Bench { args, models, rounds, loops, profile }) => {
             let opts = options(&args, &root, false, DefaultInput::DemoClip)?;
             if profile {
                 if models.is_empty() {
@@ -277,10 +283,20 @@ fn run(cli: Cli) -> Result<(), AppError> {
             }
             let mut opts = opts;
             opts.stats_every_s = 0.0;
+            if matches!(opts.input, app::Input::Replay(_)) {
+                opts.warm_up_passes = 1;
+                opts.replay_passes = loops.max(1);
+            }
             let s = app::run(&opts)?;
             let kp = opts.keypoint_path();
             let alone = app::bench_models(std::slice::from_ref(&kp), 5, 20)?;
             print_summary(&s);
+            if opts.warm_up_passes > 0 {
+                println!(
+                    "timed: {} passes of the clip after {} warm-up pass (its frames are not in the table)",
+                    opts.replay_passes, opts.warm_up_passes
+                );
+            }
             println!("{:<32} {:>9} {:>9} {:>8}", "stage", "p50 ms", "p95 ms", "frames");
             for (name, p50, p95, n) in &s.stages {
                 println!("{name:<32} {p50:>9.2} {p95:>9.2} {n:>8}");

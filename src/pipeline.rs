@@ -95,7 +95,10 @@ pub const DRIFT_MISSES: u32 = 2;
 /// the keypoint model is barely holding it (a hand moving fast, half out of its square), so
 /// the detector runs on that frame instead of waiting for the periodic check, as MediaPipe
 /// re-runs its palm detector on a low landmark score. A box on the track then re-seeds the
-/// square; a weak track with no box on it is dropped at once.
+/// square: the next frame's keypoint run takes the box's square instead of the one the weak
+/// keypoints give (so no frame runs the keypoint model twice after a detector pass, and a
+/// frame's work stays at one detector pass and one keypoint run). A weak track with no box on
+/// it is dropped at once.
 pub const WEAK_TRACK_RATIO: f32 = 1.5;
 
 /// Detection windows evaluated per frame while no hand is tracked. The search is spread over
@@ -191,7 +194,7 @@ const NUM_STAGES: usize = 7;
 
 pub const STAGES: [(&str, Stage); NUM_STAGES] = [
     ("capture+decode", Stage::Capture),
-    ("detect (lost, or a check)", Stage::Detect),
+    ("detect (detector pass: lost, weak or a check)", Stage::Detect),
     ("keypoints (crop+model+decode)", Stage::Keypoints),
     ("grasp (classifier+smoothing)", Stage::Grasp),
     ("log", Stage::Log),
@@ -216,6 +219,11 @@ impl Default for Latencies {
 }
 
 impl Latencies {
+    /// Forgets every sample (the end of a benchmark's warm-up).
+    pub fn clear(&mut self) {
+        self.count = [0; NUM_STAGES];
+    }
+
     pub fn record(&mut self, stage: Stage, ms: f32) {
         let s = stage as usize;
         self.ring[s][self.count[s] % WINDOW] = ms;
@@ -269,6 +277,13 @@ pub struct Pipeline {
     since_check: u32,
     /// Checks in a row without a box on the track.
     check_misses: u32,
+    /// The detector network's own time on this frame (letterbox, model, decode), ms: the
+    /// detect stage; the keypoint runs a detection leads to are the keypoint stage's.
+    detector_ms: f32,
+    /// The square (and side) the next frame's keypoint run takes instead of the track's: a
+    /// weak track's re-seed from the box on it, or the box a dropped track gives way to. The
+    /// keypoint model then runs on it in the next frame, not a second time in this one.
+    next_square: Option<(Square, bool)>,
     /// The score at which a detection starts a track (the profile's `min_score`).
     acquire_score: f32,
     classifier: GraspClassifier,
@@ -329,6 +344,8 @@ impl Pipeline {
             multi_hand_frames: 0,
             drift_drops: 0,
             weak_reseeds: 0,
+            detector_ms: 0.0,
+            next_square: None,
             weak_drops: 0,
             classifier,
             roi: None,
@@ -384,13 +401,18 @@ impl Pipeline {
         let min_side = size as f32 * 0.5;
         let t0 = Instant::now();
         let mut conf = 0.0;
+        let mut lost_now = false;
         if let Some(roi) = self.roi {
             self.estimator.estimate(frame.view(), &roi.crop(size, self.track_left), &mut self.estimate)?;
             conf = self.estimate.mean_confidence();
+            lost_now = conf < self.cfg.min_hand_confidence;
         }
         let t1 = Instant::now();
+        self.detector_ms = 0.0;
         let detected = if self.detector.is_some() {
-            self.find_with_detector(frame, &mut conf, min_side)?
+            // A track lost on this frame is looked for on the next, as MediaPipe does: no frame
+            // runs the keypoint model, the detector and the keypoint model again.
+            !lost_now && self.find_with_detector(frame, &mut conf, min_side)?
         } else {
             self.find_with_windows(frame, &mut conf, min_side)?
         };
@@ -421,12 +443,22 @@ impl Pipeline {
         if let Some(e) = ended {
             *event = self.to_event(e);
         }
+        // After this frame's classification, which read the hand with the side its crop had.
+        if let Some((square, left)) = self.next_square.take() {
+            self.roi = Some(square);
+            self.track_left = left;
+        }
         let t4 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e3;
+        // The detect stage is the detector's pass (with no detector, the window search, which
+        // is keypoint runs standing in for one); the keypoint model's runs on what it found
+        // (take-up, re-seed) are keypoint time.
+        let search_ms = ms(t1, t2);
+        let detect_ms = if self.detector.is_some() { self.detector_ms } else { search_ms };
         if detected {
-            self.latencies.record(Stage::Detect, ms(t1, t2));
+            self.latencies.record(Stage::Detect, detect_ms);
         }
-        self.latencies.record(Stage::Keypoints, ms(t0, t1) + if detected { 0.0 } else { ms(t1, t2) });
+        self.latencies.record(Stage::Keypoints, ms(t0, t1) + if detected { search_ms - detect_ms } else { search_ms });
         self.latencies.record(Stage::Grasp, ms(t2, t4));
         Ok(FrameResult { hand, detected, confidence: conf, class })
     }
@@ -488,7 +520,9 @@ impl Pipeline {
         let Some(detector) = self.detector.as_mut() else { return Ok(false) };
         self.detections += 1;
         self.since_check = 0;
+        let t = Instant::now();
         detector.detect(frame.view(), &mut self.dets)?;
+        self.detector_ms = t.elapsed().as_secs_f32() * 1e3;
         if self.dets.len() >= 2 {
             self.multi_hand_frames += 1;
         }
@@ -501,7 +535,7 @@ impl Pipeline {
                 self.check_misses = 0;
                 if weak {
                     self.weak_reseeds += 1;
-                    self.reseed(frame, &d, conf, min_side)?;
+                    self.next_square = Some((Square::of_detection(&d, min_side), d.left));
                 }
                 return Ok(true);
             }
@@ -528,28 +562,19 @@ impl Pipeline {
             .or_else(|| self.dets.iter().find(strong))
             .copied();
         if let Some(d) = pick {
-            let size = self.estimator.input_size();
             let roi = Square::of_detection(&d, min_side);
-            self.track_left = d.left;
-            self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
-            *conf = self.estimate.mean_confidence();
+            if tracking {
+                // This frame ran the keypoint model on the dropped track already: the box is
+                // taken up on the next frame.
+                self.next_square = Some((roi, d.left));
+            } else {
+                let size = self.estimator.input_size();
+                self.track_left = d.left;
+                self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
+                *conf = self.estimate.mean_confidence();
+            }
         }
         Ok(true)
-    }
-
-    /// A weak track's square re-seeded from the box on it: the keypoint model runs on the
-    /// box's square, and its estimate replaces the track's when it is the more confident.
-    fn reseed(&mut self, frame: &FrameBuf, d: &Detection, conf: &mut f32, min_side: f32) -> Result<(), ModelError> {
-        let size = self.estimator.input_size();
-        let roi = Square::of_detection(d, min_side);
-        self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.candidate)?;
-        let c = self.candidate.mean_confidence();
-        if c > *conf {
-            std::mem::swap(&mut self.estimate, &mut self.candidate);
-            self.track_left = d.left;
-            *conf = c;
-        }
-        Ok(())
     }
 
     fn to_event(&self, e: crate::smoothing::SmoothedEvent) -> Option<GraspEvent> {

@@ -115,6 +115,10 @@ pub struct ReplaySource {
     failures: u64,
     /// Compressed bytes of the current file, reused.
     bytes: Vec<u8>,
+    /// Passes over the clip left after this one (`looped`).
+    loops_left: u32,
+    /// Passes done: frame indices and times continue from them.
+    pass: u32,
 }
 
 impl ReplaySource {
@@ -154,7 +158,33 @@ impl ReplaySource {
                 (w as usize, h as usize)
             }
         };
-        Ok(ReplaySource { dir: dir.to_path_buf(), frames, next: 0, width, height, failures: 0, bytes: Vec::new() })
+        Ok(ReplaySource {
+            dir: dir.to_path_buf(),
+            frames,
+            next: 0,
+            width,
+            height,
+            failures: 0,
+            bytes: Vec::new(),
+            loops_left: 0,
+            pass: 0,
+        })
+    }
+
+    /// Plays the clip `passes` times (at least once) as one stream: each pass's frame indices
+    /// and times follow on from the last, a frame interval after its last frame, so the
+    /// pipeline sees time go forward (benchmarks: `egograsp bench --loops`).
+    pub fn looped(mut self, passes: u32) -> Self {
+        self.loops_left = passes.max(1) - 1;
+        self
+    }
+
+    /// The stream time one pass adds: the clip's span plus one frame interval.
+    fn pass_span_s(&self) -> f64 {
+        let n = self.frames.len();
+        let (first, last) = (self.frames[0].1, self.frames[n - 1].1);
+        let step = if n > 1 { (last - first) / (n - 1) as f64 } else { 1.0 / 30.0 };
+        last - first + step
     }
 
     pub fn dir(&self) -> &Path {
@@ -182,46 +212,58 @@ impl FrameSource for ReplaySource {
 
     fn next_frame(&mut self, buf: &mut FrameBuf) -> Result<Option<FrameMeta>, SourceError> {
         use std::io::Read;
-        while self.next < self.frames.len() {
-            let i = self.next;
-            self.next += 1;
-            let (path, time_s) = &self.frames[i];
-            self.bytes.clear();
-            let read = std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut self.bytes));
-            // A decoder panic on a corrupt file (zune-jpeg has one, see pixels::decode_jpeg) is
-            // a file that does not decode.
-            let bytes = &self.bytes;
-            let decoded = read.map_err(|e| e.to_string()).and_then(|_| {
-                std::panic::catch_unwind(|| image::load_from_memory(bytes).map(|img| img.to_rgb8()))
-                    .map_err(|_| "the decoder failed on a corrupt stream".to_string())?
-                    .map_err(|e| e.to_string())
-            });
-            match decoded {
-                Ok(img) if img.width() as usize == self.width && img.height() as usize == self.height => {
-                    buf.width = self.width;
-                    buf.height = self.height;
-                    buf.data.clear();
-                    buf.data.extend_from_slice(img.as_raw());
-                    return Ok(Some(FrameMeta { index: i as u64, time_s: *time_s }));
+        // A pass whose last files do not decode still ends in the next pass's first frame.
+        loop {
+            if self.next == self.frames.len() {
+                if self.loops_left == 0 {
+                    return Ok(None);
                 }
-                Ok(img) => {
-                    log::warn!(
-                        "{}: skipped, {}x{} instead of {}x{}",
-                        path.display(),
-                        img.width(),
-                        img.height(),
-                        self.width,
-                        self.height
-                    );
-                    self.failures += 1;
-                }
-                Err(e) => {
-                    log::warn!("{}: skipped, cannot decode: {e}", path.display());
-                    self.failures += 1;
+                self.loops_left -= 1;
+                self.pass += 1;
+                self.next = 0;
+            }
+            let (index_base, time_base_s) =
+                ((self.pass as usize * self.frames.len()) as u64, f64::from(self.pass) * self.pass_span_s());
+            while self.next < self.frames.len() {
+                let i = self.next;
+                self.next += 1;
+                let (path, time_s) = &self.frames[i];
+                self.bytes.clear();
+                let read = std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut self.bytes));
+                // A decoder panic on a corrupt file (zune-jpeg has one, see pixels::decode_jpeg) is
+                // a file that does not decode.
+                let bytes = &self.bytes;
+                let decoded = read.map_err(|e| e.to_string()).and_then(|_| {
+                    std::panic::catch_unwind(|| image::load_from_memory(bytes).map(|img| img.to_rgb8()))
+                        .map_err(|_| "the decoder failed on a corrupt stream".to_string())?
+                        .map_err(|e| e.to_string())
+                });
+                match decoded {
+                    Ok(img) if img.width() as usize == self.width && img.height() as usize == self.height => {
+                        buf.width = self.width;
+                        buf.height = self.height;
+                        buf.data.clear();
+                        buf.data.extend_from_slice(img.as_raw());
+                        return Ok(Some(FrameMeta { index: index_base + i as u64, time_s: time_base_s + *time_s }));
+                    }
+                    Ok(img) => {
+                        log::warn!(
+                            "{}: skipped, {}x{} instead of {}x{}",
+                            path.display(),
+                            img.width(),
+                            img.height(),
+                            self.width,
+                            self.height
+                        );
+                        self.failures += 1;
+                    }
+                    Err(e) => {
+                        log::warn!("{}: skipped, cannot decode: {e}", path.display());
+                        self.failures += 1;
+                    }
                 }
             }
         }
-        Ok(None)
     }
 
     fn decode_failures(&self) -> u64 {
@@ -330,5 +372,36 @@ mod tests {
         }
         assert_eq!(last.map(|m| m.index), Some(5));
         assert!(t0.elapsed().as_secs_f64() >= 0.1 - 1e-3);
+    }
+
+    #[test]
+    fn a_looped_replay_continues_indices_and_times_and_skips_a_bad_last_file() {
+        let dir = tempfile::tempdir().unwrap();
+        for i in 0..3u8 {
+            image::RgbImage::from_pixel(4, 2, image::Rgb([i * 40, 0, 0]))
+                .save(dir.path().join(format!("{i}.png")))
+                .unwrap();
+        }
+        // Sorted last: every pass ends on a file that does not decode.
+        std::fs::write(dir.path().join("9.png"), b"not a png").unwrap();
+        let mut src = ReplaySource::open(dir.path(), 10.0).unwrap().looped(3);
+        let mut buf = FrameBuf::new(4, 2);
+        let mut seen = Vec::new();
+        while let Some(m) = src.next_frame(&mut buf).unwrap() {
+            seen.push((m.index, (m.time_s * 1e3).round() as i64, buf.data[0]));
+        }
+        // Four files at 10 fps: a pass spans 0.4 s; the bad file keeps its slot.
+        let want: Vec<(u64, i64, u8)> = (0..3u64)
+            .flat_map(|p| (0..3u64).map(move |i| (p * 4 + i, (p * 400 + i * 100) as i64, i as u8 * 40)))
+            .collect();
+        assert_eq!(seen, want);
+        assert_eq!(src.decode_failures(), 3);
+        // Once is the default: the same clip unlooped ends after its first pass.
+        let mut once = ReplaySource::open(dir.path(), 10.0).unwrap();
+        let mut n = 0;
+        while once.next_frame(&mut buf).unwrap().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 3);
     }
 }

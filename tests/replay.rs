@@ -31,6 +31,36 @@ fn events_on_the_bundled_clip_match_its_script() {
 /// The f32 pair (`--precision f32`: `edge96-real-f32` and `detector-f32`), the fast form on
 /// x86 CPUs without AVX-512 VNNI, logs the same two holds. Before weak tracks were re-seeded
 /// by the detector it logged a third, spurious 6-frame event (docs/detector.md).
+/// `bench`'s protocol: a warm-up pass and timed passes over the clip as one stream. Every
+/// pass logs the script's events (time keeps going forward across passes) and only the timed
+/// passes' frames are in the latencies. The f32 pair: fast on every CPU (docs/speed.md).
+#[test]
+fn a_looped_replay_repeats_the_events_and_times_only_the_passes_after_the_warm_up() {
+    let opts = RunOptions {
+        print_events: false,
+        stats_every_s: 0.0,
+        precision: Some(egograsp::contract::Precision::F32),
+        warm_up_passes: 1,
+        replay_passes: 2,
+        ..RunOptions::demo(&root()).unwrap()
+    };
+    let once = app::run(&RunOptions { warm_up_passes: 0, replay_passes: 1, ..opts.clone() }).unwrap();
+    let looped = app::run(&opts).unwrap();
+    let n = once.frames;
+    assert_eq!(looped.frames, 3 * n);
+    assert_eq!(once.events.len(), 2, "{:?}", once.events);
+    // The warm-up pass starts cold, the later ones from the end of the clip: each pass has the
+    // script's two holds, and every event comes after the one before it.
+    assert_eq!(looped.events.len(), 6, "{:?}", looped.events);
+    for (e, want) in looped.events.iter().zip(once.events.iter().cycle()) {
+        assert_eq!(e.feix, want.feix);
+    }
+    assert!(looped.events.windows(2).all(|w| w[1].start > w[0].end));
+    let timed = |s: &app::RunSummary, stage: &str| s.stages.iter().find(|st| st.0.starts_with(stage)).unwrap().3;
+    assert_eq!(timed(&looped, "process"), 2 * n as usize);
+    assert_eq!(timed(&once, "process"), n as usize);
+}
+
 #[test]
 fn the_f32_pair_matches_the_script_too() {
     script_matches(Some(egograsp::contract::Precision::F32));
