@@ -43,6 +43,7 @@ pub struct KeypointEstimator {
     pose_slot: Option<usize>,
     input: Tensor,
     decoder: HeatmapDecoder,
+    runs: u64,
 }
 
 impl std::fmt::Debug for KeypointEstimator {
@@ -75,6 +76,7 @@ impl KeypointEstimator {
             pose_slot,
             input,
             decoder: HeatmapDecoder::new(hh, hh, TARGET_SIGMA),
+            runs: 0,
             name: model.card.name.clone(),
             model,
         })
@@ -82,6 +84,11 @@ impl KeypointEstimator {
 
     pub fn input_size(&self) -> usize {
         self.input_size
+    }
+
+    /// Times `estimate` ran the model.
+    pub fn runs(&self) -> u64 {
+        self.runs
     }
 
     pub fn card(&self) -> &crate::contract::ModelCard {
@@ -95,6 +102,7 @@ impl KeypointEstimator {
         crop_to_frame: &CropTransform,
         out: &mut HandEstimate,
     ) -> Result<(), ModelError> {
+        self.runs += 1;
         let name = &self.name;
         let run_err = |e: TractError| ModelError::Run { name: name.clone(), message: format!("{e:#}") };
         {

@@ -98,7 +98,7 @@ pub const DRIFT_MISSES: u32 = 2;
 /// square: the next frame's keypoint run takes the box's square instead of the one the weak
 /// keypoints give (so no frame runs the keypoint model twice after a detector pass, and a
 /// frame's work stays at one detector pass and one keypoint run). A weak track with no box on
-/// it is dropped at once.
+/// it is dropped at once, and the next frame, with no track, runs the detector.
 pub const WEAK_TRACK_RATIO: f32 = 1.5;
 
 /// Detection windows evaluated per frame while no hand is tracked. The search is spread over
@@ -281,8 +281,8 @@ pub struct Pipeline {
     /// detect stage; the keypoint runs a detection leads to are the keypoint stage's.
     detector_ms: f32,
     /// The square (and side) the next frame's keypoint run takes instead of the track's: a
-    /// weak track's re-seed from the box on it, or the box a dropped track gives way to. The
-    /// keypoint model then runs on it in the next frame, not a second time in this one.
+    /// weak track's re-seed from the box on it. The keypoint model then runs on it in the next
+    /// frame, not a second time in this one.
     next_square: Option<(Square, bool)>,
     /// The score at which a detection starts a track (the profile's `min_score`).
     acquire_score: f32,
@@ -367,6 +367,11 @@ impl Pipeline {
     }
 
     /// Whether hands come from a detector.
+    /// Keypoint model runs so far (at most one per frame with a detector).
+    pub fn keypoint_runs(&self) -> u64 {
+        self.estimator.runs()
+    }
+
     pub fn has_detector(&self) -> bool {
         self.detector.is_some()
     }
@@ -552,6 +557,11 @@ impl Pipeline {
         self.check_misses = 0;
         self.roi = None;
         *conf = 0.0;
+        if tracking {
+            // This frame ran the keypoint model on the dropped track already: the next frame
+            // has no track, so the detector runs on it and takes a hand up there.
+            return Ok(true);
+        }
         let preferred_left = self.cfg.hand == Hand::Left;
         let strong = |d: &&Detection| d.score >= self.acquire_score;
         let pick = self
@@ -562,17 +572,11 @@ impl Pipeline {
             .or_else(|| self.dets.iter().find(strong))
             .copied();
         if let Some(d) = pick {
+            let size = self.estimator.input_size();
             let roi = Square::of_detection(&d, min_side);
-            if tracking {
-                // This frame ran the keypoint model on the dropped track already: the box is
-                // taken up on the next frame.
-                self.next_square = Some((roi, d.left));
-            } else {
-                let size = self.estimator.input_size();
-                self.track_left = d.left;
-                self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
-                *conf = self.estimate.mean_confidence();
-            }
+            self.track_left = d.left;
+            self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
+            *conf = self.estimate.mean_confidence();
         }
         Ok(true)
     }

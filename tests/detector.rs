@@ -116,7 +116,18 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     let (mut checked, mut hands, mut was_hand) = (0, 0, false);
     let weak_below = opts.board.grasp.min_hand_confidence * egograsp::pipeline::WEAK_TRACK_RATIO;
     while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+        let (kp_runs, passes) = (pipeline.keypoint_runs(), pipeline.detections);
         let r = pipeline.process(&buf, meta, &mut event).unwrap();
+        // A frame's work is bounded: one detector pass and one keypoint run at most (what a
+        // pass finds for a track serves the next frame).
+        assert!(
+            pipeline.keypoint_runs() - kp_runs <= 1,
+            "{} keypoint runs at {} s",
+            pipeline.keypoint_runs() - kp_runs,
+            meta.time_s
+        );
+        assert!(pipeline.detections - passes <= 1);
+        assert_eq!(r.detected, pipeline.detections > passes);
         hands += usize::from(r.hand);
         checked += usize::from(r.detected);
         // A weak track does not wait for the periodic check: the detector runs on its frame
@@ -136,8 +147,9 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     }
     assert!(checked > 0 && hands > 0, "{checked} detector passes, {hands} hand frames");
     assert_eq!(pipeline.drift_drops, 0, "the clip's single hand is never lost to a drift");
-    // Measured (int8 pair): 4 weak tracks re-seeded during the approaches, none dropped (the
-    // hand is always under a box). None would mean the weak path no longer runs.
+    // Measured (int8 pair): 2 weak tracks re-seeded during the approaches (4 before session
+    // 18's one-pass-per-frame rule), none dropped (the hand is always under a box). None would
+    // mean the weak path no longer runs.
     eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
     assert!((1..=10).contains(&pipeline.weak_reseeds), "{} weak tracks re-seeded", pipeline.weak_reseeds);
     assert_eq!(pipeline.weak_drops, 0, "the clip's hand is never lost to a weak track");
