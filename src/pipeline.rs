@@ -366,12 +366,12 @@ impl Pipeline {
         self.cfg.hand == Hand::Left
     }
 
-    /// Whether hands come from a detector.
     /// Keypoint model runs so far (at most one per frame with a detector).
     pub fn keypoint_runs(&self) -> u64 {
         self.estimator.runs()
     }
 
+    /// Whether hands come from a detector.
     pub fn has_detector(&self) -> bool {
         self.detector.is_some()
     }
