@@ -171,9 +171,33 @@ pub struct EvalReport {
     pub per_joint_3d_mm: Vec<Option<f32>>,
 }
 
+/// One evaluated frame, for looking at where a model fails (`eval --frames-out`): in the
+/// dataset's image pixels, joints not in view as null.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameRecord {
+    /// The frame's position in the order `for_each_frame` visits them.
+    pub index: usize,
+    pub left_hand: bool,
+    pub mean_2d_px: f32,
+    pub mean_3d_mm: Option<f32>,
+    pub confidence: f32,
+    pub predicted_2d_px: Vec<[f32; 2]>,
+    pub labelled_2d_px: Vec<Option<[f32; 2]>>,
+}
+
 /// Evaluates `model` on `source`. With `subset` None a paired synthetic or Ego-Siam source
 /// gives its with-object images, and GANerated both of its folders.
 pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result<EvalReport, EvalError> {
+    evaluate_frames(model, source, subset).map(|(r, _)| r)
+}
+
+/// `evaluate`, with every scored frame's record.
+pub fn evaluate_frames(
+    model: &Path,
+    source: &Source,
+    subset: Option<Subset>,
+) -> Result<(EvalReport, Vec<FrameRecord>), EvalError> {
+    let mut records = Vec::new();
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
     let mut e2 = ErrorSet::new();
     let mut e3 = ErrorSet::new();
@@ -190,16 +214,29 @@ pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result
             ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt()
         });
         e2.add_frame(&errs, &a.in_view);
+        let mut mean_3d_mm = None;
         if let Some((e, valid)) = errors_3d(a, &out.joints_mm) {
             e3.add_frame(&e, &valid);
+            let n = valid.iter().filter(|&&v| v).count();
+            mean_3d_mm = Some((0..NUM_JOINTS).filter(|&j| valid[j]).map(|j| e[j]).sum::<f32>() / n.max(1) as f32);
         }
+        let n2 = a.in_view.iter().filter(|&&v| v).count();
+        records.push(FrameRecord {
+            index: frames,
+            left_hand: a.left_hand,
+            mean_2d_px: (0..NUM_JOINTS).filter(|&j| a.in_view[j]).map(|j| errs[j]).sum::<f32>() / n2.max(1) as f32,
+            mean_3d_mm,
+            confidence: out.mean_confidence(),
+            predicted_2d_px: out.keypoints.iter().map(|k| k.xy_px).collect(),
+            labelled_2d_px: (0..NUM_JOINTS).map(|j| a.in_view[j].then_some(a.joints_2d_px[j])).collect(),
+        });
         frames += 1;
         Ok(())
     };
     let name = for_each_frame(source, subset, &mut skipped, |a| score(a, &mut est))?;
     let c2 = e2.curve(ThresholdRange::PX_0_30).ok_or_else(|| EvalError::Empty(name.clone()))?;
     let c3 = e3.curve(ThresholdRange::MM_0_50);
-    Ok(EvalReport {
+    let report = EvalReport {
         model: model.display().to_string(),
         dataset: name,
         subset: subset.map(Subset::name),
@@ -215,7 +252,8 @@ pub fn evaluate(model: &Path, source: &Source, subset: Option<Subset>) -> Result
         auc_3d: c3.as_ref().map(|c| c.auc),
         mean_3d_mm: e3.mean(),
         per_joint_3d_mm: e3.per_joint_mean(),
-    })
+    };
+    Ok((report, records))
 }
 
 /// The 2-D PCK curve as a PNG.

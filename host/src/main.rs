@@ -8,7 +8,7 @@ mod calib_cli;
 mod capture_cli;
 mod detect_cli;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use egograsp_host::synth::run::{SceneKind, SynthOptions, contact_sheet, synth};
 use egograsp_host::synth::scene::Visibility;
@@ -90,7 +90,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape): the ablation of docs/models.md.
+        /// scene, camera, shape, proportions): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
     },
@@ -155,7 +155,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape): the ablation of docs/models.md.
+        /// scene, camera, shape, proportions): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
         #[arg(long, default_value_t = 250)]
@@ -286,6 +286,9 @@ enum Command {
         /// Write the 2-D PCK curve as a PNG.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Write one JSON line per scored frame (errors, predicted and labelled joints).
+        #[arg(long)]
+        frames_out: Option<PathBuf>,
     },
     /// Grasp classifier: train on synthetic grasps, or evaluate with a keypoint model.
     Grasp {
@@ -302,7 +305,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape): the ablation of docs/models.md.
+        /// scene, camera, shape, proportions): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
         /// The augmentation level, as for `train`.
@@ -811,9 +814,17 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
-        Command::Eval { model, dataset, subset, json, plot } => {
+        Command::Eval { model, dataset, subset, json, plot, frames_out } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
-            let r = egograsp_host::eval::evaluate(&model, &source, subset)?;
+            let (r, records) = egograsp_host::eval::evaluate_frames(&model, &source, subset)?;
+            if let Some(p) = &frames_out {
+                let mut text = String::new();
+                for rec in &records {
+                    text.push_str(&serde_json::to_string(rec)?);
+                    text.push('\n');
+                }
+                std::fs::write(p, text).with_context(|| format!("{}: cannot write the frame records", p.display()))?;
+            }
             if let Some(p) = &plot {
                 egograsp_host::eval::plot_pck(&r, p)?;
             }
