@@ -288,7 +288,7 @@ pub fn write_annotated_dataset(session: &Path, rig_path: &Path, fit: &Path, out:
                 feix,
                 feix_name: f.map(|f| f.name().to_string()).unwrap_or_default(),
                 cutkosky: f.map_or(0, |f| f.cutkosky().number()),
-                hand: HandRecord { theta: a.theta.clone(), gamma: a.gamma.clone(), phi: a.phi.clone(), shape: None },
+                hand: HandRecord { theta: a.theta.clone(), gamma: a.gamma.clone(), phi: a.phi.clone() },
                 ground_truth,
                 views,
                 cube_from_world: None,

@@ -90,7 +90,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape, proportions): the ablation of docs/models.md.
+        /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
     },
@@ -155,7 +155,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape, proportions): the ablation of docs/models.md.
+        /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
         #[arg(long, default_value_t = 250)]
@@ -305,7 +305,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
         style: egograsp_host::train::sample::Style,
         /// Parts of the realistic style to leave out, comma-separated (views, skin, light, arm,
-        /// scene, camera, shape, proportions): the ablation of docs/models.md.
+        /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
         /// The augmentation level, as for `train`.

@@ -112,6 +112,14 @@ fn ganerated_labels_subsets_and_mirrored_left_hands() {
     let right_3d = right.mean_3d_mm.unwrap();
     assert!((left.mean_3d_mm.unwrap() - right_3d).abs() < 1.0, "{:?} vs {right_3d}", left.mean_3d_mm);
     assert!(left.auc_2d > 0.6, "AUC {}", left.auc_2d);
+    // `eval --frames-out`: one record per scored frame, in the image's own (left-hand) pixels.
+    let (again, records) = eval::evaluate_frames(&model(), &src, Some(Subset::WithObject)).unwrap();
+    assert_eq!((records.len(), again.auc_2d), (4, left.auc_2d));
+    assert!(records.iter().all(|r| r.left_hand && r.predicted_2d_px.len() == NUM_JOINTS));
+    let labelled: Vec<[f32; 2]> = records[0].labelled_2d_px.iter().map(|p| p.unwrap()).collect();
+    assert_eq!(labelled, first.joints_2d_px.to_vec());
+    let per_frame = records.iter().map(|r| r.mean_2d_px).sum::<f32>() / 4.0;
+    assert!((per_frame - left.mean_2d_px).abs() < 1e-3, "{per_frame} vs {}", left.mean_2d_px);
 
     // Without the mirror the same images score far worse: the handedness is used.
     let mut est = KeypointEstimator::new(LoadedModel::load(&model()).unwrap()).unwrap();

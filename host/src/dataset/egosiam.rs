@@ -35,10 +35,6 @@ pub struct HandRecord {
     pub theta: Vec<f64>,
     pub gamma: Vec<f64>,
     pub phi: Vec<f64>,
-    /// The hand's build where it is not the base hand's (the realistic style): the joints are
-    /// `hand::forward(&HandGeometry::default().with_shape(shape), Ω)`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub shape: Option<crate::hand::HandShape>,
 }
 
 /// One view of a frame: its files, camera and annotation.

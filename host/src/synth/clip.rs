@@ -91,9 +91,7 @@ fn posed(geometry: &HandGeometry, grip: &Moment, progress: f64) -> Moment {
     m.params.phi[3] += away.x;
     m.params.phi[4] += away.y;
     m.params.phi[5] += away.z;
-    // The realistic style's hand keeps its own build while it moves.
-    let shape = grip.realism.as_ref().map_or(crate::hand::HandShape::BASE, |r| r.shape);
-    m.joints_mm = hand::forward(&geometry.with_shape(shape), &m.params);
+    m.joints_mm = hand::forward(geometry, &m.params);
     m
 }
 

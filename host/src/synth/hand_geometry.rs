@@ -2,7 +2,6 @@
 
 use glam::{DMat3, DVec3};
 
-use crate::hand::HandShape;
 use crate::render::{Label, Primitive, Shape, Surface};
 use egograsp::skeleton::NUM_JOINTS;
 
@@ -32,14 +31,11 @@ fn hand(joints: [usize; 3]) -> Label {
 /// Primitives for a hand with joints `joints_mm` (world frame), hand rotation `rotation`
 /// (hand frame → world, for the palm's orientation), skin colour `skin`, and the point the
 /// forearm runs toward (the elbow's side: below and right of a head-mounted camera).
-/// `shape` is the hand's build (`HandShape::BASE` for the classic style): the palm's
-/// ellipsoid follows it, everything else follows the joints.
 pub fn hand_primitives(
     joints_mm: &[DVec3; NUM_JOINTS],
     rotation: DMat3,
     skin: [f32; 3],
     elbow_mm: DVec3,
-    shape: HandShape,
 ) -> Vec<Primitive> {
     let mut out = Vec::with_capacity(32);
     let solid = Surface::Solid(skin);
@@ -76,9 +72,8 @@ pub fn hand_primitives(
         surface: solid.clone(),
         label: hand([5, 17, 9]),
     });
-    let (w, l) = (shape.palm_width, shape.palm_length);
-    let centre = rotation * DVec3::new(3.0 * w, 50.0 * l, -2.0) + wrist;
-    let axes = rotation * DMat3::from_diagonal(DVec3::new(37.0 * w, 46.0 * l, 13.0));
+    let centre = rotation * DVec3::new(3.0, 50.0, -2.0) + wrist;
+    let axes = rotation * DMat3::from_diagonal(DVec3::new(37.0, 46.0, 13.0));
     out.push(Primitive { shape: Shape::Ellipsoid { centre, axes }, surface: solid.clone(), label: hand([0, 9, 13]) });
     // Forearm, from the wrist toward the elbow.
     let back = (elbow_mm - wrist).normalize_or(rotation * DVec3::NEG_Y);

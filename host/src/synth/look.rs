@@ -15,7 +15,7 @@ use glam::{DMat3, DVec3};
 use image::RgbImage;
 
 use crate::dataset::DatasetError;
-use crate::hand::{self, HandGeometry, HandShape};
+use crate::hand::{self, HandGeometry};
 use crate::render::{Background, Label, Light, Primitive, RichLighting, Shape, Surface};
 use crate::rng::Rng;
 use crate::synth::grasps;
@@ -58,13 +58,10 @@ pub struct LookOmit {
     /// The organic hand surface (the smooth union of the hand's primitives, webs between the
     /// fingers): the plain union of capsules and the palm's ellipsoid.
     pub shape: bool,
-    /// The hand's build (palm length and width, fingertip segment) drawn per hand: every hand
-    /// has the base adult hand's palm.
-    pub proportions: bool,
 }
 
 impl LookOmit {
-    pub const PARTS: [&'static str; 8] = ["views", "skin", "light", "arm", "scene", "camera", "shape", "proportions"];
+    pub const PARTS: [&'static str; 7] = ["views", "skin", "light", "arm", "scene", "camera", "shape"];
 
     /// Parses a comma-separated list of [`LookOmit::PARTS`] (empty: nothing left out).
     pub fn parse(list: &str) -> Result<LookOmit, String> {
@@ -78,7 +75,6 @@ impl LookOmit {
                 "scene" => o.scene = true,
                 "camera" => o.camera = true,
                 "shape" => o.shape = true,
-                "proportions" => o.proportions = true,
                 other => {
                     return Err(format!("unknown style part `{other}` (known: {})", LookOmit::PARTS.join(", ")));
                 }
@@ -89,7 +85,7 @@ impl LookOmit {
 
     /// The parts left out, comma-separated (empty for none).
     pub fn names(&self) -> String {
-        let on = [self.views, self.skin, self.light, self.arm, self.scene, self.camera, self.shape, self.proportions];
+        let on = [self.views, self.skin, self.light, self.arm, self.scene, self.camera, self.shape];
         LookOmit::PARTS.iter().zip(on).filter(|(_, o)| *o).map(|(n, _)| *n).collect::<Vec<_>>().join(",")
     }
 
@@ -296,8 +292,6 @@ pub struct Realism {
     pub camera: CameraEffects,
     /// Radial distortion of the crop camera (wide-angle lens).
     pub k1: f64,
-    /// The hand's build: its joints were made with the base geometry under this shape.
-    pub shape: HandShape,
 }
 
 /// What enters the frame behind the wrist.
@@ -477,40 +471,9 @@ pub fn rotate_shape(shape: &Shape, r: DMat3, pivot: DVec3) -> Shape {
 /// touching fingers.
 pub const ORGANIC_MM: (f64, f64) = (1.5, 4.0);
 
-/// The hand's build per hand (factors over the base hand, `HandShape`): palm length, palm
-/// width, fingertip segment.
-pub const PALM_LENGTH: (f64, f64) = (0.86, 1.06);
-pub const PALM_WIDTH: (f64, f64) = (0.9, 1.1);
-pub const FINGERTIP: (f64, f64) = (1.0, 1.3);
-
 /// Turns `moment` into its realistic version, drawing from `rng` only. `size` is the crop's
 /// side in pixels (for the background patch).
 pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, size: u32, rng: &mut Rng) {
-    // The hand's build, from a stream of its own (seeded by the pose, not drawn from `rng`), so
-    // that `--style-omit proportions` renders the former style exactly. One palm for every
-    // hand is a prior the network should not learn, and the base hand's fingertip segment ends
-    // where the distal phalanx's bone does, while the keypoint sits on the skin past the pulp.
-    let shape = if assets.omit.proportions {
-        HandShape::BASE
-    } else {
-        let mut r = Rng::derive(moment.params.theta[0].to_bits() ^ moment.params.phi[3].to_bits(), 0x5A1E_0F0D);
-        HandShape {
-            palm_length: r.range(PALM_LENGTH.0, PALM_LENGTH.1),
-            palm_width: r.range(PALM_WIDTH.0, PALM_WIDTH.1),
-            fingertip: r.range(FINGERTIP.0, FINGERTIP.1),
-        }
-    };
-    let shaped = geometry.with_shape(shape);
-    let geometry = &shaped;
-    if shape != HandShape::BASE {
-        // The grip closes again around the object for this hand, as it did for the base hand;
-        // placed without it, longer fingertips poke into the object, which is then pushed out
-        // and shrunk until it hides less.
-        moment.params = grasps::close_grip(geometry, &moment.params, grasps::grasp(moment.feix));
-        moment.joints_mm = hand::forward(geometry, &moment.params);
-        let mut r = Rng::derive(moment.params.theta[1].to_bits() ^ moment.params.phi[4].to_bits(), 0x0B1E_C7);
-        moment.object = grasps::place_object(geometry, &moment.params, grasps::grasp(moment.feix), r.range(0.85, 1.15));
-    }
     // Pose: a head-mounted camera sees the hand from the thumb side, the little-finger side
     // and the palm too, not only its back; and objects larger than the classic set hide more.
     let rot0 = hand::rotation_matrix(moment.params.rotation());
@@ -649,7 +612,7 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
     };
     let k1 = rng.range(-0.25, 0.05);
     let (camera, k1) = if assets.omit.camera { (CameraEffects::clean(), 0.0) } else { (camera, k1) };
-    moment.realism = Some(Arc::new(Realism { skin, forearm, object_surface, distractors, camera, k1, shape }));
+    moment.realism = Some(Arc::new(Realism { skin, forearm, object_surface, distractors, camera, k1 }));
 }
 
 impl Realism {
@@ -774,8 +737,8 @@ mod tests {
     #[test]
     fn each_omitted_part_is_left_out_and_the_rest_of_the_image_stays_the_same() {
         assert_eq!(LookOmit::parse("").unwrap(), LookOmit::default());
-        let all = LookOmit::parse("views, skin,light,arm,scene,camera,shape,proportions").unwrap();
-        assert_eq!(all.names(), "views,skin,light,arm,scene,camera,shape,proportions");
+        let all = LookOmit::parse("views, skin,light,arm,scene,camera,shape").unwrap();
+        assert_eq!(all.names(), "views,skin,light,arm,scene,camera,shape");
         assert!(LookOmit::parse("skin,hair").unwrap_err().contains("`hair`"));
         let mut bare_arms = 0;
         for seed in 0..12 {
@@ -785,10 +748,7 @@ mod tests {
                 let (_, m) = realized(seed, LookOmit::parse(part).unwrap());
                 let r = m.realism.clone().unwrap();
                 // What the part does not touch is drawn exactly as with it.
-                if part != "proportions" {
-                    assert_eq!(r.shape, full_r.shape, "{part}");
-                }
-                if part != "views" && part != "proportions" {
+                if part != "views" {
                     assert_eq!(m.joints_mm, full.joints_mm, "{part}");
                 }
                 if part != "camera" {
@@ -798,24 +758,7 @@ mod tests {
                     assert_eq!(r.skin.creases.len(), full_r.skin.creases.len(), "{part}");
                 }
                 match part {
-                    "views" => {
-                        // The classic view (the build may close the grip again: θ moves, φ not).
-                        assert_eq!(m.params.phi, classic.params.phi);
-                        let shaped = HandGeometry::default().with_shape(r.shape);
-                        assert_eq!(m.joints_mm, hand::forward(&shaped, &m.params));
-                    }
-                    "proportions" => {
-                        assert_eq!(r.shape, HandShape::BASE);
-                        let s = full_r.shape;
-                        assert!((PALM_LENGTH.0..PALM_LENGTH.1).contains(&s.palm_length), "{s:?}");
-                        assert!((PALM_WIDTH.0..PALM_WIDTH.1).contains(&s.palm_width), "{s:?}");
-                        assert!((FINGERTIP.0..FINGERTIP.1).contains(&s.fingertip), "{s:?}");
-                        // The same pose and view, another build: the middle fingertip segment
-                        // (DIP to tip) scales by the drawn factor.
-                        let tip = |j: &[DVec3; NUM_JOINTS]| j[12].distance(j[11]);
-                        let ratio = tip(&full.joints_mm) / tip(&m.joints_mm);
-                        assert!((ratio - s.fingertip).abs() < 1e-9, "{ratio} against {s:?}");
-                    }
+                    "views" => assert_eq!(m.joints_mm, classic.joints_mm),
                     "skin" => {
                         assert!(r.skin.creases.is_empty() && r.skin.nails.is_empty());
                         assert_eq!((r.skin.tone, r.skin.blotch_amount), (full_r.skin.tone, 0.0));

@@ -188,7 +188,6 @@ pub fn synth(opts: &SynthOptions, progress: &(dyn Fn() + Sync)) -> Result<Datase
                     theta: moment.params.theta.to_vec(),
                     gamma: moment.params.gamma.to_vec(),
                     phi: moment.params.phi.to_vec(),
-                    shape: moment.realism.as_ref().map(|r| r.shape).filter(|s| *s != crate::hand::HandShape::BASE),
                 },
                 ground_truth: match opts.scene {
                     SceneKind::Pairs => "without_object",

@@ -92,8 +92,7 @@ impl Moment {
         let rot = hand::rotation_matrix(self.params.rotation());
         // The elbow of a right arm seen from the head: below, to the right, a little behind.
         let elbow = DVec3::new(260.0, 420.0, 120.0);
-        let shape = self.realism.as_ref().map_or(crate::hand::HandShape::BASE, |r| r.shape);
-        let mut primitives = hand_primitives(&self.joints_mm, rot, self.skin, elbow, shape);
+        let mut primitives = hand_primitives(&self.joints_mm, rot, self.skin, elbow);
         if with_object {
             primitives.push(Primitive {
                 shape: self.object.clone(),
