@@ -3,27 +3,25 @@
 //! The shared part (skeleton, taxonomy, contract, heatmap, metrics) does no IO and has no
 //! hardware or training dependency; the host tooling (`egograsp-host`) uses the very same code.
 
+// Grouped by pipeline stage (ARCHITECTURE.md's stage table). The stage modules' children
+// are re-exported at the crate root, so `egograsp::detector`, `crate::source` and the other
+// paths from before the grouping stay valid for the host crate and the tests.
+pub mod capture;
+pub mod grasp;
+pub mod inference;
+pub mod output;
+
+pub use capture::{camera, faults, pixels, source};
+pub use grasp::{smoothing, taxonomy};
+pub use inference::{detector, estimate, heatmap, model, preprocess};
+pub use output::{events, service};
+
 pub mod alloc;
 pub mod app;
 pub mod board;
 pub mod build_info;
-pub mod camera;
-pub mod capture;
 pub mod contract;
-pub mod detector;
-pub mod estimate;
-pub mod events;
-pub mod faults;
-pub mod grasp;
-pub mod heatmap;
 pub mod metrics;
-pub mod model;
 pub mod pipeline;
-pub mod pixels;
-pub mod preprocess;
-pub mod service;
 pub mod skeleton;
-pub mod smoothing;
 pub mod soak;
-pub mod source;
-pub mod taxonomy;

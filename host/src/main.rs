@@ -150,6 +150,10 @@ enum Command {
         /// The same as `--augment none`.
         #[arg(long, conflicts_with = "augment")]
         no_augment: bool,
+        /// Share of crops (0 to 1) passed through a random convolution (RandConv, a
+        /// domain-generalisation augmentation; docs/models.md); needs augmentation on.
+        #[arg(long, default_value_t = 0.0)]
+        randconv: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
@@ -311,6 +315,9 @@ enum Command {
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
+        /// Share of crops passed through a random convolution, as for `train`.
+        #[arg(long, default_value_t = 0.0)]
+        randconv: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -602,6 +609,7 @@ fn run(cli: Cli) -> Result<()> {
             backgrounds,
             augment,
             no_augment,
+            randconv,
             style,
             style_omit,
             val_every,
@@ -630,6 +638,13 @@ fn run(cli: Cli) -> Result<()> {
             cfg.learning_rate = lr;
             cfg.train_pairs = train_pairs;
             cfg.augment = if no_augment { egograsp_host::train::sample::AugmentLevel::None } else { augment };
+            if !(0.0..=1.0).contains(&randconv) {
+                anyhow::bail!("--randconv must be between 0 and 1, not {randconv}");
+            }
+            if randconv > 0.0 && cfg.augment == egograsp_host::train::sample::AugmentLevel::None {
+                anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
+            }
+            cfg.randconv = randconv;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
@@ -953,10 +968,17 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::AugmentPreview { seed, backgrounds, style, style_omit, augment, out } => {
+        Command::AugmentPreview { seed, backgrounds, style, style_omit, augment, randconv, out } => {
             use egograsp_host::train::sample::{Augment, augment_preview};
+            if !(0.0..=1.0).contains(&randconv) {
+                anyhow::bail!("--randconv must be between 0 and 1, not {randconv}");
+            }
             let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
-            augment_preview(&out, seed, &Augment::at(augment, bgs).with_assets(assets), style)?;
+            let mut aug = Augment::at(augment, bgs).with_assets(assets);
+            if aug.enabled {
+                aug.randconv_probability = randconv;
+            }
+            augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());
         }
         Command::SynthBench { runs } => {

@@ -601,9 +601,11 @@ pub struct ExportReport {
 fn style_note(cfg: &super::TrainConfig) -> String {
     let omitted =
         if cfg.style_omit.is_none() { String::new() } else { format!(", without {}", cfg.style_omit.names()) };
+    let randconv =
+        if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
     match cfg.style {
-        super::sample::Style::Classic => String::new(),
-        other => format!(", style {} (photographs and textures from --backgrounds{omitted})", other.name()),
+        super::sample::Style::Classic => randconv,
+        other => format!(", style {} (photographs and textures from --backgrounds{omitted}){randconv}", other.name()),
     }
 }
 

@@ -66,6 +66,10 @@ pub struct TrainConfig {
     /// Distinct training pairs (0: a fresh pair for every sample).
     pub train_pairs: u64,
     pub augment: sample::AugmentLevel,
+    /// Share of crops passed through a random convolution (`sample::random_convolution`,
+    /// `train --randconv`); 0 in checkpoints from before it existed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub randconv: f64,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -119,6 +123,7 @@ impl TrainConfig {
             seed,
             train_pairs: 0,
             augment: sample::AugmentLevel::Standard,
+            randconv: 0.0,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -830,7 +835,11 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
-    Augment::at(cfg.augment, backgrounds)
+    let mut aug = Augment::at(cfg.augment, backgrounds);
+    if aug.enabled {
+        aug.randconv_probability = cfg.randconv;
+    }
+    aug
 }
 
 #[cfg(test)]

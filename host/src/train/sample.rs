@@ -256,6 +256,10 @@ pub struct Augment {
     pub occluder_probability: f64,
     pub contrast_range: (f64, f64),
     pub brightness_range: (f64, f64),
+    /// Probability that a crop is passed through a random convolution (`random_convolution`);
+    /// 0 in every level, set by `train --randconv`. At 0 no random number is drawn for it, so
+    /// runs without it see the same samples as before it existed.
+    pub randconv_probability: f64,
 }
 
 impl Augment {
@@ -272,6 +276,7 @@ impl Augment {
             occluder_probability: 0.0,
             contrast_range: (1.0, 1.0),
             brightness_range: (0.0, 0.0),
+            randconv_probability: 0.0,
         }
     }
 
@@ -288,6 +293,7 @@ impl Augment {
             occluder_probability: 0.3,
             contrast_range: (0.7, 1.3),
             brightness_range: (-30.0, 30.0),
+            randconv_probability: 0.0,
         }
     }
 
@@ -307,6 +313,7 @@ impl Augment {
             occluder_probability: 0.08,
             contrast_range: (0.85, 1.15),
             brightness_range: (-15.0, 15.0),
+            randconv_probability: 0.0,
         }
     }
 
@@ -610,9 +617,76 @@ pub fn make_sample(a: &Annotated, aug: &Augment, input_size: u32, rng: &mut Rng)
         angle = rng.range(-1.0, 1.0) as f32 * aug.max_rotation_rad;
     }
     let m = crop_affine(centre, side, angle, input_size);
-    let crop = warp_rgb(&a.rgb, &m, input_size, [0, 0, 0]);
+    let mut crop = warp_rgb(&a.rgb, &m, input_size, [0, 0, 0]);
+    if aug.enabled && aug.randconv_probability > 0.0 && rng.f64() < aug.randconv_probability {
+        random_convolution(&mut crop, rng);
+    }
     let joints_px = a.joints_2d_px.map(|p| m.apply(p));
     encode(&crop, &joints_px, &a.in_view, a.joints_3d_mm.as_ref(), angle, a.feix)
+}
+
+/// Random convolution (RandConv: Xu, Liu, Yang, Niethammer, "Robust and Generalizable Visual
+/// Representation Learning via Random Convolutions", ICLR 2021), the mixing form: a 3 -> 3
+/// channel convolution with a kernel side drawn from 1, 3, 5, 7 and He-normal weights
+/// (std 1 / sqrt(3 k^2)), mixed with the crop by a weight drawn in [0, 1). It keeps shapes and
+/// edges where they are and replaces colour and local texture by a random filter's response,
+/// which is what separates our renders from other images more than the geometry does. The
+/// filtered image is brought back to the crop's own per-channel mean and spread before mixing
+/// (the paper's images are normalised tensors; ours are bytes that must stay in range), and
+/// the border is read clamped, so the crop's edge does not become a frame.
+pub fn random_convolution(crop: &mut RgbImage, rng: &mut Rng) {
+    let (w, h) = crop.dimensions();
+    let (w, h) = (w as usize, h as usize);
+    if w == 0 || h == 0 {
+        return;
+    }
+    let k = [1usize, 3, 5, 7][rng.below(4)];
+    let r = (k / 2) as isize;
+    let std = 1.0 / ((3 * k * k) as f64).sqrt();
+    // weights[o][c][dy][dx]
+    let weights: Vec<f32> = (0..3 * 3 * k * k).map(|_| (rng.normal() * std) as f32).collect();
+    let alpha = rng.f64() as f32;
+    let n = w * h;
+    let src: Vec<[f32; 3]> = crop.pixels().map(|p| p.0.map(|c| f32::from(c) / 255.0)).collect();
+    let mut out = vec![[0.0f32; 3]; n];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0.0f32; 3];
+            for dy in 0..k {
+                let sy = (y as isize + dy as isize - r).clamp(0, h as isize - 1) as usize;
+                for dx in 0..k {
+                    let sx = (x as isize + dx as isize - r).clamp(0, w as isize - 1) as usize;
+                    let p = src[sy * w + sx];
+                    for (o, a) in acc.iter_mut().enumerate() {
+                        for (c, v) in p.iter().enumerate() {
+                            *a += weights[((o * 3 + c) * k + dy) * k + dx] * v;
+                        }
+                    }
+                }
+            }
+            out[y * w + x] = acc;
+        }
+    }
+    let stats = |img: &[[f32; 3]], c: usize| {
+        let mean = img.iter().map(|p| p[c]).sum::<f32>() / n as f32;
+        let var = img.iter().map(|p| (p[c] - mean) * (p[c] - mean)).sum::<f32>() / n as f32;
+        (mean, var.sqrt())
+    };
+    for c in 0..3 {
+        let (m_src, s_src) = stats(&src, c);
+        let (m_out, s_out) = stats(&out, c);
+        // A flat response (a constant crop, or a kernel that cancels) keeps the crop's level.
+        let gain = if s_out > 1e-6 { s_src.max(0.05) / s_out } else { 0.0 };
+        for p in out.iter_mut() {
+            p[c] = m_src + (p[c] - m_out) * gain;
+        }
+    }
+    for (i, p) in crop.pixels_mut().enumerate() {
+        let (s, o) = (src[i], out[i]);
+        *p = image::Rgb(std::array::from_fn(|c| {
+            ((alpha * s[c] + (1.0 - alpha) * o[c]) * 255.0).round().clamp(0.0, 255.0) as u8
+        }));
+    }
 }
 
 /// Builds targets for a crop whose joints are at `joints_px` (input pixels). The 3-D target is
@@ -708,6 +782,65 @@ mod tests {
             }
             assert!(w.rgb != wo.rgb, "the object must change the image");
         }
+    }
+
+    #[test]
+    fn random_convolution_keeps_edges_in_place_and_the_crop_in_range_and_changes_colour() {
+        // A vertical step: dark left half, a coloured right half.
+        let step = RgbImage::from_fn(48, 32, |x, _| image::Rgb(if x < 24 { [30, 40, 50] } else { [200, 120, 60] }));
+        let mut moved_colour = 0usize;
+        for seed in 0..24u64 {
+            let mut img = step.clone();
+            random_convolution(&mut img, &mut Rng::new(seed));
+            // Geometry: the strongest horizontal change of every row stays at the step (within
+            // the largest kernel's reach), and the flat parts stay flat far from it.
+            let row_luma = |x: u32| {
+                let p = img.get_pixel(x, 16);
+                p.0.iter().map(|&c| f32::from(c)).sum::<f32>()
+            };
+            let (mut best_x, mut best) = (0u32, -1.0f32);
+            for x in 1..48 {
+                let d = (row_luma(x) - row_luma(x - 1)).abs();
+                if d > best {
+                    (best_x, best) = (x, d);
+                }
+            }
+            if best > 3.0 {
+                assert!((20..=28).contains(&best_x), "seed {seed}: edge at x {best_x}");
+            }
+            assert_eq!(img.get_pixel(2, 5), img.get_pixel(8, 20), "seed {seed}: the flat left part stays flat");
+            assert_eq!(img.get_pixel(40, 3), img.get_pixel(46, 30), "seed {seed}: the flat right part stays flat");
+            if img.get_pixel(40, 3) != step.get_pixel(40, 3) {
+                moved_colour += 1;
+            }
+            // Deterministic for a seed.
+            let mut again = step.clone();
+            random_convolution(&mut again, &mut Rng::new(seed));
+            assert!(again == img, "seed {seed}: not deterministic");
+        }
+        assert!(moved_colour >= 20, "only {moved_colour} of 24 filters changed the colours");
+    }
+
+    #[test]
+    fn randconv_in_training_samples_changes_pixels_not_labels_and_is_off_at_zero() {
+        let (with, _) = synthetic_pair(5, 2, 128);
+        let mut aug = Augment::light(Arc::new(Vec::new()));
+        let off = make_sample(&with, &aug, 64, &mut Rng::new(9));
+        aug.randconv_probability = 1.0;
+        let on = make_sample(&with, &aug, 64, &mut Rng::new(9));
+        assert_eq!(on.joints_px, off.joints_px, "the warp must be the same");
+        assert_eq!(on.heatmaps, off.heatmaps);
+        let mean_change =
+            on.image.iter().zip(&off.image).map(|(a, b)| (a - b).abs()).sum::<f32>() / on.image.len() as f32;
+        assert!(mean_change > 0.02, "random convolution changed the crop by only {mean_change}");
+        // With probability 0 (every level's default) no draw is made: the sample is the one
+        // made before the option existed, and the stream after it is the same.
+        aug.randconv_probability = 0.0;
+        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
+        let a = make_sample(&with, &aug, 64, &mut r1);
+        let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
+        assert_eq!(a.image, b.image);
+        assert_eq!(r1.next_u64(), r2.next_u64());
     }
 
     #[test]

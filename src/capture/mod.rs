@@ -1,9 +1,18 @@
+//! Capture: frames from the world into RGB buffers. The sources behind `source::FrameSource`
+//! (V4L2 camera, replay, synthetic, the faulted emulated camera), pixel conversion and
+//! decoding, and (this file) the capture thread.
+//!
 //! A capture thread in front of a live source: frames are grabbed and decoded while the
 //! previous one is processed, into a fixed set of buffers; when processing falls behind,
 //! the newest frame wins and the older ones are dropped and counted.
 //!
 //! The hand-over is a bounded `heapless::Deque` of buffer indices under a mutex: no
 //! allocation after start, and the camera's own ring is never starved by a slow consumer.
+
+pub mod camera;
+pub mod faults;
+pub mod pixels;
+pub mod source;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};

@@ -1,5 +1,11 @@
+//! Grasp: the classifier (this file), the taxonomies it names and the smoothing that turns
+//! per-frame probabilities into events. No IO, nothing of V4L2.
+//!
 //! Grasp classification from the 3-D pose: the pose in the hand's own frame (what the
 //! classifier sees, on the device and in training alike), and the classifier model runner.
+
+pub mod smoothing;
+pub mod taxonomy;
 
 use tract_onnx::prelude::*;
 
