@@ -78,6 +78,10 @@ pub enum DetectorCommand {
         /// Rendering threads (default: every core).
         #[arg(long)]
         workers: Option<usize>,
+        /// Share of the training frames (0 to 1) in the classic look (flat skin, procedural
+        /// backdrop, no camera faults: the bundled clip's), the rest realistic.
+        #[arg(long, default_value_t = 0.0)]
+        classic_share: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -129,7 +133,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             let (train, held) = detect::load_assets(backgrounds.as_deref())?;
             let assets = if held_out { held } else { train };
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None));
+            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), 0.0);
             let mut labels = Vec::new();
             for (i, f) in frames.iter().enumerate() {
                 let name = format!("{i:06}.jpg");
@@ -163,7 +167,11 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             backgrounds,
             init,
             workers: w,
+            classic_share,
         } => {
+            if !(0.0..=1.0).contains(&classic_share) {
+                anyhow::bail!("--classic-share must be between 0 and 1, not {classic_share}");
+            }
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-tiny");
             };
@@ -182,6 +190,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 val_every,
                 backgrounds,
                 init_from: init,
+                classic_share,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

@@ -132,6 +132,19 @@ fn joints_px(camera: &Camera, joints_mm: &[DVec3; NUM_JOINTS]) -> Vec<[f32; 2]> 
 /// Detector frame `index` of a run with `seed`, `w x h`, in the realistic style drawing from
 /// `assets`. About a quarter of the frames hold no hand, a sixth of the rest a second one.
 pub fn render_frame(seed: u64, index: u64, assets: &Assets, w: u32, h: u32) -> DetFrame {
+    render_frame_styled(seed, index, assets, w, h, 0.0)
+}
+
+/// Which frames of a run are drawn in the classic look: a stream of its own, so that a share
+/// of 0 leaves every frame as `render_frame` draws it.
+const CLASSIC_STREAM: u64 = 0xC1A5_51C0;
+
+/// `render_frame`, with a share `classic_share` of the frames in the classic look (flat skin,
+/// procedural backdrop, no lens or camera faults: the bundled clip's look) instead of the
+/// realistic one. The frame's hands are the same count either way: the roll that decides them
+/// comes first.
+pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u32, classic_share: f64) -> DetFrame {
+    let classic = classic_share > 0.0 && Rng::derive(seed ^ CLASSIC_STREAM, index).f64() < classic_share;
     let mut rng = Rng::derive(seed ^ DETECT_STREAM, index);
     let geometry = HandGeometry::default();
     let roll = rng.f64();
@@ -143,8 +156,10 @@ pub fn render_frame(seed: u64, index: u64, assets: &Assets, w: u32, h: u32) -> D
         2
     };
     let mut moment = sample_moment(&geometry, None, &mut rng);
-    look::realize(&mut moment, &geometry, assets, w.max(h), &mut rng);
-    moment.background = look::background(assets, w, h, &mut rng);
+    if !classic {
+        look::realize(&mut moment, &geometry, assets, w.max(h), &mut rng);
+        moment.background = look::background(assets, w, h, &mut rng);
+    }
     // Head-worn cameras: 52° to 92° horizontally.
     let fov = rng.range(0.9, 1.6);
     let centre = moment.joints_mm.iter().copied().sum::<DVec3>() / NUM_JOINTS as f64;
@@ -165,7 +180,9 @@ pub fn render_frame(seed: u64, index: u64, assets: &Assets, w: u32, h: u32) -> D
         // A second hand of the other side: another moment rendered through the same camera
         // and pasted mirrored over the first, where its hand or object is.
         let mut other = sample_moment(&geometry, None, &mut rng);
-        look::realize(&mut other, &geometry, assets, w.max(h), &mut rng);
+        if !classic {
+            look::realize(&mut other, &geometry, assets, w.max(h), &mut rng);
+        }
         other.light = moment.light.clone();
         let c2 = aimed_camera(
             w,
@@ -339,8 +356,16 @@ pub fn write_hand_free_clip(
     Ok(info)
 }
 
-/// Frames `start..start + count` of `seed`, rendered on `workers` threads, in order.
-pub fn render_frames(seed: u64, start: u64, count: usize, assets: &Arc<Assets>, workers: usize) -> Vec<DetFrame> {
+/// Frames `start..start + count` of `seed`, rendered on `workers` threads, in order; a share
+/// `classic_share` of them in the classic look (`render_frame_styled`).
+pub fn render_frames(
+    seed: u64,
+    start: u64,
+    count: usize,
+    assets: &Arc<Assets>,
+    workers: usize,
+    classic_share: f64,
+) -> Vec<DetFrame> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<DetFrame>>> = (0..count).map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|s| {
@@ -351,7 +376,7 @@ pub fn render_frames(seed: u64, start: u64, count: usize, assets: &Arc<Assets>, 
                     if i >= count {
                         break;
                     }
-                    let f = render_frame(seed, start + i as u64, assets, FRAME_W, FRAME_H);
+                    let f = render_frame_styled(seed, start + i as u64, assets, FRAME_W, FRAME_H, classic_share);
                     if let Ok(mut slot) = slots[i].lock() {
                         *slot = Some(f);
                     }
@@ -390,5 +415,31 @@ mod tests {
         let counts: Vec<usize> = (0..12).map(|i| render_frame(5, i, &assets, 64, 48).hands.len()).collect();
         assert!(counts.contains(&0), "{counts:?}");
         assert!(counts.iter().any(|&n| n >= 1), "{counts:?}");
+    }
+
+    #[test]
+    fn a_classic_share_draws_that_share_in_the_classic_look_with_the_same_hands() {
+        let assets = Assets::default();
+        let (mut classic, mut hands_seen) = (0, 0);
+        for i in 0..16u64 {
+            let realistic = render_frame(9, i, &assets, 64, 48);
+            // Share 0 is `render_frame`, bit for bit.
+            let same = render_frame_styled(9, i, &assets, 64, 48, 0.0);
+            assert_eq!(same.rgb.as_raw(), realistic.rgb.as_raw(), "frame {i}");
+            // Share 1: every frame classic, with as many hands as the realistic frame.
+            let c = render_frame_styled(9, i, &assets, 64, 48, 1.0);
+            assert_eq!(c.hands.len(), realistic.hands.len(), "frame {i}");
+            assert_ne!(c.rgb.as_raw(), realistic.rgb.as_raw(), "frame {i}");
+            hands_seen += c.hands.len();
+            // Share 0.5: each frame is one of the two, about half of them classic.
+            let half = render_frame_styled(9, i, &assets, 64, 48, 0.5);
+            if half.rgb.as_raw() == c.rgb.as_raw() {
+                classic += 1;
+            } else {
+                assert_eq!(half.rgb.as_raw(), realistic.rgb.as_raw(), "frame {i}");
+            }
+        }
+        assert!(hands_seen > 0);
+        assert!((4..=12).contains(&classic), "{classic} of 16 classic at share 0.5");
     }
 }

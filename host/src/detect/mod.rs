@@ -90,6 +90,14 @@ pub struct DetTrainConfig {
     /// A run whose weights this one starts from (fresh optimiser and schedule).
     #[serde(default)]
     pub init_from: Option<PathBuf>,
+    /// Share of the training frames in the classic look (`frames::render_frame_styled`);
+    /// validation, calibration and test frames are always realistic. 0 in runs from before.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub classic_share: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// Loads the backgrounds folder split into (training, held-out) assets.
@@ -351,7 +359,7 @@ fn lr_at(cfg: &DetTrainConfig, step: usize) -> f64 {
 
 /// Held-out frames as validation and tests see them: every second one mirrored (left hands).
 fn held_out_frames(seed: u64, count: usize, assets: &Arc<Assets>, workers: usize) -> Vec<DetFrame> {
-    let mut frames = frames::render_frames(seed, 0, count, assets, workers);
+    let mut frames = frames::render_frames(seed, 0, count, assets, workers, 0.0);
     for f in frames.iter_mut().skip(1).step_by(2) {
         image::imageops::flip_horizontal_in_place(&mut f.rgb);
         f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
@@ -423,7 +431,7 @@ pub fn train(
     };
     let (train_assets, held) = load_assets(cfg.backgrounds.as_deref())?;
     let t0 = Instant::now();
-    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers);
+    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, cfg.classic_share);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
     if step == 0
         && let Some(init) = cfg.init_from.as_ref().filter(|p| crate::train::is_onnx_init(p))
@@ -622,8 +630,13 @@ pub fn export(
             provenance: Provenance {
                 command: command.into(),
                 data: format!(
-                    "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames (egograsp-host detector train: about 25 % hand-free, 13 % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
+                    "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames{} (egograsp-host detector train: about 25 % hand-free, 13 % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
                     cfg.frames,
+                    if cfg.classic_share > 0.0 {
+                        format!(", {} % of them in the classic look", (cfg.classic_share * 100.0).round())
+                    } else {
+                        String::new()
+                    },
                     cfg.backgrounds
                         .as_ref()
                         .map_or("procedural backdrops".to_string(), |p| format!("--backgrounds {}", p.display())),
