@@ -80,7 +80,7 @@ pub enum DetectorCommand {
         workers: Option<usize>,
         /// Share of the training frames (0 to 1) in the classic look (flat skin, procedural
         /// backdrop, no camera faults: the bundled clip's), the rest realistic.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
         classic_share: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
@@ -169,9 +169,6 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             workers: w,
             classic_share,
         } => {
-            if !(0.0..=1.0).contains(&classic_share) {
-                anyhow::bail!("--classic-share must be between 0 and 1, not {classic_share}");
-            }
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-tiny");
             };

@@ -152,7 +152,7 @@ enum Command {
         no_augment: bool,
         /// Share of crops (0 to 1) passed through a random convolution (RandConv, a
         /// domain-generalisation augmentation; docs/models.md); needs augmentation on.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         randconv: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
@@ -316,7 +316,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
         /// Share of crops passed through a random convolution, as for `train`.
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         randconv: f64,
         #[arg(long)]
         out: PathBuf,
@@ -442,6 +442,12 @@ fn backgrounds_and_assets_omitting(
     let mut assets = egograsp_host::synth::look::Assets::from_named(named);
     assets.omit = omit;
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
+}
+
+/// A share between 0 and 1, for clap (the flag's name is in clap's own error line).
+fn parse_share(text: &str) -> std::result::Result<f64, String> {
+    let v: f64 = text.parse().map_err(|_| format!("`{text}` is not a number"))?;
+    if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("{v} is not between 0 and 1")) }
 }
 
 fn parse_omit(list: &str) -> std::result::Result<egograsp_host::synth::look::LookOmit, String> {
@@ -638,9 +644,6 @@ fn run(cli: Cli) -> Result<()> {
             cfg.learning_rate = lr;
             cfg.train_pairs = train_pairs;
             cfg.augment = if no_augment { egograsp_host::train::sample::AugmentLevel::None } else { augment };
-            if !(0.0..=1.0).contains(&randconv) {
-                anyhow::bail!("--randconv must be between 0 and 1, not {randconv}");
-            }
             if randconv > 0.0 && cfg.augment == egograsp_host::train::sample::AugmentLevel::None {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
@@ -969,15 +972,12 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::AugmentPreview { seed, backgrounds, style, style_omit, augment, randconv, out } => {
-            use egograsp_host::train::sample::{Augment, augment_preview};
-            if !(0.0..=1.0).contains(&randconv) {
-                anyhow::bail!("--randconv must be between 0 and 1, not {randconv}");
+            use egograsp_host::train::sample::{Augment, AugmentLevel, augment_preview};
+            if randconv > 0.0 && augment == AugmentLevel::None {
+                anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
             let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
-            let mut aug = Augment::at(augment, bgs).with_assets(assets);
-            if aug.enabled {
-                aug.randconv_probability = randconv;
-            }
+            let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());
         }

@@ -92,12 +92,8 @@ pub struct DetTrainConfig {
     pub init_from: Option<PathBuf>,
     /// Share of the training frames in the classic look (`frames::render_frame_styled`);
     /// validation, calibration and test frames are always realistic. 0 in runs from before.
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub classic_share: f64,
-}
-
-fn is_zero(v: &f64) -> bool {
-    *v == 0.0
 }
 
 /// Loads the backgrounds folder split into (training, held-out) assets.

@@ -101,7 +101,7 @@ pub struct TrainConfig {
     pub val_share: f64,
 }
 
-fn is_zero(v: &f64) -> bool {
+pub(crate) fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
@@ -835,11 +835,7 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
-    let mut aug = Augment::at(cfg.augment, backgrounds);
-    if aug.enabled {
-        aug.randconv_probability = cfg.randconv;
-    }
-    aug
+    Augment::at(cfg.augment, backgrounds).with_randconv(cfg.randconv)
 }
 
 #[cfg(test)]

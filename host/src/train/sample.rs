@@ -317,6 +317,14 @@ impl Augment {
         }
     }
 
+    /// Random convolutions on a share `p` of the crops; a disabled augmentation stays off.
+    pub fn with_randconv(mut self, p: f64) -> Self {
+        if self.enabled {
+            self.randconv_probability = p;
+        }
+        self
+    }
+
     /// The same augmentation with the realistic style's photographs and textures.
     pub fn with_assets(mut self, assets: Arc<Assets>) -> Self {
         self.assets = assets;
