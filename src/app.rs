@@ -484,6 +484,9 @@ pub fn profile_models(paths: &[PathBuf], runs: usize) -> Result<Vec<Vec<crate::m
         .iter()
         .map(|p| {
             let mut m = crate::model::LoadedModel::load(p)?;
+            // As the frame loop does: from here freed blocks are kept for the next run, so
+            // tract's per-run tensors cost what they cost on the device (no mmap per run).
+            crate::alloc::begin_steady_state();
             let input = ramp_input(&m)?;
             Ok(m.profile(&input, runs)?)
         })
@@ -509,6 +512,8 @@ pub fn bench_models(paths: &[PathBuf], rounds: usize, runs_per_round: usize) -> 
         let input = ramp_input(&m)?;
         models.push((m, input, Vec::with_capacity(rounds * runs_per_round)));
     }
+    // As the frame loop does (`run_frames`): tract's per-run tensors come from the pool.
+    crate::alloc::begin_steady_state();
     // One warm-up run each (first runs pay for lazy allocations).
     for (m, input, _) in models.iter_mut() {
         m.run(input.clone())?;

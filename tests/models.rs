@@ -72,3 +72,43 @@ fn the_profile_times_every_node_and_leaves_the_model_as_it_was() {
     let after = m.run(input).unwrap()[0].clone().into_tensor();
     assert_eq!(before, after);
 }
+
+/// The f32 graphs as the device loads them (2x2 phase convolutions gathered lazily, see
+/// `model::LAZY_IM2COL_MIN_TAPS`) compute what tract's default plan computes.
+#[test]
+fn the_lazy_gather_of_the_upsampling_changes_the_plan_not_the_outputs() {
+    for name in ["edge96-real-f32.onnx", "detector-f32.onnx"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("models").join(name);
+        let mut m = LoadedModel::load(&path).unwrap();
+        let shape = m.card.input.shape.clone();
+        let n: usize = shape.iter().product();
+        let data: Vec<f32> = (0..n).map(|i| ((i % 113) as f32 / 56.0) - 1.0).collect();
+        let input = Tensor::from_shape(&shape, &data).unwrap();
+        let device = m.run(input.clone()).unwrap();
+        let rows = m.profile(&input, 1).unwrap();
+        let eager = rows.iter().filter(|r| r.op == "Im2col").count();
+        let lazy = rows.iter().filter(|r| r.op == "LazyIm2col").count();
+        if std::env::var_os(egograsp::model::LAZY_IM2COL_KNOB).is_none() {
+            // Every k x k convolution gathers lazily: the 3x3 and 7x7 ones as tract does by
+            // default, and the four 2x2 phases of each upsampling (12 in the keypoint model,
+            // 4 in the detector), which tract's default copies eagerly.
+            assert_eq!(eager, 0, "{name}: {eager} eager im2col nodes");
+            assert_eq!(lazy, if name.starts_with("edge") { 29 } else { 15 }, "{name}");
+        }
+        let mut plain = tract_onnx::onnx().model_for_path(&path).unwrap();
+        plain.set_input_fact(0, f32::fact(&shape).into()).unwrap();
+        let plain = plain.into_optimized().unwrap().into_runnable().unwrap();
+        let want = plain.run(tvec!(input.into_tvalue())).unwrap();
+        assert_eq!(want.len(), device.len(), "{name}");
+        for (o, got) in device.iter().enumerate() {
+            // The card orders the outputs; the two graphs' outputs differ in shape.
+            let want = want.iter().find(|w| w.shape() == got.shape()).unwrap();
+            let want = want.to_plain_array_view::<f32>().unwrap();
+            let got = got.to_plain_array_view::<f32>().unwrap();
+            assert_eq!(want.shape(), got.shape(), "{name}");
+            let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let diff = want.iter().zip(got.iter()).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(diff <= 1e-4 * scale.max(1.0), "{name} output {o}: max difference {diff} (values up to {scale})");
+        }
+    }
+}

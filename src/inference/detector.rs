@@ -73,6 +73,14 @@ impl Letterbox {
     }
 }
 
+/// Buffers `fill_input_with` reuses from frame to frame: one frame row of per-channel sums
+/// and the frame columns each input column covers.
+#[derive(Debug, Clone, Default)]
+pub struct FillScratch {
+    row_sums: Vec<u32>,
+    columns: Vec<(usize, usize)>,
+}
+
 /// Fills the planar `3 x input_h x input_w` input with the letterboxed frame: each input pixel
 /// the mean of the frame pixels whose centres fall in its footprint (a box filter, which is
 /// what rendering at a higher resolution and averaging gives the training images).
@@ -84,8 +92,26 @@ pub fn fill_input(
     norm: &Normalisation,
     out: &mut [f32],
 ) {
+    fill_input_with(frame, lb, input_w, input_h, norm, out, &mut FillScratch::default());
+}
+
+/// `fill_input` with caller-owned buffers, which grow on the first frame and are then reused:
+/// the device's detector pass allocates nothing. The footprint's rows are first summed into
+/// one row of per-channel sums (a loop over contiguous bytes the compiler vectorises), then
+/// each input pixel adds its columns' sums: 0.57 ms became 0.25-0.29 ms for 640x480 to 160x128
+/// (docs/speed.md). The sums are the same integers in another order, so the values are too.
+pub fn fill_input_with(
+    frame: RgbView<'_>,
+    lb: &Letterbox,
+    input_w: usize,
+    input_h: usize,
+    norm: &Normalisation,
+    out: &mut [f32],
+    scratch: &mut FillScratch,
+) {
     let plane = input_w * input_h;
-    if out.len() < 3 * plane || frame.data.len() < frame.width * frame.height * 3 || frame.width == 0 {
+    let stride = frame.width * 3;
+    if out.len() < 3 * plane || frame.data.len() < stride * frame.height || frame.width == 0 {
         return;
     }
     for k in 0..3 {
@@ -97,24 +123,30 @@ pub fn fill_input(
         let b = ((((i + 1) as f32 - off) / lb.scale).ceil().max(0.0) as usize).min(n);
         (a.min(n), b)
     };
+    scratch.columns.clear();
+    scratch.columns.extend((0..input_w).map(|x| span(x, lb.offset[0], frame.width)));
+    scratch.row_sums.resize(stride, 0);
+    let sums = &mut scratch.row_sums[..stride];
     for y in 0..input_h {
         let (y0, y1) = span(y, lb.offset[1], frame.height);
         if y1 <= y0 {
             continue;
         }
-        for x in 0..input_w {
-            let (x0, x1) = span(x, lb.offset[0], frame.width);
+        sums.fill(0);
+        for row in frame.data[y0 * stride..y1 * stride].chunks_exact(stride) {
+            for (s, &p) in sums.iter_mut().zip(row) {
+                *s += u32::from(p);
+            }
+        }
+        for (x, &(x0, x1)) in scratch.columns.iter().enumerate() {
             if x1 <= x0 {
                 continue;
             }
             let mut acc = [0u32; 3];
-            for yy in y0..y1 {
-                let row = &frame.data[(yy * frame.width + x0) * 3..(yy * frame.width + x1) * 3];
-                for p in row.chunks_exact(3) {
-                    acc[0] += u32::from(p[0]);
-                    acc[1] += u32::from(p[1]);
-                    acc[2] += u32::from(p[2]);
-                }
+            for p in sums[x0 * 3..x1 * 3].chunks_exact(3) {
+                acc[0] += p[0];
+                acc[1] += p[1];
+                acc[2] += p[2];
             }
             let n = ((y1 - y0) * (x1 - x0)) as f32;
             let i = y * input_w + x;
@@ -218,6 +250,7 @@ pub struct HandDetector {
     grid_h: usize,
     slot: usize,
     input: Tensor,
+    scratch: FillScratch,
     /// Boxes scoring below this are not hands.
     pub min_score: f32,
 }
@@ -250,6 +283,7 @@ impl HandDetector {
             grid_h: gh,
             slot,
             input,
+            scratch: FillScratch::default(),
             min_score,
             name: card.name.clone(),
             model,
@@ -281,7 +315,7 @@ impl HandDetector {
         {
             let mut view = self.input.try_as_plain_ram_mut().map_err(run_err)?;
             let buf = view.as_slice_mut::<f32>().map_err(run_err)?;
-            fill_input(frame, &lb, self.input_w, self.input_h, &self.norm, buf);
+            fill_input_with(frame, &lb, self.input_w, self.input_h, &self.norm, buf, &mut self.scratch);
         }
         let outputs = self.model.run(self.input.clone())?;
         let out = outputs[self.slot].try_as_plain_ram().map_err(run_err)?.as_slice::<f32>().map_err(run_err)?;
@@ -328,6 +362,58 @@ mod tests {
         assert!((out[4 + 3] - 135.0).abs() < 1e-4); // col 3: x 12..16 → mean 135
         assert!((out[16 + 5] - 200.0).abs() < 1e-4);
         assert_eq!(lb.scale, 0.25);
+    }
+
+    /// The box filter as it was written first, one pixel at a time: the reference.
+    fn fill_reference(frame: RgbView<'_>, lb: &Letterbox, input_w: usize, input_h: usize, out: &mut [f32]) {
+        let plane = input_w * input_h;
+        out.fill(0.0);
+        let span = |i: usize, off: f32, n: usize| -> (usize, usize) {
+            let a = ((i as f32 - off) / lb.scale).ceil().max(0.0) as usize;
+            let b = ((((i + 1) as f32 - off) / lb.scale).ceil().max(0.0) as usize).min(n);
+            (a.min(n), b)
+        };
+        for y in 0..input_h {
+            let (y0, y1) = span(y, lb.offset[1], frame.height);
+            for x in 0..input_w {
+                let (x0, x1) = span(x, lb.offset[0], frame.width);
+                if y1 <= y0 || x1 <= x0 {
+                    continue;
+                }
+                let mut acc = [0u32; 3];
+                for yy in y0..y1 {
+                    for xx in x0..x1 {
+                        for (k, a) in acc.iter_mut().enumerate() {
+                            *a += u32::from(frame.data[(yy * frame.width + xx) * 3 + k]);
+                        }
+                    }
+                }
+                let n = ((y1 - y0) * (x1 - x0)) as f32;
+                for (k, a) in acc.iter().enumerate() {
+                    out[k * plane + y * input_w + x] = *a as f32 / n * 0.5 - 1.0;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn row_sums_give_the_same_values_as_the_pixel_by_pixel_filter() {
+        let norm = Normalisation { scale: [0.5; 3], offset: [-1.0; 3] };
+        // The board's 640x480, a 16:9 frame (padding above and below), a tall one (padding at
+        // the sides) and sizes whose footprints are not whole pixels.
+        let mut scratch = FillScratch::default();
+        for (w, h, iw, ih) in [(640, 480, 160, 128), (1280, 720, 160, 128), (300, 500, 160, 128), (97, 61, 23, 17)] {
+            let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 2654435761usize) >> 7) as u8).collect();
+            let frame = RgbView { data: &data, width: w, height: h };
+            let lb = Letterbox::fit(w, h, iw, ih);
+            let mut fast = vec![f32::NAN; 3 * iw * ih];
+            let mut want = vec![f32::NAN; 3 * iw * ih];
+            fill_input_with(frame, &lb, iw, ih, &norm, &mut fast, &mut scratch);
+            fill_reference(frame, &lb, iw, ih, &mut want);
+            for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}");
+            }
+        }
     }
 
     fn grid_with_peak(gw: usize, gh: usize, side: usize, gx: usize, gy: usize, logit: f32) -> Vec<f32> {

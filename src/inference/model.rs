@@ -44,6 +44,28 @@ pub fn int8_slow_here() -> Option<&'static str> {
     None
 }
 
+/// tract's knob for the smallest kernel (taps) whose f32 convolution gathers its patches
+/// inside the matrix product (`LazyIm2col`) instead of copying them out first (`Im2col`).
+pub const LAZY_IM2COL_KNOB: &str = "TRACT_LAZY_IM2COL_MIN_KERNEL";
+
+/// The value the device gives that knob: 4, where tract's default is 6. Our upsampling is
+/// four 2x2 phase convolutions per stage (4 taps), which tract's default leaves to the
+/// eager copy, one copy per phase of the same input. Gathered lazily, the f32 keypoint
+/// model runs 0.8-0.9x and the detector 0.9-0.95x as long (docs/speed.md); the products
+/// are the same, so the outputs are too (`tests/model_contract.rs`). int8 graphs are not
+/// affected: tract copies every quantised convolution's patches eagerly.
+pub const LAZY_IM2COL_MIN_TAPS: &str = "4";
+
+/// `into_optimized` with the device's tract knobs. A knob set in the environment is left
+/// to tract, so `TRACT_LAZY_IM2COL_MIN_KERNEL=6` measures tract's default side by side.
+fn optimise(graph: InferenceModel) -> TractResult<TypedModel> {
+    if std::env::var_os(LAZY_IM2COL_KNOB).is_some() {
+        return graph.into_optimized();
+    }
+    let scope = tract_onnx::tract_core::knobs::KnobScope::new([(LAZY_IM2COL_KNOB, LAZY_IM2COL_MIN_TAPS)])?;
+    scope.enter(|| graph.into_optimized())
+}
+
 /// The card beside a model: `models/edge-int8.onnx` → `models/edge-int8.json`.
 pub fn card_path(model: &Path) -> PathBuf {
     model.with_extension("json")
@@ -113,7 +135,7 @@ impl LoadedModel {
         let load = |e: TractError| ModelError::Load { path: path.clone(), message: format!("{e:#}") };
         let mut graph = tract_onnx::onnx().model_for_path(model).map_err(load)?;
         graph.set_input_fact(0, f32::fact(&card.input.shape).into()).map_err(load)?;
-        let typed = graph.into_optimized().map_err(load)?;
+        let typed = optimise(graph).map_err(load)?;
 
         let inputs = typed.input_outlets().map_err(load)?;
         if inputs.len() != 1 {

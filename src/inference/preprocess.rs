@@ -30,9 +30,18 @@ pub struct RgbView<'a> {
     pub height: usize,
 }
 
+/// Largest crop side with the axis-aligned fast path (its per-column table lives on the stack).
+const FAST_PATH_MAX_SIZE: usize = 512;
+
 /// Samples the `size x size` crop whose pixels map to frame pixels through `crop_to_frame`,
 /// bilinearly; outside the frame reads black (as the training warp does). `out` holds
 /// `3 * size * size` values, planar RGB.
+///
+/// The device's crops are axis-aligned squares (mirrored for a left hand): each column then
+/// has one source x and each row one source y, so the positions, weights and bounds are
+/// worked out once per column and once per row instead of once per pixel (0.27 ms became
+/// 0.09 ms at 96 px; docs/speed.md). The arithmetic per sample is the same, so the
+/// values are too (`fast_path_matches_the_general_one_bit_for_bit`).
 pub fn crop_into(
     frame: RgbView<'_>,
     crop_to_frame: &CropTransform,
@@ -40,10 +49,71 @@ pub fn crop_into(
     norm: &Normalisation,
     out: &mut [f32],
 ) {
-    let plane = size * size;
-    if out.len() < 3 * plane || frame.data.len() < frame.width * frame.height * 3 {
+    if out.len() < 3 * size * size || frame.data.len() < frame.width * frame.height * 3 {
         return;
     }
+    let [[_, b], [c, _]] = crop_to_frame.linear;
+    if b == 0.0 && c == 0.0 && size <= FAST_PATH_MAX_SIZE && frame.width > 0 && frame.height > 0 {
+        crop_axis_aligned(frame, crop_to_frame, size, norm, out);
+    } else {
+        crop_general(frame, crop_to_frame, size, norm, out);
+    }
+}
+
+/// Where one crop column (or row) samples: the two neighbouring frame columns, the weight of
+/// the second, and whether the sample lies inside the frame.
+#[derive(Clone, Copy, Default)]
+struct Tap {
+    lo: usize,
+    hi: usize,
+    frac: f32,
+    inside: bool,
+}
+
+fn tap(s: f32, n: usize) -> Tap {
+    let inside = s >= -0.5 && s <= n as f32 - 0.5;
+    let s0 = s.floor();
+    let clamp = |v: f32| (v.max(0.0) as usize).min(n - 1);
+    Tap { lo: clamp(s0), hi: clamp(s0 + 1.0), frac: s - s0, inside }
+}
+
+fn crop_axis_aligned(frame: RgbView<'_>, t: &CropTransform, size: usize, norm: &Normalisation, out: &mut [f32]) {
+    let plane = size * size;
+    let [[a, b], [c, d]] = t.linear;
+    let [tx, ty] = t.translation;
+    // Each column's taps, as the general path computes them (`b * y` is 0 for every row).
+    let mut cols = [Tap::default(); FAST_PATH_MAX_SIZE];
+    for (x, col) in cols.iter_mut().enumerate().take(size) {
+        *col = tap(a * x as f32 + b * 0.0 + tx, frame.width);
+    }
+    let stride = frame.width * 3;
+    for y in 0..size {
+        let row = tap(c * 0.0 + d * y as f32 + ty, frame.height);
+        let (fy, gy) = (row.frac, 1.0 - row.frac);
+        let (ra, rb) = (&frame.data[row.lo * stride..][..stride], &frame.data[row.hi * stride..][..stride]);
+        for (x, col) in cols.iter().enumerate().take(size) {
+            let i = y * size + x;
+            if !(row.inside && col.inside) {
+                for k in 0..3 {
+                    out[k * plane + i] = norm.offset[k];
+                }
+                continue;
+            }
+            let (fx, gx) = (col.frac, 1.0 - col.frac);
+            let (xa, xb) = (col.lo * 3, col.hi * 3);
+            for k in 0..3 {
+                let v = f32::from(ra[xa + k]) * gx * gy
+                    + f32::from(ra[xb + k]) * fx * gy
+                    + f32::from(rb[xa + k]) * gx * fy
+                    + f32::from(rb[xb + k]) * fx * fy;
+                out[k * plane + i] = v * norm.scale[k] + norm.offset[k];
+            }
+        }
+    }
+}
+
+fn crop_general(frame: RgbView<'_>, crop_to_frame: &CropTransform, size: usize, norm: &Normalisation, out: &mut [f32]) {
+    let plane = size * size;
     let (w, h) = (frame.width as f32, frame.height as f32);
     let [[a, b], [c, d]] = crop_to_frame.linear;
     let [tx, ty] = crop_to_frame.translation;
@@ -111,5 +181,35 @@ mod tests {
         let far = CropTransform { linear: [[1.0, 0.0], [0.0, 1.0]], translation: [100.0, 100.0] };
         crop_into(frame, &far, 2, &norm, &mut out);
         assert!(out.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn fast_path_matches_the_general_one_bit_for_bit() {
+        let (w, h) = (64usize, 48usize);
+        let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919 + 13) % 251) as u8).collect();
+        let frame = RgbView { data: &data, width: w, height: h };
+        let norm = Normalisation { scale: [0.017, 0.018, 0.019], offset: [-2.1, -2.0, -1.8] };
+        let transforms = [
+            CropTransform::square(10.3, 5.7, 30.0, 16, false),
+            CropTransform::square(10.3, 5.7, 30.0, 16, true),
+            // Partly outside the frame on every side, and magnified.
+            CropTransform::square(-7.25, -3.5, 80.0, 24, false),
+            CropTransform::square(50.0, 40.0, 9.0, 24, true),
+        ];
+        let mut checked = 0;
+        for t in &transforms {
+            let size = if t.linear[0][0].abs() * 16.0 > 29.0 { 16 } else { 24 };
+            let mut fast = vec![f32::NAN; 3 * size * size];
+            let mut general = vec![f32::NAN; 3 * size * size];
+            crop_into(frame, t, size, &norm, &mut fast);
+            crop_general(frame, t, size, &norm, &mut general);
+            for (a, b) in fast.iter().zip(&general) {
+                assert_eq!(a.to_bits(), b.to_bits(), "{t:?}: {a} against {b}");
+            }
+            checked +=
+                fast.iter().filter(|v| **v != norm.offset[0] && **v != norm.offset[1] && **v != norm.offset[2]).count();
+        }
+        // The comparison covered sampled pixels, not only the black outside.
+        assert!(checked > 3000, "{checked}");
     }
 }
