@@ -87,7 +87,8 @@ fn the_lazy_gather_of_the_upsampling_changes_the_plan_not_the_outputs() {
         let device = m.run(input.clone()).unwrap();
         let rows = m.profile(&input, 1).unwrap();
         let eager = rows.iter().filter(|r| r.op == "Im2col").count();
-        let lazy = rows.iter().filter(|r| r.op == "LazyIm2col").count();
+        // tract's direct convolution (aarch64, rows of 128 or more) copies nothing either.
+        let lazy = rows.iter().filter(|r| r.op == "LazyIm2col" || r.op == "DirectSpatialConv").count();
         if std::env::var_os(egograsp::model::LAZY_IM2COL_KNOB).is_none() {
             // Every k x k convolution gathers lazily: the 3x3 and 7x7 ones as tract does by
             // default, and the four 2x2 phases of each upsampling (12 in the keypoint model,
