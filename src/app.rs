@@ -480,14 +480,17 @@ fn ramp_input(m: &crate::model::LoadedModel) -> Result<tract_onnx::prelude::Tens
 /// The per-node profile of each model (`egograsp bench --models ... --profile`): every node's
 /// median time over `runs` runs on the ramp input, slowest first.
 pub fn profile_models(paths: &[PathBuf], runs: usize) -> Result<Vec<Vec<crate::model::NodeTime>>, AppError> {
-    paths
-        .iter()
-        .map(|p| {
-            let mut m = crate::model::LoadedModel::load(p)?;
-            // As the frame loop does: from here freed blocks are kept for the next run, so
-            // tract's per-run tensors cost what they cost on the device (no mmap per run).
-            crate::alloc::begin_steady_state();
-            let input = ramp_input(&m)?;
+    let mut models = Vec::with_capacity(paths.len());
+    for p in paths {
+        models.push(crate::model::LoadedModel::load(p)?);
+    }
+    // As the frame loop does (`run_frames`): from here freed blocks are kept for the next run,
+    // so tract's per-run tensors cost what they cost on the device (no mmap per run).
+    crate::alloc::begin_steady_state();
+    models
+        .iter_mut()
+        .map(|m| {
+            let input = ramp_input(m)?;
             Ok(m.profile(&input, runs)?)
         })
         .collect()

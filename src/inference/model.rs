@@ -50,9 +50,9 @@ pub const LAZY_IM2COL_KNOB: &str = "TRACT_LAZY_IM2COL_MIN_KERNEL";
 
 /// The value the device gives that knob: 4, where tract's default is 6. Our upsampling is
 /// four 2x2 phase convolutions per stage (4 taps), which tract's default leaves to the
-/// eager copy, one copy per phase of the same input. Gathered lazily, the f32 keypoint
-/// model runs 0.8-0.9x and the detector 0.9-0.95x as long (docs/speed.md); the products
-/// are the same, so the outputs are too (`tests/model_contract.rs`). int8 graphs are not
+/// eager copy, one copy per phase of the same input. Gathered lazily, the f32 pipeline's
+/// p50 fell by about 7 % on a Zen 3 core (docs/speed.md, session 21); the products are the
+/// same, so the outputs are too (`tests/models.rs`). int8 graphs are not
 /// affected: tract copies every quantised convolution's patches eagerly.
 pub const LAZY_IM2COL_MIN_TAPS: &str = "4";
 

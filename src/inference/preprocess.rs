@@ -52,8 +52,15 @@ pub fn crop_into(
     if out.len() < 3 * size * size || frame.data.len() < frame.width * frame.height * 3 {
         return;
     }
+    if frame.width == 0 || frame.height == 0 {
+        // Nothing to sample: the whole crop is outside the frame, so black.
+        for (k, p) in out[..3 * size * size].chunks_exact_mut(size * size).enumerate() {
+            p.fill(norm.offset[k]);
+        }
+        return;
+    }
     let [[_, b], [c, _]] = crop_to_frame.linear;
-    if b == 0.0 && c == 0.0 && size <= FAST_PATH_MAX_SIZE && frame.width > 0 && frame.height > 0 {
+    if b == 0.0 && c == 0.0 && size <= FAST_PATH_MAX_SIZE {
         crop_axis_aligned(frame, crop_to_frame, size, norm, out);
     } else {
         crop_general(frame, crop_to_frame, size, norm, out);
@@ -181,6 +188,10 @@ mod tests {
         let far = CropTransform { linear: [[1.0, 0.0], [0.0, 1.0]], translation: [100.0, 100.0] };
         crop_into(frame, &far, 2, &norm, &mut out);
         assert!(out.iter().all(|v| *v == 0.0));
+        // An empty frame: every crop pixel is outside, black, and nothing panics.
+        let mut out = vec![9.0; 12];
+        crop_into(RgbView { data: &[], width: 0, height: 0 }, &far, 2, &norm, &mut out);
+        assert!(out.iter().all(|v| *v == 0.0));
     }
 
     #[test]
@@ -189,16 +200,18 @@ mod tests {
         let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919 + 13) % 251) as u8).collect();
         let frame = RgbView { data: &data, width: w, height: h };
         let norm = Normalisation { scale: [0.017, 0.018, 0.019], offset: [-2.1, -2.0, -1.8] };
-        let transforms = [
-            CropTransform::square(10.3, 5.7, 30.0, 16, false),
-            CropTransform::square(10.3, 5.7, 30.0, 16, true),
-            // Partly outside the frame on every side, and magnified.
-            CropTransform::square(-7.25, -3.5, 80.0, 24, false),
-            CropTransform::square(50.0, 40.0, 9.0, 24, true),
+        // (left, top, side, crop size, mirror)
+        let crops = [
+            (10.3, 5.7, 30.0, 16, false),
+            (10.3, 5.7, 30.0, 16, true),
+            // Partly outside the frame on every side: a minified crop.
+            (-7.25, -3.5, 80.0, 24, false),
+            // A magnified one, reaching past the right and bottom edges.
+            (50.0, 40.0, 9.0, 24, true),
         ];
         let mut checked = 0;
-        for t in &transforms {
-            let size = if t.linear[0][0].abs() * 16.0 > 29.0 { 16 } else { 24 };
+        for (left, top, side, size, mirror) in crops {
+            let t = &CropTransform::square(left, top, side, size as u32, mirror);
             let mut fast = vec![f32::NAN; 3 * size * size];
             let mut general = vec![f32::NAN; 3 * size * size];
             crop_into(frame, t, size, &norm, &mut fast);
