@@ -364,18 +364,37 @@ pub fn gt_crop(a: &Annotated, input_size: usize) -> CropTransform {
     egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side }.crop(input_size, a.left_hand)
 }
 
+/// Where `grasp eval` takes the 3-D pose it classifies from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseSource {
+    /// The keypoint model's estimate (the device's way).
+    Model,
+    /// The frame's labelled 3-D joints: the classifier alone, an upper bound for the keypoints.
+    Labels,
+}
+
 /// What `egograsp-host grasp eval --json` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct GraspEvalReport {
+    /// The keypoint model, or `labels` when the labelled poses were classified.
     pub model: String,
     pub classifier: String,
     pub dataset: String,
+    pub poses: PoseSource,
     pub frames: usize,
     pub skipped_frames: usize,
     /// Frames whose label is outside Feix's 33 (GUN-71's classes 34..=73), not scored.
     pub outside_feix_frames: usize,
     /// Frames where the detector (when one is given) found no hand: scored as misses.
     pub no_hand_frames: usize,
+    /// How the scored frames' hands were found: the labels' square, the detector, the
+    /// keypoint model's window search (all 0 for `poses: labels`).
+    pub label_crop_frames: usize,
+    pub detector_frames: usize,
+    pub search_frames: usize,
+    /// Frames without a full 3-D label, skipped under `poses: labels`.
+    pub unlabelled_pose_frames: usize,
     pub accuracy_33: Option<f32>,
     pub accuracy_17: f32,
     pub report: crate::train::grasp::GraspReport,
@@ -384,42 +403,65 @@ pub struct GraspEvalReport {
 /// Grasp accuracy of keypoint model + classifier on labelled frames. A Feix-33 classifier
 /// is also scored on the 17 Cutkosky classes through the taxonomy's map.
 ///
-/// With `detector`, frames without enough labelled joints find their hand with it (the
-/// device's way, `pipeline::detect_still_with`) instead of the window search; a frame where it
-/// finds none is counted in `no_hand_frames` and scored as a miss.
+/// The hand: with `detector`, every frame's hand is found by it (the device's way,
+/// `pipeline::detect_still_with`), labelled or not, and a frame where it finds none is
+/// counted in `no_hand_frames` and scored as a miss. Without it, frames with enough labelled
+/// joints are cropped on their labels' square and the others go through the window search.
+///
+/// `poses: Labels` classifies each frame's labelled 3-D joints instead (no keypoint model,
+/// `model` may be None): what the classifier does with a perfect pose, so that the gap to
+/// the model's figure is the keypoints' share of the error.
 pub fn grasp_evaluate(
-    model: &Path,
+    model: Option<&Path>,
     classifier: &Path,
     source: &Source,
     detector: Option<(&Path, f32)>,
+    poses: PoseSource,
 ) -> Result<GraspEvalReport, EvalError> {
     use egograsp::grasp::GraspClassifier;
     use egograsp::taxonomy::{Feix, Taxonomy};
-    let mut det = match detector {
-        Some((p, min_score)) => Some(egograsp::detector::HandDetector::load(p, min_score)?),
-        None => None,
+    let mut est = match (poses, model) {
+        (PoseSource::Model, Some(m)) => Some(KeypointEstimator::new(LoadedModel::load(m)?)?),
+        (PoseSource::Model, None) => {
+            return Err(EvalError::Usage(
+                "grasp eval: a keypoint model is needed unless the poses are the labels".into(),
+            ));
+        }
+        (PoseSource::Labels, _) => None,
     };
-    let mut no_hand = 0usize;
-    let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
+    let mut det = match (&est, detector) {
+        (Some(_), Some((p, min_score))) => Some(egograsp::detector::HandDetector::load(p, min_score)?),
+        _ => None,
+    };
     let mut cls = GraspClassifier::new(LoadedModel::load(classifier)?)?;
     let taxonomy = cls.taxonomy;
     let mut probs = vec![0.0f32; taxonomy.num_classes()];
     let (mut pred, mut truth, mut pred17, mut truth17) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut skipped, mut outside) = (0usize, 0usize);
+    let (mut skipped, mut outside, mut no_hand, mut unlabelled) = (0usize, 0usize, 0usize, 0usize);
+    let (mut by_labels, mut by_detector, mut by_search) = (0usize, 0usize, 0usize);
     let (mut out, mut scratch) = (HandEstimate::default(), HandEstimate::default());
     let name = for_each_frame(source, None, &mut skipped, |a| {
         let Some(feix) = a.feix else {
             outside += 1;
             return Ok(());
         };
-        let labelled = a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP;
         let mut left = a.left_hand;
-        match det.as_mut() {
-            Some(d) if !labelled => {
+        match (est.as_mut(), det.as_mut()) {
+            (None, _) => match a.joints_3d_mm {
+                Some(j3) if a.labelled_3d.iter().all(|&l| l) => out.joints_mm = j3,
+                _ => {
+                    unlabelled += 1;
+                    return Ok(());
+                }
+            },
+            (Some(est), Some(d)) => {
                 let (w, h) = a.rgb.dimensions();
                 let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
-                match egograsp::pipeline::detect_still_with(d, &mut est, view, Some(a.left_hand), &mut out)? {
-                    Some(side) => left = side,
+                match egograsp::pipeline::detect_still_with(d, est, view, Some(a.left_hand), &mut out)? {
+                    Some(side) => {
+                        left = side;
+                        by_detector += 1;
+                    }
                     None => {
                         // No hand found: a miss (a class no label has), not a skipped frame.
                         no_hand += 1;
@@ -431,7 +473,14 @@ pub fn grasp_evaluate(
                     }
                 }
             }
-            _ => estimate_frame(&mut est, a, &mut scratch, &mut out)?,
+            (Some(est), None) => {
+                if a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP {
+                    by_labels += 1;
+                } else {
+                    by_search += 1;
+                }
+                estimate_frame(est, a, &mut scratch, &mut out)?
+            }
         }
         if !cls.classify_side(&out.joints_mm, left, &mut probs)? {
             return Ok(());
@@ -454,13 +503,21 @@ pub fn grasp_evaluate(
     let report = crate::train::grasp::report(&pred, &truth, taxonomy);
     let r17 = crate::train::grasp::report(&pred17, &truth17, Taxonomy::Cutkosky17);
     Ok(GraspEvalReport {
-        model: model.display().to_string(),
+        model: match (poses, model) {
+            (PoseSource::Model, Some(m)) => m.display().to_string(),
+            _ => "labels".into(),
+        },
         classifier: classifier.display().to_string(),
         dataset: name,
+        poses,
         frames: truth.len(),
         skipped_frames: skipped,
         outside_feix_frames: outside,
         no_hand_frames: no_hand,
+        label_crop_frames: by_labels,
+        detector_frames: by_detector,
+        search_frames: by_search,
+        unlabelled_pose_frames: unlabelled,
         accuracy_33: (taxonomy == Taxonomy::Feix33).then_some(report.accuracy),
         accuracy_17: r17.accuracy,
         report,

@@ -65,6 +65,55 @@ impl Default for HandGeometry {
     }
 }
 
+/// How one hand's build differs from the base adult hand (`HandGeometry::with_shape`
+/// applies it). Factors, 1.0 is the base hand. The grasp classifier's training poses draw one
+/// per pose (`grasp train --builds`), so that it does not learn the base hand's proportions
+/// as part of every grasp.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandShape {
+    /// Wrist to the finger bases (MCP joints and the thumb's CMC), along the hand.
+    pub palm_length: f64,
+    /// Across the palm: the finger bases' spread from the middle finger's line.
+    pub palm_width: f64,
+    /// The fingertip segment (DIP joint to the tip on the skin; the thumb's IP to its tip).
+    pub fingertip: f64,
+}
+
+impl HandShape {
+    pub const BASE: HandShape = HandShape { palm_length: 1.0, palm_width: 1.0, fingertip: 1.0 };
+
+    /// A build drawn uniformly from the ranges of adult hands about the base one: palm length
+    /// 0.86–1.06, width 0.9–1.1, fingertip segment 1.0–1.3 (the base hand's last segment ends
+    /// at the distal phalanx's bone end, a fingertip label on the skin past the pulp).
+    pub fn sample(rng: &mut crate::rng::Rng) -> HandShape {
+        HandShape {
+            palm_length: rng.range(0.86, 1.06),
+            palm_width: rng.range(0.9, 1.1),
+            fingertip: rng.range(1.0, 1.3),
+        }
+    }
+}
+
+impl HandGeometry {
+    /// This geometry with `shape` applied: the finger bases moved in the palm's plane, the
+    /// fingertip segments lengthened or shortened. `HandShape::BASE` returns it unchanged.
+    pub fn with_shape(&self, shape: HandShape) -> HandGeometry {
+        let mut g = self.clone();
+        if shape == HandShape::BASE {
+            return g;
+        }
+        // Widths are measured from the middle finger's base line, so that the hand stays
+        // centred on its axis.
+        let axis_x = self.fingers[2].base_mm.x;
+        for f in &mut g.fingers {
+            f.base_mm.x = axis_x + (f.base_mm.x - axis_x) * shape.palm_width;
+            f.base_mm.y *= shape.palm_length;
+            f.bones_mm[2] *= shape.fingertip;
+        }
+        g
+    }
+}
+
 /// A pose of the model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandParams {
@@ -252,6 +301,29 @@ mod tests {
         p.gamma[2] = 1.2;
         let j2 = forward(&g, &p);
         assert!((j2[10].distance(j2[9]) - 54.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_hand_shape_moves_the_finger_bases_and_lengthens_only_the_fingertips() {
+        let g = HandGeometry::default();
+        assert_eq!(g.with_shape(HandShape::BASE), g);
+        let shape = HandShape { palm_length: 0.9, palm_width: 1.1, fingertip: 1.2 };
+        let p = HandParams::default();
+        let (j0, j1) = (forward(&g, &p), forward(&g.with_shape(shape), &p));
+        // Wrist to the middle MCP along the hand: 93 mm * 0.9; the middle finger stays on its
+        // line, the index moves out by 10 % of its offset from it.
+        assert!((j1[9].y - 0.9 * j0[9].y).abs() < 1e-9 && (j1[9].x - j0[9].x).abs() < 1e-9);
+        assert!((j1[5].x - (j0[9].x + 1.1 * (j0[5].x - j0[9].x))).abs() < 1e-9);
+        for f in 0..5 {
+            let b = 1 + 4 * f;
+            // Proximal and middle segments keep their lengths, the last one is 1.2x.
+            for k in 0..2 {
+                let (l0, l1) = (j0[b + k + 1].distance(j0[b + k]), j1[b + k + 1].distance(j1[b + k]));
+                assert!((l1 - l0).abs() < 1e-9, "finger {f} segment {k}");
+            }
+            let (t0, t1) = (j0[b + 3].distance(j0[b + 2]), j1[b + 3].distance(j1[b + 2]));
+            assert!((t1 - 1.2 * t0).abs() < 1e-9, "finger {f} tip");
+        }
     }
 
     #[test]

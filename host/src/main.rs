@@ -343,6 +343,14 @@ enum GraspCommand {
         /// Gaussian noise (mm per coordinate) added to the training joints.
         #[arg(long, default_value_t = 8.0)]
         noise_mm: f32,
+        /// σ (radians) of the jitter on every joint angle of the ground-truth poses, before the
+        /// grip closes on the object; the rig renders its frames with 0.06.
+        #[arg(long, default_value_t = egograsp_host::synth::grasps::THETA_JITTER_RAD)]
+        theta_jitter: f64,
+        /// Give each ground-truth pose's hand a build of its own (palm length and width,
+        /// fingertip segment; `HandShape::sample`) instead of the base hand's.
+        #[arg(long)]
+        builds: bool,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Also learn from this keypoint model's own poses on rendered grasp frames
@@ -361,8 +369,9 @@ enum GraspCommand {
     },
     /// Keypoint model + classifier on labelled frames: 33- and 17-class accuracy.
     Eval {
-        #[arg(long)]
-        model: PathBuf,
+        /// The keypoint model (not needed with `--poses labels`).
+        #[arg(long, required_unless_present_any = ["poses"])]
+        model: Option<PathBuf>,
         #[arg(long)]
         classifier: PathBuf,
         /// gun71:DIR, egosiam:DIR or synth:SEED:COUNT[:SIZE] (any KIND:DIR with grasp labels).
@@ -373,12 +382,17 @@ enum GraspCommand {
         /// Write the confusion matrix as a PNG.
         #[arg(long)]
         confusion: Option<PathBuf>,
-        /// Find unlabelled frames' hands with this detector (the device's way) instead of the
-        /// keypoint model's window search.
+        /// Find every frame's hand with this detector (the device's way), labelled or not.
+        /// Without it, frames with labelled joints are cropped on their labels and the others
+        /// go through the keypoint model's window search.
         #[arg(long)]
         detector: Option<PathBuf>,
         #[arg(long, default_value_t = 0.5)]
         min_score: f32,
+        /// `labels`: classify the frames' labelled 3-D joints (no keypoint model): the
+        /// classifier's figure with a perfect pose.
+        #[arg(long, value_enum, default_value = "model")]
+        poses: egograsp_host::eval::PoseSource,
     },
 }
 
@@ -867,6 +881,8 @@ fn run(cli: Cli) -> Result<()> {
                     samples,
                     steps,
                     noise_mm,
+                    theta_jitter,
+                    builds,
                     seed,
                     from_model,
                     model_share,
@@ -888,9 +904,14 @@ fn run(cli: Cli) -> Result<()> {
                 hidden,
                 learning_rate: 2e-3,
                 noise_mm,
+                theta_sigma_rad: theta_jitter,
+                builds,
                 model_share,
                 seed,
             };
+            if !(0.0..=1.0).contains(&theta_jitter) {
+                anyhow::bail!("--theta-jitter must be between 0 and 1 rad, not {theta_jitter}");
+            }
             if !(0.0..=1.0).contains(&model_share) {
                 anyhow::bail!("--model-share must be between 0 and 1, not {model_share}");
             }
@@ -924,7 +945,8 @@ fn run(cli: Cli) -> Result<()> {
             let provenance = egograsp::contract::Provenance {
                 command: std::env::args().collect::<Vec<_>>().join(" "),
                 data: format!(
-                    "{samples} synthetic grasp poses (egograsp-host synth rig, 33 Feix types in turn), seed {seed}, joint noise {noise_mm} mm{model_data}"
+                    "{samples} synthetic grasp poses (egograsp-host synth rig, 33 Feix types in turn), seed {seed}, joint-angle jitter {theta_jitter} rad{}, joint noise {noise_mm} mm{model_data}",
+                    if builds { ", a build per hand" } else { "" }
                 ),
                 seed,
                 commit: egograsp::build_info::GIT_DESCRIBE.into(),
@@ -946,14 +968,15 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}: accuracy {:.3} on {} held-out synthetic poses", onnx.display(), rep.accuracy, rep.samples);
         }
         Command::Grasp {
-            command: GraspCommand::Eval { model, classifier, dataset, json, confusion, detector, min_score },
+            command: GraspCommand::Eval { model, classifier, dataset, json, confusion, detector, min_score, poses },
         } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
             let r = egograsp_host::eval::grasp_evaluate(
-                &model,
+                model.as_deref(),
                 &classifier,
                 &source,
                 detector.as_deref().map(|d| (d, min_score)),
+                poses,
             )?;
             if let Some(p) = &confusion {
                 egograsp_host::train::grasp::confusion_png(&r.report, p)?;

@@ -12,7 +12,7 @@ use egograsp::model::LoadedModel;
 use egograsp::skeleton::{FINGERTIPS, NUM_JOINTS};
 use egograsp_host::camera::{Camera, Intrinsics};
 use egograsp_host::dataset::{self, Kind, egodexter, freihand, ganerated, gun71};
-use egograsp_host::eval::{self, Source, Subset};
+use egograsp_host::eval::{self, PoseSource, Source, Subset};
 use egograsp_host::hand::HandGeometry;
 use egograsp_host::render::Renderer;
 use egograsp_host::rng::Rng;
@@ -327,9 +327,13 @@ fn gun71_classes_feix_subset_and_grasp_eval() {
     assert!(stats.undecodable[0].contains("G05_010.jpg"), "{:?}", stats.undecodable);
 
     let cls = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/grasp-feix33.onnx");
-    let r = eval::grasp_evaluate(&model(), &cls, &Source::Gun71(tmp.path().to_path_buf()), None).unwrap();
+    let src = Source::Gun71(tmp.path().to_path_buf());
+    let r = eval::grasp_evaluate(Some(&model()), &cls, &src, None, PoseSource::Model).unwrap();
     eprintln!("gun71: 33-class {:?} 17-class {}", r.accuracy_33, r.accuracy_17);
     assert_eq!((r.frames, r.skipped_frames, r.outside_feix_frames), (feix_labelled, 1, 1));
+    assert_eq!((r.search_frames, r.label_crop_frames, r.detector_frames), (feix_labelled, 0, 0));
+    let e = eval::grasp_evaluate(None, &cls, &src, None, PoseSource::Model).unwrap_err().to_string();
+    assert!(e.contains("keypoint model is needed"), "{e}");
 
     std::fs::write(dir.join("mug_001.jpg"), b"").unwrap();
     let e = gun71::read(tmp.path()).unwrap_err().to_string();
@@ -338,6 +342,99 @@ fn gun71_classes_feix_subset_and_grasp_eval() {
     std::fs::write(dir.join("G51_001.jpg"), b"").unwrap();
     let e = gun71::read(tmp.path()).unwrap_err().to_string();
     assert!(e.contains("class 51 is not a GUN-71 class"), "{e}");
+}
+
+/// The realistic validation set's GUN-71 layout adds `NAME_gt.json` beside `NAME_rgb.jpg`:
+/// its joints crop the hand for the keypoint model, and `--poses labels` hands its 3-D joints
+/// to the classifier directly.
+#[test]
+fn gun71_label_files_give_joints_crops_and_labelled_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("Subject3");
+    std::fs::create_dir_all(&dir).unwrap();
+    // The little finger as the realistic set names it.
+    let names: Vec<String> =
+        egograsp::skeleton::JOINT_NAMES.iter().map(|n| format!("\"{}\"", n.replace("little", "pinky"))).collect();
+    let n = 12u64;
+    let mut truth = Vec::new();
+    for i in 0..n {
+        let (w, _) = synthetic_pair(SEED + 5, i, 256);
+        let class = w.feix.unwrap().number();
+        let stem = format!("G{class:02}_S3_{i:04}");
+        image::DynamicImage::ImageRgb8(w.rgb.clone()).save(dir.join(format!("{stem}_rgb.jpg"))).unwrap();
+        let j2: Vec<String> = w.joints_2d_px.iter().map(|p| format!("[{}, {}]", p[0], p[1])).collect();
+        let j3: Vec<String> =
+            w.joints_3d_mm.unwrap().iter().map(|p| format!("[{}, {}, {}]", p[0], p[1], p[2])).collect();
+        let json = format!(
+            r#"{{"handedness": "right", "joint_names": [{}], "joints_2d": [{}], "joints_3d_cam_mm": [{}], "in_image": [{}], "grasp": {{"feix_id": {class}}}}}"#,
+            names.join(", "),
+            j2.join(", "),
+            j3.join(", "),
+            w.in_view.iter().map(|&v| if v { "1" } else { "0" }).collect::<Vec<_>>().join(", ")
+        );
+        std::fs::write(dir.join(format!("{stem}_gt.json")), json).unwrap();
+        truth.push(w);
+    }
+    // One frame without its label file: the release's layout, still read.
+    let (w, _) = synthetic_pair(SEED + 5, n, 256);
+    let class = w.feix.unwrap().number();
+    image::DynamicImage::ImageRgb8(w.rgb).save(dir.join(format!("G{class:02}_S3_9999_rgb.jpg"))).unwrap();
+
+    let images = gun71::read(tmp.path()).unwrap();
+    assert_eq!(images.len(), n as usize + 1);
+    let labelled: Vec<_> = images.iter().filter(|(l, _)| l.labelled_2d_count() > 0).collect();
+    assert_eq!(labelled.len(), n as usize);
+    for (l, _) in &labelled {
+        // G{class}_S3_{i}_rgb.jpg: the frame's index in `truth` (paths sort by class first).
+        let name = l.image.file_name().unwrap().to_string_lossy().to_string();
+        let w = &truth[name.split('_').nth(2).unwrap().parse::<usize>().unwrap()];
+        assert!(!l.left_hand);
+        assert_eq!(l.labelled_3d, [true; NUM_JOINTS]);
+        for j in 0..NUM_JOINTS {
+            assert_eq!(l.labelled_2d[j], w.in_view[j]);
+            assert!((l.joints_2d_px[j][0] - w.joints_2d_px[j][0]).abs() < 1e-3);
+            assert!((l.joints_3d_mm[j][2] - w.joints_3d_mm.unwrap()[j][2]).abs() < 1e-3);
+        }
+    }
+
+    let cls = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/grasp-feix33.onnx");
+    let src = Source::Gun71(tmp.path().to_path_buf());
+    // Labelled poses: only the labelled frames are scored, and the classifier on true poses
+    // is right far above chance (3 %); it scores 0.9 on held-out true poses (its card).
+    let by_labels = eval::grasp_evaluate(None, &cls, &src, None, PoseSource::Labels).unwrap();
+    eprintln!("labelled poses: 33-class {:?} 17-class {}", by_labels.accuracy_33, by_labels.accuracy_17);
+    assert_eq!((by_labels.frames, by_labels.unlabelled_pose_frames), (n as usize, 1));
+    assert_eq!((by_labels.model.as_str(), by_labels.label_crop_frames), ("labels", 0));
+    assert!(by_labels.accuracy_33.unwrap() >= 0.6, "{:?}", by_labels.accuracy_33);
+    // The model's poses: labelled frames are cropped on their labels, the other searched.
+    let by_model = eval::grasp_evaluate(Some(&model()), &cls, &src, None, PoseSource::Model).unwrap();
+    assert_eq!((by_model.frames, by_model.label_crop_frames, by_model.search_frames), (n as usize + 1, n as usize, 1));
+    // The keypoint estimate also scores as 2-D and 3-D errors on these frames.
+    let r = eval::evaluate(&model(), &src, None).unwrap();
+    assert_eq!(r.frames, n as usize);
+    assert!(r.mean_2d_px < 15.0 && r.mean_3d_mm.unwrap() < 30.0, "{:.1} px {:?} mm", r.mean_2d_px, r.mean_3d_mm);
+
+    // A broken label file names itself and its field.
+    let gt = dir.join(
+        std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .find(|f| f.to_string_lossy().ends_with("_gt.json"))
+            .unwrap(),
+    );
+    let good = std::fs::read_to_string(&gt).unwrap();
+    std::fs::write(&gt, good.replacen(r#""handedness": "right""#, r#""handedness": "both""#, 1)).unwrap();
+    let e = gun71::read(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains(&*gt.to_string_lossy()) && e.contains("handedness") && e.contains("`both`"), "{e}");
+    std::fs::write(&gt, good.replacen("\"wrist\", ", "", 1)).unwrap();
+    let e = gun71::read(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("joint_names") && e.contains("canonical"), "{e}");
+    std::fs::write(&gt, good.replacen(r#""joints_2d": ["#, r#""joints_2d": [[0.0, 0.0], "#, 1)).unwrap();
+    let e = gun71::read(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("joints_2d") && e.contains("22 joints, expected 21"), "{e}");
+    std::fs::write(&gt, &good[..good.len() / 2]).unwrap();
+    let e = gun71::read(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains(&*gt.to_string_lossy()) && e.contains("JSON"), "{e}");
 }
 
 #[test]

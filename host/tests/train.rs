@@ -151,6 +151,8 @@ fn grasp_classifier_separates_the_33_synthetic_grasps() {
         hidden: 128,
         learning_rate: 3e-3,
         noise_mm: 8.0,
+        theta_sigma_rad: egograsp_host::synth::grasps::THETA_JITTER_RAD,
+        builds: false,
         model_share: 0.5,
         seed: 3,
     };

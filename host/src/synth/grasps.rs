@@ -497,11 +497,20 @@ fn deepest_penetration(joints: &[DVec3; NUM_JOINTS], shape: &Shape) -> (f64, DVe
     worst
 }
 
-/// A varied instance of a grasp: θ jittered (σ 0.06 rad) within the limits.
+/// How far the rig's instances of a grasp stray from its canonical posture: σ of the
+/// jitter on every joint angle (radians).
+pub const THETA_JITTER_RAD: f64 = 0.06;
+
+/// A varied instance of a grasp: θ jittered (σ `THETA_JITTER_RAD`) within the limits.
 pub fn sample_theta(grasp: &GraspPose, rng: &mut Rng) -> [f64; NUM_THETA] {
+    sample_theta_with(grasp, THETA_JITTER_RAD, rng)
+}
+
+/// `sample_theta` with a jitter of `sigma_rad`; the same random draws for every `sigma_rad`.
+pub fn sample_theta_with(grasp: &GraspPose, sigma_rad: f64, rng: &mut Rng) -> [f64; NUM_THETA] {
     let mut t = grasp.theta;
     for v in &mut t {
-        *v += 0.06 * rng.normal();
+        *v += sigma_rad * rng.normal();
     }
     hand::clamp_theta(&t)
 }

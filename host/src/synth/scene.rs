@@ -47,6 +47,12 @@ pub fn rotation_vector(m: DMat3) -> DVec3 {
 
 /// Samples a moment of grasp `feix` (or a random one) from `rng`.
 pub fn sample_moment(geometry: &HandGeometry, feix: Option<Feix>, rng: &mut Rng) -> Moment {
+    sample_moment_with(geometry, feix, grasps::THETA_JITTER_RAD, rng)
+}
+
+/// `sample_moment` with the grasp's joint angles jittered by `theta_sigma_rad` (the same
+/// random draws for every value, so only the posture differs).
+pub fn sample_moment_with(geometry: &HandGeometry, feix: Option<Feix>, theta_sigma_rad: f64, rng: &mut Rng) -> Moment {
     let feix = feix.unwrap_or_else(|| Feix::all().nth(rng.below(GRASPS.len())).unwrap_or(Feix::LARGE_DIAMETER));
     let grasp = grasps::grasp(feix);
     let wobble = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.25;
@@ -54,7 +60,7 @@ pub fn sample_moment(geometry: &HandGeometry, feix: Option<Feix>, rng: &mut Rng)
     let r = rotation_vector(rot);
     let t = DVec3::new(rng.range(-40.0, 110.0), rng.range(40.0, 160.0), rng.range(320.0, 470.0));
     let params = HandParams {
-        theta: grasps::sample_theta(grasp, rng),
+        theta: grasps::sample_theta_with(grasp, theta_sigma_rad, rng),
         gamma: grasps::sample_gamma(rng),
         phi: [r.x, r.y, r.z, t.x, t.y, t.z],
     };

@@ -13,10 +13,10 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::hand::HandGeometry;
+use crate::hand::{HandGeometry, HandShape};
 use crate::onnx::GraphBuilder;
 use crate::rng::Rng;
-use crate::synth::scene::sample_moment;
+use crate::synth::scene::sample_moment_with;
 use egograsp::contract::{
     CARD_FORMAT_VERSION, InputSpec, ModelCard, ModelKind, OutputRole, OutputSpec, Precision, Provenance,
 };
@@ -25,6 +25,9 @@ use egograsp::skeleton::{JOINT_NAMES, NUM_JOINTS};
 use egograsp::taxonomy::{Feix, NUM_FEIX, Taxonomy};
 
 use super::sample::POSE_SCALE_MM;
+
+/// The random stream of `synthetic_poses`' builds, apart from the poses'.
+const BUILD_STREAM: u64 = 0xB0_11D5;
 
 #[derive(Module, Debug)]
 pub struct GraspMlp {
@@ -55,17 +58,32 @@ pub fn class_of(feix: Feix, taxonomy: Taxonomy) -> usize {
     }
 }
 
-/// Synthetic labelled poses: sample `i` holds Feix type `i mod 33`, its joints perturbed by
-/// Gaussian noise of `noise_mm` per coordinate (the keypoint model's 3-D error is of that
-/// order, so the classifier must not rely on finer detail).
-pub fn synthetic_poses(seed: u64, count: usize, noise_mm: f32) -> Vec<([f32; 3 * NUM_JOINTS], Feix)> {
-    let geometry = HandGeometry::default();
+/// Synthetic labelled poses: sample `i` holds Feix type `i mod 33`, its joint angles
+/// jittered by `theta_sigma_rad` (the rig's own is `grasps::THETA_JITTER_RAD`) before the grip
+/// closes on the object, its joints perturbed by Gaussian noise of `noise_mm` per coordinate
+/// (the keypoint model's 3-D error is of that order, so the classifier must not rely on finer
+/// detail).
+///
+/// With `builds`, each pose's hand has a build of its own (`HandShape::sample`, from a random
+/// stream apart from the pose's, so the postures are those drawn without it).
+pub fn synthetic_poses(
+    seed: u64,
+    count: usize,
+    noise_mm: f32,
+    theta_sigma_rad: f64,
+    builds: bool,
+) -> Vec<([f32; 3 * NUM_JOINTS], Feix)> {
+    let base = HandGeometry::default();
     (0..count)
         .into_par_iter()
         .filter_map(|i| {
             let mut rng = Rng::derive(seed, i as u64);
             let feix = Feix::from_index(i % NUM_FEIX).ok()?;
-            let m = sample_moment(&geometry, Some(feix), &mut rng);
+            let geometry = match builds {
+                true => base.with_shape(HandShape::sample(&mut Rng::derive(seed ^ BUILD_STREAM, i as u64))),
+                false => base.clone(),
+            };
+            let m = sample_moment_with(&geometry, Some(feix), theta_sigma_rad, &mut rng);
             let joints: [[f32; 3]; NUM_JOINTS] = std::array::from_fn(|j| {
                 let p = m.joints_mm[j];
                 let n = |r: &mut Rng| r.normal() as f32 * noise_mm;
@@ -147,6 +165,11 @@ pub struct GraspTrainConfig {
     pub hidden: usize,
     pub learning_rate: f64,
     pub noise_mm: f32,
+    /// σ of the joint-angle jitter of the ground-truth poses (radians;
+    /// `grasps::THETA_JITTER_RAD` is the rig's).
+    pub theta_sigma_rad: f64,
+    /// A build of its own for each ground-truth pose's hand (`HandShape::sample`).
+    pub builds: bool,
     /// Share of every batch drawn from the keypoint model's poses, when there are any.
     pub model_share: f32,
     pub seed: u64,
@@ -159,7 +182,7 @@ pub struct GraspTrainConfig {
 pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)]) -> (GraspMlp, GraspReport) {
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
-    let data = synthetic_poses(cfg.seed, cfg.samples, cfg.noise_mm);
+    let data = synthetic_poses(cfg.seed, cfg.samples, cfg.noise_mm, cfg.theta_sigma_rad, cfg.builds);
     let classes = cfg.taxonomy.num_classes();
     let mut net = GraspMlp::new(cfg.hidden, classes, &device);
     let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
@@ -189,7 +212,13 @@ pub fn train_classifier(cfg: &GraspTrainConfig, predicted: &[([f32; 63], Feix)])
         net = optim.step(lr, net, grads);
     }
     let net = net.valid();
-    let test = synthetic_poses(cfg.seed ^ 0x7E57, (cfg.samples / 5).max(NUM_FEIX), cfg.noise_mm);
+    let test = synthetic_poses(
+        cfg.seed ^ 0x7E57,
+        (cfg.samples / 5).max(NUM_FEIX),
+        cfg.noise_mm,
+        cfg.theta_sigma_rad,
+        cfg.builds,
+    );
     let rep = evaluate_mlp(&net, &test, cfg.taxonomy);
     (net, rep)
 }
@@ -268,4 +297,40 @@ pub fn export_classifier(
         metrics: Default::default(),
     };
     (g.into_bytes("egograsp-host grasp"), card)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::grasps::THETA_JITTER_RAD;
+    use egograsp::skeleton::joint_index;
+
+    /// Wrist to middle MCP (mm) of each canonical pose: the palm's length.
+    fn palm_lengths(poses: &[([f32; 63], Feix)]) -> Vec<f32> {
+        let middle_mcp = joint_index("middle_mcp").unwrap();
+        poses.iter().map(|(p, _)| p[3 * middle_mcp + 1] * POSE_SCALE_MM).collect()
+    }
+
+    fn spread(v: &[f32]) -> (f32, f32) {
+        let mean = v.iter().sum::<f32>() / v.len() as f32;
+        (mean, (v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / v.len() as f32).sqrt())
+    }
+
+    #[test]
+    fn builds_vary_the_palm_and_keep_the_grasps_and_the_postures_of_the_stream() {
+        let base = synthetic_poses(5, 132, 0.0, THETA_JITTER_RAD, false);
+        assert_eq!(base, synthetic_poses(5, 132, 0.0, THETA_JITTER_RAD, false));
+        let built = synthetic_poses(5, 132, 0.0, THETA_JITTER_RAD, true);
+        assert_eq!(base.len(), built.len());
+        assert!(base.iter().zip(&built).all(|(a, b)| a.1 == b.1), "the same grasp types in turn");
+        // The base hand has one palm (93 mm); builds spread it over 0.86–1.06 of that.
+        let (m0, s0) = spread(&palm_lengths(&base));
+        let (m1, s1) = spread(&palm_lengths(&built));
+        assert!((m0 - 93.0).abs() < 0.5 && s0 < 0.1, "base palm {m0} ± {s0} mm");
+        assert!((m1 - 0.96 * 93.0).abs() < 2.0 && s1 > 3.5 && s1 < 7.0, "built palms {m1} ± {s1} mm");
+        // Wider joint-angle jitter moves the postures, not the grasp types.
+        let wide = synthetic_poses(5, 132, 0.0, 0.2, false);
+        let moved = base.iter().zip(&wide).filter(|(a, b)| a.0 != b.0).count();
+        assert!(moved > 120 && base.iter().zip(&wide).all(|(a, b)| a.1 == b.1), "{moved}");
+    }
 }

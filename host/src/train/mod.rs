@@ -838,12 +838,12 @@ pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) ->
     Augment::at(cfg.augment, backgrounds).with_randconv(cfg.randconv)
 }
 
-#[cfg(test)]
+// Without the gpu feature only: with it, asking for the GPU is not an error.
+#[cfg(all(test, not(feature = "gpu")))]
 mod tests {
     use super::*;
 
     #[test]
-    #[cfg(not(feature = "gpu"))]
     fn gpu_without_the_feature_is_a_clear_error_and_training_stays_on_the_cpu() {
         let e = set_compute(Compute::Gpu).unwrap_err().to_string();
         assert!(e.contains("no GPU backend") && e.contains("--features gpu"), "{e}");
