@@ -731,9 +731,7 @@ pub fn labelled_frames(dir: &Path) -> Result<Vec<(PathBuf, Vec<HandBox>)>, Detec
     images.retain(|p| !p.to_string_lossy().ends_with("_depth.png"));
     let mut out = Vec::new();
     for img in images {
-        let name = img.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        let stem = name.rsplit_once('.').map_or(name, |s| s.0);
-        let gt = img.with_file_name(format!("{}_gt.json", stem.strip_suffix("_rgb").unwrap_or(stem)));
+        let gt = crate::dataset::gun71::gt_path(&img);
         let mut boxes = Vec::new();
         if gt.is_file() {
             let text = std::fs::read_to_string(&gt).map_err(io(&gt))?;
