@@ -113,11 +113,16 @@ pub fn estimate_frame(
 ) -> Result<(), ModelError> {
     let (w, h) = a.rgb.dimensions();
     let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
-    if a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP {
+    if has_label_crop(a) {
         est.estimate(view, &gt_crop(a, est.input_size()), out)
     } else {
         egograsp::pipeline::detect_still(est, view, a.left_hand, scratch, out).map(|_| ())
     }
+}
+
+/// Whether `estimate_frame` crops `a` on its labels (else it searches the whole image).
+pub fn has_label_crop(a: &Annotated) -> bool {
+    a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP
 }
 
 /// 3-D errors (mm) of `pred_mm` (wrist-relative) against the labelled joints of `a`:
@@ -427,6 +432,11 @@ pub fn grasp_evaluate(
                 "grasp eval: a keypoint model is needed unless the poses are the labels".into(),
             ));
         }
+        (PoseSource::Labels, _) if detector.is_some() => {
+            return Err(EvalError::Usage(
+                "grasp eval: --detector finds hands for the keypoint model; with --poses labels there is none".into(),
+            ));
+        }
         (PoseSource::Labels, _) => None,
     };
     let mut det = match (&est, detector) {
@@ -474,7 +484,7 @@ pub fn grasp_evaluate(
                 }
             }
             (Some(est), None) => {
-                if a.in_view.iter().filter(|&&v| v).count() >= MIN_JOINTS_FOR_LABEL_CROP {
+                if has_label_crop(a) {
                     by_labels += 1;
                 } else {
                     by_search += 1;

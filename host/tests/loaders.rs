@@ -406,6 +406,9 @@ fn gun71_label_files_give_joints_crops_and_labelled_poses() {
     assert_eq!((by_labels.frames, by_labels.unlabelled_pose_frames), (n as usize, 1));
     assert_eq!((by_labels.model.as_str(), by_labels.label_crop_frames), ("labels", 0));
     assert!(by_labels.accuracy_33.unwrap() >= 0.6, "{:?}", by_labels.accuracy_33);
+    let det = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/detector-int8.onnx");
+    let e = eval::grasp_evaluate(None, &cls, &src, Some((&det, 0.5)), PoseSource::Labels).unwrap_err().to_string();
+    assert!(e.contains("--detector") && e.contains("--poses labels"), "{e}");
     // The model's poses: labelled frames are cropped on their labels, the other searched.
     let by_model = eval::grasp_evaluate(Some(&model()), &cls, &src, None, PoseSource::Model).unwrap();
     assert_eq!((by_model.frames, by_model.label_crop_frames, by_model.search_frames), (n as usize + 1, n as usize, 1));
