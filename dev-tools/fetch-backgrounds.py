@@ -5,7 +5,9 @@ JPEGs for training's backgrounds, object textures and sleeves (`--backgrounds DI
 Sources and licences are listed in docs/backgrounds.md. Nothing here is committed: the
 folder is made on demand, deterministically (sorted names, fixed sizes, fixed quality).
 
-usage: python3 dev-tools/fetch-backgrounds.py [OUT_DIR]   (default data/backgrounds)
+usage: python3 dev-tools/fetch-backgrounds.py [--set 1|2] [OUT_DIR]   (default: set 2, data/backgrounds)
+  set 1: the 69 images the models up to session 22 were trained with;
+  set 2: set 1 and 25 more photographs and one texture from Lomiri's and Plasma's wallpapers.
 needs: apt-get (download only, no install), dpkg-deb, python3 with Pillow and numpy
 """
 import io, os, struct, subprocess, sys, tempfile
@@ -26,6 +28,24 @@ SKIP = {"Arc-Colors-Transparent-Wallpaper.png", "Flow.png", "Gulp.png", "Silk.pn
         "Ubuntu-Mate-Radioactive-no-logo.png", "Ubuntu-Mate-Warm-no-logo.png",
         "Elephants_3840x2160.jpg", "Elephants_5640x3172.jpg", "fluent-color.png",
         "focal-ubuntukylin.png", "2004default.jpg", "firstgeneration.jpg"}
+# Set 2: photographs picked by name (the rest of these packages are drawings and renders).
+# package: (path prefix, {file or wallpaper folder: kind}); Plasma's wallpapers are folders
+# holding one image per resolution, of which the largest is kept.
+EXTRA = {
+    "lomiri-wallpapers-16.04": ("usr/share/backgrounds/", {
+        "Bridge_by_Sander_Klootwijk.jpg": "photo", "Dragonfly_by_Bolly.jpg": "photo",
+        "Picture_0B_by_freespace.jpg": "photo", "Picture_1A_by_freespace.jpg": "photo",
+        "Wine_by_Jakkub_Mede.jpg": "photo", "aitzgorri_by_Aitzol_Berasategi.jpg": "photo",
+        "free_by_Peter_Nerlich.jpg": "photo", "friends_by_Aitzol_Berasategi.jpg": "photo",
+        "greentock_by_Peter_Nerlich.jpg": "photo", "life_by_Aitzol_Berasategi.jpg": "photo",
+        "picosdeeuropa_by_Aitzol_Berasategi.jpg": "photo",
+        "seeding_by_Clements_Engelhardt.jpg": "photo", "sunset_by_Aitzol_Berasategi.jpg": "photo",
+        "analogpattern_by_Peter_Nerlich.jpg": "texture"}),
+    "lomiri-wallpapers-20.04": ("usr/share/backgrounds/", {"Kleiber_by_Lukas_Baubkus.jpg": "photo"}),
+    "plasma-workspace-wallpapers": ("usr/share/wallpapers/", {
+        name: "photo" for name in ["BytheWater", "ColdRipple", "ColorfulCups", "DarkestHour", "EveningGlow",
+                                   "FallenLeaf", "Grey", "Kite", "OneStandsOut", "Path", "summer_1am"]}),
+}
 PHOTO_SIDE = 1024
 # scikit-image's bundled sample photographs (public domain or CC0, per skimage/data/_fetchers.py).
 SKIMAGE = ["astronaut.png", "camera.png", "chelsea.png", "coffee.png", "rocket.jpg", "brick.png",
@@ -44,17 +64,53 @@ def read_gimp_pattern(data):
     return Image.fromarray(np.ascontiguousarray(px[:, :, :3]), "RGB")
 
 
+def unpack(pkg, tmp):
+    subprocess.run(["apt-get", "download", pkg], cwd=tmp, check=True, capture_output=True)
+    deb = next(f for f in sorted(os.listdir(tmp)) if f.startswith(pkg + "_") and f.endswith(".deb"))
+    root = os.path.join(tmp, pkg)
+    subprocess.run(["dpkg-deb", "-x", deb, root], cwd=tmp, check=True)
+    return root
+
+
+def save(img, kind, dst):
+    if kind == "photo":
+        s = PHOTO_SIDE / min(img.size)
+        img = img.resize((round(img.width * s), round(img.height * s)), Image.LANCZOS)
+    img.save(dst, quality=92)
+
+
+def extra(tmp, out):
+    written = 0
+    for pkg, (prefix, picks) in EXTRA.items():
+        base = os.path.join(unpack(pkg, tmp), prefix)
+        for name, kind in sorted(picks.items()):
+            path = os.path.join(base, name)
+            if os.path.isdir(path):  # a Plasma wallpaper: the largest of its resolutions
+                images = os.path.join(path, "contents", "images")
+                sizes = [(int(f.split(".")[0].split("x")[0]) * int(f.split(".")[0].split("x")[1]), f)
+                         for f in os.listdir(images) if f.split(".")[0].count("x") == 1]
+                path = os.path.join(images, max(sizes)[1])
+            stem = os.path.splitext(name)[0].lower().replace(" ", "_")
+            save(Image.open(path).convert("RGB"), kind, os.path.join(out, f"{kind}-{pkg}-{stem}.jpg"))
+            written += 1
+    return written
+
+
 def main():
-    out = sys.argv[1] if len(sys.argv) > 1 else "data/backgrounds"
+    args = sys.argv[1:]
+    image_set = 2
+    if args[:1] == ["--set"]:
+        if len(args) < 2 or args[1] not in ("1", "2"):
+            sys.exit("fetch-backgrounds: --set takes 1 or 2")
+        image_set, args = int(args[1]), args[2:]
+    out = args[0] if args else "data/backgrounds"
     os.makedirs(out, exist_ok=True)
     written = 0
     with tempfile.TemporaryDirectory() as tmp:
+        if image_set == 2:
+            written += extra(tmp, out)
         for pkg, (prefix, kind) in PACKAGES.items():
-            subprocess.run(["apt-get", "download", pkg], cwd=tmp, check=True, capture_output=True)
-            deb = next(f for f in sorted(os.listdir(tmp)) if f.startswith(pkg + "_") and f.endswith(".deb"))
-            root = os.path.join(tmp, pkg)
-            subprocess.run(["dpkg-deb", "-x", deb, root], cwd=tmp, check=True)
-            base = os.path.join(root, prefix)
+            base = os.path.join(unpack(pkg, tmp), prefix)
             for dirpath, _, files in sorted(os.walk(base)):
                 for name in sorted(files):
                     if name in SKIP:
@@ -71,13 +127,9 @@ def main():
                     except Exception as e:  # a file we cannot read is named and left out
                         print(f"skipped {path}: {e}", file=sys.stderr)
                         continue
-                    if kind == "photo":
-                        s = PHOTO_SIDE / min(img.size)
-                        img = img.resize((round(img.width * s), round(img.height * s)), Image.LANCZOS)
-                    elif min(img.size) < 64:
+                    if kind != "photo" and min(img.size) < 64:
                         continue
-                    dst = os.path.join(out, f"{kind}-{pkg}-{stem}.jpg")
-                    img.save(dst, quality=92)
+                    save(img, kind, os.path.join(out, f"{kind}-{pkg}-{stem}.jpg"))
                     written += 1
         subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--no-deps", "scikit-image==0.26.0",
                         "-d", tmp], check=True, capture_output=True)

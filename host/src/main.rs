@@ -93,6 +93,10 @@ enum Command {
         /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
+        /// Share of hands (0 to 1) in the realistic style whose skin is overlaid with a random
+        /// material or checker (texture randomisation; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        hand_texture: f64,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -162,6 +166,10 @@ enum Command {
         /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
+        /// Share of hands (0 to 1) in the realistic style whose skin is overlaid with a random
+        /// material or checker (texture randomisation; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        hand_texture: f64,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -312,6 +320,10 @@ enum Command {
         /// scene, camera, shape): the ablation of docs/models.md.
         #[arg(long, default_value = "", value_parser = parse_omit)]
         style_omit: egograsp_host::synth::look::LookOmit,
+        /// Share of hands (0 to 1) in the realistic style whose skin is overlaid with a random
+        /// material or checker (texture randomisation; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        hand_texture: f64,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -440,13 +452,15 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
-    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default())
+    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0)
 }
 
-/// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`).
+/// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`) and
+/// a share of hands texture-randomised (`--hand-texture`).
 fn backgrounds_and_assets_omitting(
     dir: Option<&std::path::Path>,
     omit: egograsp_host::synth::look::LookOmit,
+    hand_texture: f64,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
@@ -455,6 +469,7 @@ fn backgrounds_and_assets_omitting(
     let all = named.iter().map(|(_, img)| img.clone()).collect();
     let mut assets = egograsp_host::synth::look::Assets::from_named(named);
     assets.omit = omit;
+    assets.hand_texture = hand_texture;
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
 }
 
@@ -491,11 +506,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
-        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style, style_omit } => {
+        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style, style_omit, hand_texture } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -632,6 +647,7 @@ fn run(cli: Cli) -> Result<()> {
             randconv,
             style,
             style_omit,
+            hand_texture,
             val_every,
             val_pairs,
             workers,
@@ -669,6 +685,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.init_from = init;
             cfg.style = style;
             cfg.style_omit = style_omit;
+            cfg.hand_texture = hand_texture;
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -703,7 +720,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -994,12 +1011,12 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::AugmentPreview { seed, backgrounds, style, style_omit, augment, randconv, out } => {
+        Command::AugmentPreview { seed, backgrounds, style, style_omit, hand_texture, augment, randconv, out } => {
             use egograsp_host::train::sample::{Augment, AugmentLevel, augment_preview};
             if randconv > 0.0 && augment == AugmentLevel::None {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

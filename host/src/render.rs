@@ -674,7 +674,8 @@ impl Renderer {
     }
 }
 
-fn albedo(surface: &Surface, p_world: DVec3) -> [f32; 3] {
+/// A surface's colour at a world point, before shading.
+pub(crate) fn surface_albedo(surface: &Surface, p_world: DVec3) -> [f32; 3] {
     match surface {
         Surface::Solid(c) => *c,
         Surface::Checker { a, b, cell_mm } => {
@@ -751,7 +752,7 @@ impl<'a> Shader<'a> {
         let primitive = &self.scene.primitives[prim];
         let p_cam = ray * t;
         let p_world = self.rot_t * p_cam + self.centre;
-        let albedo = albedo(&primitive.surface, p_world);
+        let albedo = surface_albedo(&primitive.surface, p_world);
         let mut n = if normal.dot(ray) > 0.0 { -normal } else { normal };
         let light = &self.scene.light;
         let Some(rich) = &light.rich else {

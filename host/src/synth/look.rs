@@ -31,6 +31,11 @@ pub struct Assets {
     pub textures: Vec<Arc<RgbImage>>,
     /// Parts of the style left out (the ablation of `train --style-omit`); none by default.
     pub omit: LookOmit,
+    /// Share of hands whose skin is overlaid with a random material or checker
+    /// (`train --hand-texture`; texture randomisation as in Tobin et al. 2017, so that the
+    /// network locates joints by the hand's shape rather than by our skin's colours); 0 by
+    /// default, and then no random number is drawn for it.
+    pub hand_texture: f64,
 }
 
 /// Parts of the realistic style that can be left out one by one, to measure what each buys
@@ -187,6 +192,8 @@ pub struct SkinLook {
     /// Smoothing radius (mm) of the organic surface: the renderer draws the smooth union of
     /// the primitives wearing this skin (`render::SkinUnion`); 0 keeps their plain union.
     pub organic_mm: f64,
+    /// A random material laid over the skin and its weight in (0, 1] (`Assets::hand_texture`).
+    pub pattern: Option<(Surface, f32)>,
 }
 
 impl SkinLook {
@@ -204,10 +211,22 @@ impl SkinLook {
             nail_colour: [0.9; 3],
             knuckles_mm: Vec::new(),
             organic_mm: 0.0,
+            pattern: None,
         }
     }
 
     pub fn albedo(&self, p: DVec3) -> [f32; 3] {
+        let skin = self.skin_albedo(p);
+        match &self.pattern {
+            None => skin,
+            Some((surface, weight)) => {
+                let over = crate::render::surface_albedo(surface, p);
+                std::array::from_fn(|c| skin[c] * (1.0 - weight) + over[c] * weight)
+            }
+        }
+    }
+
+    fn skin_albedo(&self, p: DVec3) -> [f32; 3] {
         for n in &self.nails {
             let q = p - n.tip_mm;
             let along = q.dot(n.axis);
@@ -385,7 +404,29 @@ fn skin_look(joints: &[DVec3; NUM_JOINTS], rot: DMat3, rng: &mut Rng) -> SkinLoo
         nail_colour: [rng.range(0.85, 1.0) as f32, rng.range(0.7, 0.8) as f32, rng.range(0.68, 0.78) as f32],
         knuckles_mm: knuckles,
         organic_mm: 0.0,
+        pattern: None,
     }
+}
+
+/// Seed tag of the hand-texture draws (`Assets::hand_texture`): their own stream, derived
+/// from the skin's seed, so that a share of 0 leaves every other draw of the style as it was.
+const HAND_TEXTURE_STREAM: u64 = 0x7E47_0A11;
+
+/// A material for the hand with probability `share`: a texture or photograph tiled every
+/// 20-120 mm (a hand's size, so the pattern shows on it), or a checker; weight 0.4-1.
+fn hand_pattern(assets: &Assets, skin_seed: u64, centre: DVec3) -> Option<(Surface, f32)> {
+    if assets.hand_texture <= 0.0 {
+        return None;
+    }
+    let mut rng = Rng::derive(skin_seed, HAND_TEXTURE_STREAM);
+    if rng.f64() >= assets.hand_texture {
+        return None;
+    }
+    let mut surface = material(assets, &mut rng, centre);
+    if let Surface::Texture { tile_mm, .. } = &mut surface {
+        *tile_mm = rng.range(20.0, 120.0);
+    }
+    Some((surface, rng.range(0.4, 1.0) as f32))
 }
 
 /// A random tile of a texture from the assets, or procedural noise colours without any.
@@ -518,6 +559,7 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
     } else {
         Rng::derive(skin_parts.seed, 0x0F6A_41C5).range(ORGANIC_MM.0, ORGANIC_MM.1)
     };
+    skin_parts.pattern = hand_pattern(assets, skin_parts.seed, moment.joints_mm[0]);
     if assets.omit.skin {
         skin_parts.flush = skin_parts.tone;
         skin_parts.blotch_amount = 0.0;
@@ -782,6 +824,53 @@ mod tests {
             }
         }
         assert!(bare_arms > 0, "no sleeve or watch in 12 moments: the arm test saw nothing to remove");
+    }
+
+    #[test]
+    fn hand_texture_overlays_a_share_of_hands_and_leaves_every_other_draw_alone() {
+        let geometry = HandGeometry::default();
+        let assets_with = |share: f64| {
+            let tile = RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 200]));
+            Assets { textures: vec![Arc::new(tile)], hand_texture: share, ..Assets::default() }
+        };
+        let (mut overlaid, mut tiled) = (0, 0);
+        for seed in 0..40 {
+            let classic = crate::synth::scene::sample_moment(&geometry, None, &mut Rng::new(seed));
+            let run = |share: f64| {
+                let mut m = classic.clone();
+                let mut rng = Rng::new(seed ^ 0xABC);
+                realize(&mut m, &geometry, &assets_with(share), 256, &mut rng);
+                (m, rng.next_u64())
+            };
+            let (plain, plain_next) = run(0.0);
+            let (half, half_next) = run(0.5);
+            // The pattern has its own stream: the scene's stream and every other draw are
+            // those of a run without it.
+            assert_eq!(plain_next, half_next);
+            assert_eq!(plain.joints_mm, half.joints_mm);
+            let (p, h) = (plain.realism.unwrap(), half.realism.unwrap());
+            assert!(p.skin.pattern.is_none());
+            assert_eq!((p.skin.tone, p.skin.seed, p.skin.organic_mm), (h.skin.tone, h.skin.seed, h.skin.organic_mm));
+            assert_eq!(p.camera, h.camera);
+            if let Some((surface, weight)) = &h.skin.pattern {
+                overlaid += 1;
+                assert!((0.4..=1.0).contains(weight));
+                if let Surface::Texture { tile_mm, .. } = surface {
+                    tiled += 1;
+                    assert!((20.0..120.0).contains(tile_mm));
+                }
+                // The skin's colour moves toward the material's on the hand.
+                let differs = (0..20).any(|k| {
+                    let q = half.joints_mm[k % 21] + DVec3::splat(k as f64 * 0.7);
+                    let (a, b) = (p.skin.albedo(q), h.skin.albedo(q));
+                    (0..3).any(|c| (a[c] - b[c]).abs() > 0.02)
+                });
+                assert!(differs, "seed {seed}");
+            }
+        }
+        // A share of 0.5 over 40 hands; most patterns are the texture (0.7), the rest checkers.
+        assert!((12..=28).contains(&overlaid), "{overlaid} of 40 overlaid");
+        assert!(tiled >= overlaid / 3 && tiled < overlaid, "{tiled} of {overlaid} textured");
     }
 
     #[test]

@@ -599,8 +599,11 @@ pub struct ExportReport {
 /// `, style realistic` for the styles that are not the classic one (which older cards imply),
 /// with the parts an ablation run left out (`--style-omit`).
 fn style_note(cfg: &super::TrainConfig) -> String {
-    let omitted =
+    let mut omitted =
         if cfg.style_omit.is_none() { String::new() } else { format!(", without {}", cfg.style_omit.names()) };
+    if cfg.hand_texture > 0.0 {
+        omitted.push_str(&format!(", a random material over {} of the hands", cfg.hand_texture));
+    }
     let randconv =
         if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
     match cfg.style {

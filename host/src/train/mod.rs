@@ -86,6 +86,9 @@ pub struct TrainConfig {
     /// Parts of the realistic style left out (`--style-omit`, the ablation); none by default.
     #[serde(default, skip_serializing_if = "crate::synth::look::LookOmit::is_none")]
     pub style_omit: crate::synth::look::LookOmit,
+    /// Share of realistic-style hands with a random material over the skin (`--hand-texture`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub hand_texture: f64,
     /// Datasets on disk that training draws from (`--data`), with their content hashes and
     /// splits; empty: synthetic pairs only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -132,6 +135,7 @@ impl TrainConfig {
             init_from: None,
             style: sample::Style::Classic,
             style_omit: crate::synth::look::LookOmit::default(),
+            hand_texture: 0.0,
             data: Vec::new(),
             val_data: Vec::new(),
             synthetic_share: 0.0,
