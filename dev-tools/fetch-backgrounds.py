@@ -5,7 +5,7 @@ JPEGs for training's backgrounds, object textures and sleeves (`--backgrounds DI
 Sources and licences are listed in docs/backgrounds.md. Nothing here is committed: the
 folder is made on demand, deterministically (sorted names, fixed sizes, fixed quality).
 
-usage: python3 dev-tools/fetch-backgrounds.py [--set 1|2] [OUT_DIR]   (default: set 2, data/backgrounds)
+usage: python3 dev-tools/fetch-backgrounds.py [--set 1|2] [OUT_DIR]   (default: set 1, data/backgrounds)
   set 1: the 69 images the models up to session 22 were trained with;
   set 2: set 1 and 25 more photographs and one texture from Lomiri's and Plasma's wallpapers.
 needs: apt-get (download only, no install), dpkg-deb, python3 with Pillow and numpy
@@ -98,7 +98,7 @@ def extra(tmp, out):
 
 def main():
     args = sys.argv[1:]
-    image_set = 2
+    image_set = 1
     if args[:1] == ["--set"]:
         if len(args) < 2 or args[1] not in ("1", "2"):
             sys.exit("fetch-backgrounds: --set takes 1 or 2")
