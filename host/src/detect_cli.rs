@@ -25,6 +25,9 @@ pub enum DetectorCommand {
         backgrounds: Option<PathBuf>,
         #[arg(long)]
         held_out: bool,
+        /// Share of the frames (0 to 1) with a table top under the hands.
+        #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
+        table: f64,
     },
     /// A hand-free replay clip (640x480 JPEG frames + clip.json): realistic-style scenes
     /// without a hand under a slowly panning head camera, for `egograsp run --replay` (no
@@ -82,6 +85,10 @@ pub enum DetectorCommand {
         /// backdrop, no camera faults: the bundled clip's), the rest realistic.
         #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
         classic_share: f64,
+        /// Share of the training frames (0 to 1) with a table top under the hands (the
+        /// realistic style's `--table`); validation and test frames keep none.
+        #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
+        table: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -129,9 +136,10 @@ fn workers(w: Option<usize>) -> usize {
 
 pub fn detector(cmd: DetectorCommand) -> Result<()> {
     match cmd {
-        DetectorCommand::Render { out, count, seed, backgrounds, held_out } => {
+        DetectorCommand::Render { out, count, seed, backgrounds, held_out, table } => {
             let (train, held) = detect::load_assets(backgrounds.as_deref())?;
             let assets = if held_out { held } else { train };
+            let assets = std::sync::Arc::new(egograsp_host::synth::look::Assets { table, ..(*assets).clone() });
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), 0.0);
             let mut labels = Vec::new();
@@ -168,6 +176,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             init,
             workers: w,
             classic_share,
+            table,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-tiny");
@@ -188,6 +197,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 backgrounds,
                 init_from: init,
                 classic_share,
+                table,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

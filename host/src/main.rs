@@ -97,6 +97,10 @@ enum Command {
         /// material or checker (texture randomisation; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         hand_texture: f64,
+        /// Share of realistic-style scenes (0 to 1) with a work surface under the hands: a
+        /// textured plane seen from a head bent over a desk (docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        table: f64,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -170,6 +174,10 @@ enum Command {
         /// material or checker (texture randomisation; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         hand_texture: f64,
+        /// Share of realistic-style scenes (0 to 1) with a work surface under the hands: a
+        /// textured plane seen from a head bent over a desk (docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        table: f64,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -324,6 +332,10 @@ enum Command {
         /// material or checker (texture randomisation; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         hand_texture: f64,
+        /// Share of realistic-style scenes (0 to 1) with a work surface under the hands: a
+        /// textured plane seen from a head bent over a desk (docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        table: f64,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -452,7 +464,7 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
-    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0)
+    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0)
 }
 
 /// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`) and
@@ -461,6 +473,7 @@ fn backgrounds_and_assets_omitting(
     dir: Option<&std::path::Path>,
     omit: egograsp_host::synth::look::LookOmit,
     hand_texture: f64,
+    table: f64,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
@@ -470,6 +483,7 @@ fn backgrounds_and_assets_omitting(
     let mut assets = egograsp_host::synth::look::Assets::from_named(named);
     assets.omit = omit;
     assets.hand_texture = hand_texture;
+    assets.table = table;
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
 }
 
@@ -506,11 +520,24 @@ fn run(cli: Cli) -> Result<()> {
         Command::Calib { command } => calib_cli::calib(command)?,
         Command::Taxonomy => print!("{}", egograsp_host::tables::taxonomy_table()),
         Command::Joints => print!("{}", egograsp_host::tables::joint_table()),
-        Command::Synth { scene, count, out, seed, size, preview, backgrounds, style, style_omit, hand_texture } => {
+        Command::Synth {
+            scene,
+            count,
+            out,
+            seed,
+            size,
+            preview,
+            backgrounds,
+            style,
+            style_omit,
+            hand_texture,
+            table,
+        } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -648,6 +675,7 @@ fn run(cli: Cli) -> Result<()> {
             style,
             style_omit,
             hand_texture,
+            table,
             val_every,
             val_pairs,
             workers,
@@ -686,6 +714,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.style = style;
             cfg.style_omit = style_omit;
             cfg.hand_texture = hand_texture;
+            cfg.table = table;
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -720,7 +749,8 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -1011,12 +1041,23 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Command::AugmentPreview { seed, backgrounds, style, style_omit, hand_texture, augment, randconv, out } => {
+        Command::AugmentPreview {
+            seed,
+            backgrounds,
+            style,
+            style_omit,
+            hand_texture,
+            table,
+            augment,
+            randconv,
+            out,
+        } => {
             use egograsp_host::train::sample::{Augment, AugmentLevel, augment_preview};
             if randconv > 0.0 && augment == AugmentLevel::None {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture)?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

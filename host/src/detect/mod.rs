@@ -94,6 +94,10 @@ pub struct DetTrainConfig {
     /// validation, calibration and test frames are always realistic. 0 in runs from before.
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub classic_share: f64,
+    /// Share of the training frames with a table top under the hands (`Assets::table`);
+    /// validation, calibration and test frames have none. 0 in runs from before.
+    #[serde(default, skip_serializing_if = "crate::train::is_zero")]
+    pub table: f64,
 }
 
 /// Loads the backgrounds folder split into (training, held-out) assets.
@@ -426,6 +430,8 @@ pub fn train(
         (net, 0)
     };
     let (train_assets, held) = load_assets(cfg.backgrounds.as_deref())?;
+    let train_assets =
+        if cfg.table > 0.0 { Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() }) } else { train_assets };
     let t0 = Instant::now();
     let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, cfg.classic_share);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
@@ -628,10 +634,21 @@ pub fn export(
                 data: format!(
                     "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames{} (egograsp-host detector train: about 25 % hand-free, 13 % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
                     cfg.frames,
-                    if cfg.classic_share > 0.0 {
-                        format!(", {} % of them in the classic look", (cfg.classic_share * 100.0).round())
-                    } else {
-                        String::new()
+                    {
+                        let mut s = String::new();
+                        if cfg.classic_share > 0.0 {
+                            s.push_str(&format!(
+                                ", {} % of them in the classic look",
+                                (cfg.classic_share * 100.0).round()
+                            ));
+                        }
+                        if cfg.table > 0.0 {
+                            s.push_str(&format!(
+                                ", {} % with a table top under the hands",
+                                (cfg.table * 100.0).round()
+                            ));
+                        }
+                        s
                     },
                     cfg.backgrounds
                         .as_ref()

@@ -36,6 +36,10 @@ pub struct Assets {
     /// network locates joints by the hand's shape rather than by our skin's colours); 0 by
     /// default, and then no random number is drawn for it.
     pub hand_texture: f64,
+    /// Share of realistic scenes with a work surface under the hands (`--table`): a textured
+    /// plane seen from the head, pitched as a head bent over a desk sees it, below the hand,
+    /// its object and the elbow; 0 by default, and then no random number is drawn for it.
+    pub table: f64,
 }
 
 /// Parts of the realistic style that can be left out one by one, to measure what each buys
@@ -429,6 +433,87 @@ fn hand_pattern(assets: &Assets, skin_seed: u64, centre: DVec3) -> Option<(Surfa
     Some((surface, rng.range(0.4, 1.0) as f32))
 }
 
+/// Seed tag of the table-top draws (`Assets::table`): their own stream, derived from the
+/// skin's seed, so that a share of 0 leaves every other draw of the style as it was.
+const TABLE_STREAM: u64 = 0x7AB1_E70B;
+
+/// The lowest a shape reaches along the unit vector `up` (its minimum of `up . p`; for a
+/// capped cylinder, the bound of the capsule around it, at most that low).
+fn lowest_along(shape: &Shape, up: DVec3) -> f64 {
+    match shape {
+        Shape::Sphere { centre, radius } => centre.dot(up) - radius,
+        Shape::Capsule { a, b, radius } | Shape::Cylinder { a, b, radius } => a.dot(up).min(b.dot(up)) - radius,
+        Shape::Ellipsoid { centre, axes } => {
+            centre.dot(up)
+                - (axes.x_axis.dot(up).powi(2) + axes.y_axis.dot(up).powi(2) + axes.z_axis.dot(up).powi(2)).sqrt()
+        }
+        Shape::Cuboid { centre, rotation, half_mm } => {
+            centre.dot(up)
+                - half_mm.x * rotation.x_axis.dot(up).abs()
+                - half_mm.y * rotation.y_axis.dot(up).abs()
+                - half_mm.z * rotation.z_axis.dot(up).abs()
+        }
+    }
+}
+
+/// Elbow of the arm the classic scene draws (`Moment::scene`), camera frame, mm.
+const ELBOW_MM: DVec3 = DVec3::new(260.0, 420.0, 120.0);
+
+/// A work surface under the hands with probability `assets.table`. Egocentric manipulation
+/// (GUN-71's daily activities, EgoDexter's desks) happens over a table seen from a head bent
+/// down at it: a plane pitched 25-70° toward the camera (its normal `up` in the camera frame,
+/// y down, z forward), 0-120 mm below the lowest of the hand, its object and the forearm up
+/// to the elbow, so that nothing passes through it. Textured by a photograph (a poster or a
+/// paper lying there) or a texture tiled every 150-900 mm, or a plain colour.
+fn table_top(assets: &Assets, skin_seed: u64, joints_mm: &[DVec3; NUM_JOINTS], object: &Shape) -> Option<Primitive> {
+    if assets.table <= 0.0 || assets.omit.scene {
+        return None;
+    }
+    let mut rng = Rng::derive(skin_seed, TABLE_STREAM);
+    if rng.f64() >= assets.table {
+        return None;
+    }
+    let pitch = rng.range(25f64.to_radians(), 70f64.to_radians());
+    let yaw = rng.range(-0.3, 0.3);
+    let up = DMat3::from_rotation_y(yaw) * DVec3::new(0.0, -pitch.cos(), -pitch.sin());
+    // Finger and forearm radii: joints are centres, the skin lies 10-40 mm around them.
+    let hand_low = joints_mm.iter().map(|j| j.dot(up) - 12.0).fold(f64::INFINITY, f64::min);
+    let arm_low = Shape::Capsule { a: joints_mm[0], b: ELBOW_MM, radius: 45.0 };
+    let lowest = hand_low.min(lowest_along(object, up)).min(lowest_along(&arm_low, up));
+    let level = lowest - rng.range(0.0, 120.0);
+    // The camera (origin) must be above the surface.
+    if level >= -50.0 {
+        return None;
+    }
+    let across = DVec3::X.cross(up).normalize_or(DVec3::Z);
+    let along = up.cross(across).normalize_or(DVec3::X);
+    let thickness = 10.0;
+    let centre = up * (level - thickness) + across * rng.range(0.0, 300.0);
+    let surface = match rng.below(5) {
+        0 => Surface::Solid(range3(&mut rng, 0.08, 0.9)),
+        _ => match material(assets, &mut rng, centre) {
+            Surface::Texture { image, tint, .. } => Surface::Texture {
+                image,
+                origin_mm: centre + along * rng.range(-500.0, 500.0),
+                u_axis: along,
+                v_axis: across,
+                tile_mm: rng.range(150.0, 900.0),
+                tint,
+            },
+            other => other,
+        },
+    };
+    Some(Primitive {
+        shape: Shape::Cuboid {
+            centre,
+            rotation: DMat3::from_cols(along, up, across),
+            half_mm: DVec3::new(2500.0, thickness, 2500.0),
+        },
+        surface,
+        label: Label::Scenery,
+    })
+}
+
 /// A random tile of a texture from the assets, or procedural noise colours without any.
 pub(crate) fn material(assets: &Assets, rng: &mut Rng, centre: DVec3) -> Surface {
     let u = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize_or(DVec3::X);
@@ -607,6 +692,9 @@ pub fn realize(moment: &mut Moment, geometry: &HandGeometry, assets: &Assets, si
             Shape::Cylinder { a: centre - axis * len, b: centre + axis * len, radius: rng.range(15.0, 80.0) }
         };
         distractors.push(Primitive { shape, surface: material(assets, rng, centre), label: Label::Scenery });
+    }
+    if let Some(table) = table_top(assets, skin.seed, &moment.joints_mm, &moment.object) {
+        distractors.push(table);
     }
     let key_warmth = rng.range(-0.25, 0.25) as f32;
     let key_colour = [1.0 + key_warmth, 1.0, 1.0 - key_warmth];
@@ -871,6 +959,98 @@ mod tests {
         // A share of 0.5 over 40 hands; most patterns are the texture (0.7), the rest checkers.
         assert!((12..=28).contains(&overlaid), "{overlaid} of 40 overlaid");
         assert!(tiled >= overlaid / 3 && tiled < overlaid, "{tiled} of {overlaid} textured");
+    }
+
+    #[test]
+    fn a_table_top_lies_under_the_hand_object_and_arm_and_leaves_every_other_draw_alone() {
+        let geometry = HandGeometry::default();
+        let tile = Arc::new(RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 90])));
+        let assets_with = |share: f64| Assets { textures: vec![tile.clone()], table: share, ..Assets::default() };
+        let mut tables = 0;
+        for seed in 0..40 {
+            let classic = crate::synth::scene::sample_moment(&geometry, None, &mut Rng::new(seed));
+            let run = |share: f64| {
+                let mut m = classic.clone();
+                let mut rng = Rng::new(seed ^ 0x7AB);
+                realize(&mut m, &geometry, &assets_with(share), 256, &mut rng);
+                (m, rng.next_u64())
+            };
+            let (plain, plain_next) = run(0.0);
+            let (half, half_next) = run(0.5);
+            assert_eq!(plain_next, half_next, "seed {seed}: the table drew from the scene's stream");
+            assert_eq!(plain.joints_mm, half.joints_mm);
+            let (p, h) = (plain.realism.unwrap(), half.realism.unwrap());
+            assert_eq!(p.camera, h.camera);
+            assert_eq!(
+                h.distractors.len() - p.distractors.len(),
+                usize::from(h.distractors.len() > p.distractors.len())
+            );
+            if h.distractors.len() == p.distractors.len() {
+                continue;
+            }
+            tables += 1;
+            let table = h.distractors.last().unwrap();
+            let Shape::Cuboid { centre, rotation, half_mm } = &table.shape else { panic!("seed {seed}: not a slab") };
+            assert_eq!(table.label, Label::Scenery);
+            let up = rotation.y_axis;
+            // The head bends 25-70° over the desk: `up` points back at the camera and up.
+            assert!(up.y < -0.3 && up.z < -0.4, "seed {seed}: up {up}");
+            let top = centre.dot(up) + half_mm.y;
+            // The camera is above the surface, every joint 12 mm or more, the object and the
+            // forearm down to the elbow are not cut by it.
+            assert!(top < -50.0, "seed {seed}: camera {top} mm from the surface");
+            for j in &half.joints_mm {
+                assert!(j.dot(up) - top >= 12.0 - 1e-6, "seed {seed}: a joint {} mm above", j.dot(up) - top);
+            }
+            assert!(lowest_along(&half.object, up) >= top - 1e-6, "seed {seed}: the object goes through");
+            let arm = Shape::Capsule { a: half.joints_mm[0], b: ELBOW_MM, radius: 45.0 };
+            assert!(lowest_along(&arm, up) >= top - 1e-6, "seed {seed}: the forearm goes through");
+            // Within reach: at most 120 mm below the lowest of them.
+            let lowest = half
+                .joints_mm
+                .iter()
+                .map(|j| j.dot(up) - 12.0)
+                .fold(lowest_along(&half.object, up).min(lowest_along(&arm, up)), f64::min);
+            assert!(lowest - top <= 120.0 + 1e-6, "seed {seed}: {} mm below", lowest - top);
+        }
+        assert!((12..=28).contains(&tables), "{tables} tables in 40 scenes at a share of 0.5");
+    }
+
+    #[test]
+    fn lowest_along_matches_sampled_surfaces() {
+        let up = DVec3::new(0.2, -0.7, -0.5).normalize();
+        let rot = hand::rotation_matrix(DVec3::new(0.3, -0.4, 0.9));
+        let shapes = [
+            Shape::Sphere { centre: DVec3::new(1.0, 2.0, 3.0), radius: 4.0 },
+            Shape::Capsule { a: DVec3::ZERO, b: DVec3::new(10.0, -20.0, 5.0), radius: 3.0 },
+            Shape::Ellipsoid {
+                centre: DVec3::new(5.0, 0.0, 1.0),
+                axes: rot * DMat3::from_diagonal(DVec3::new(3.0, 8.0, 1.5)),
+            },
+            Shape::Cuboid { centre: DVec3::new(-4.0, 1.0, 0.0), rotation: rot, half_mm: DVec3::new(2.0, 7.0, 3.0) },
+        ];
+        for shape in &shapes {
+            // The support point along -up is on the surface: sample the surface densely.
+            let mut sampled = f64::INFINITY;
+            let mut rng = Rng::new(3);
+            for _ in 0..200_000 {
+                let d = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+                let p = match shape {
+                    Shape::Sphere { centre, radius } => *centre + d * *radius,
+                    // A linear function is lowest at an end of the segment: sample the end spheres
+                    // and the segment between them.
+                    Shape::Capsule { a, b, radius } => {
+                        *a + (*b - *a) * [0.0, 1.0, rng.f64()][rng.below(3)] + d * *radius
+                    }
+                    Shape::Ellipsoid { centre, axes } => *centre + *axes * d,
+                    Shape::Cuboid { centre, rotation, half_mm } => *centre + *rotation * (d.signum() * *half_mm),
+                    Shape::Cylinder { .. } => unreachable!("not sampled: its bound is the capsule's"),
+                };
+                sampled = sampled.min(p.dot(up));
+            }
+            let exact = lowest_along(shape, up);
+            assert!(exact <= sampled + 1e-9 && sampled - exact < 0.05, "{shape:?}: {exact} against sampled {sampled}");
+        }
     }
 
     #[test]

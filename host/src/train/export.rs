@@ -604,6 +604,9 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     if cfg.hand_texture > 0.0 {
         omitted.push_str(&format!(", a random material over {} of the hands", cfg.hand_texture));
     }
+    if cfg.table > 0.0 {
+        omitted.push_str(&format!(", a table top under {} of the scenes", cfg.table));
+    }
     let randconv =
         if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
     match cfg.style {

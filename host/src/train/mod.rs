@@ -89,6 +89,9 @@ pub struct TrainConfig {
     /// Share of realistic-style hands with a random material over the skin (`--hand-texture`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub hand_texture: f64,
+    /// Share of realistic-style scenes with a table top under the hands (`--table`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub table: f64,
     /// Datasets on disk that training draws from (`--data`), with their content hashes and
     /// splits; empty: synthetic pairs only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -136,6 +139,7 @@ impl TrainConfig {
             style: sample::Style::Classic,
             style_omit: crate::synth::look::LookOmit::default(),
             hand_texture: 0.0,
+            table: 0.0,
             data: Vec::new(),
             val_data: Vec::new(),
             synthetic_share: 0.0,
