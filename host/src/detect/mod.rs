@@ -430,8 +430,8 @@ pub fn train(
         (net, 0)
     };
     let (train_assets, held) = load_assets(cfg.backgrounds.as_deref())?;
-    let train_assets =
-        if cfg.table > 0.0 { Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() }) } else { train_assets };
+    // Only the training frames get tables: held-out figures stay comparable with earlier runs.
+    let train_assets = Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() });
     let t0 = Instant::now();
     let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, cfg.classic_share);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());

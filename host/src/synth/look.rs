@@ -20,7 +20,7 @@ use crate::render::{Background, Label, Light, Primitive, RichLighting, Shape, Su
 use crate::rng::Rng;
 use crate::synth::grasps;
 use crate::synth::hand_geometry::SKIN_TONES;
-use crate::synth::scene::Moment;
+use crate::synth::scene::{ELBOW_MM, Moment};
 use egograsp::skeleton::NUM_JOINTS;
 
 /// Images the realistic style draws from: photographs (backgrounds) and material textures
@@ -456,9 +456,6 @@ fn lowest_along(shape: &Shape, up: DVec3) -> f64 {
     }
 }
 
-/// Elbow of the arm the classic scene draws (`Moment::scene`), camera frame, mm.
-const ELBOW_MM: DVec3 = DVec3::new(260.0, 420.0, 120.0);
-
 /// A work surface under the hands with probability `assets.table`. Egocentric manipulation
 /// (GUN-71's daily activities, EgoDexter's desks) happens over a table seen from a head bent
 /// down at it: a plane pitched 25-70° toward the camera (its normal `up` in the camera frame,
@@ -864,6 +861,16 @@ mod tests {
         (classic, m)
     }
 
+    /// Seed `seed`'s classic moment realised with `assets`, and the scene stream's next draw
+    /// after it (equal between two runs when a part draws from a stream of its own).
+    fn realized_with(seed: u64, tag: u64, assets: &Assets) -> (Moment, u64) {
+        let geometry = HandGeometry::default();
+        let mut m = crate::synth::scene::sample_moment(&geometry, None, &mut Rng::new(seed));
+        let mut rng = Rng::new(seed ^ tag);
+        realize(&mut m, &geometry, assets, 256, &mut rng);
+        (m, rng.next_u64())
+    }
+
     #[test]
     fn each_omitted_part_is_left_out_and_the_rest_of_the_image_stays_the_same() {
         assert_eq!(LookOmit::parse("").unwrap(), LookOmit::default());
@@ -916,20 +923,13 @@ mod tests {
 
     #[test]
     fn hand_texture_overlays_a_share_of_hands_and_leaves_every_other_draw_alone() {
-        let geometry = HandGeometry::default();
         let assets_with = |share: f64| {
             let tile = RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 200]));
             Assets { textures: vec![Arc::new(tile)], hand_texture: share, ..Assets::default() }
         };
         let (mut overlaid, mut tiled) = (0, 0);
         for seed in 0..40 {
-            let classic = crate::synth::scene::sample_moment(&geometry, None, &mut Rng::new(seed));
-            let run = |share: f64| {
-                let mut m = classic.clone();
-                let mut rng = Rng::new(seed ^ 0xABC);
-                realize(&mut m, &geometry, &assets_with(share), 256, &mut rng);
-                (m, rng.next_u64())
-            };
+            let run = |share: f64| realized_with(seed, 0xABC, &assets_with(share));
             let (plain, plain_next) = run(0.0);
             let (half, half_next) = run(0.5);
             // The pattern has its own stream: the scene's stream and every other draw are
@@ -963,29 +963,20 @@ mod tests {
 
     #[test]
     fn a_table_top_lies_under_the_hand_object_and_arm_and_leaves_every_other_draw_alone() {
-        let geometry = HandGeometry::default();
         let tile = Arc::new(RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 90])));
         let assets_with = |share: f64| Assets { textures: vec![tile.clone()], table: share, ..Assets::default() };
         let mut tables = 0;
         for seed in 0..40 {
-            let classic = crate::synth::scene::sample_moment(&geometry, None, &mut Rng::new(seed));
-            let run = |share: f64| {
-                let mut m = classic.clone();
-                let mut rng = Rng::new(seed ^ 0x7AB);
-                realize(&mut m, &geometry, &assets_with(share), 256, &mut rng);
-                (m, rng.next_u64())
-            };
+            let run = |share: f64| realized_with(seed, 0x7AB, &assets_with(share));
             let (plain, plain_next) = run(0.0);
             let (half, half_next) = run(0.5);
             assert_eq!(plain_next, half_next, "seed {seed}: the table drew from the scene's stream");
             assert_eq!(plain.joints_mm, half.joints_mm);
             let (p, h) = (plain.realism.unwrap(), half.realism.unwrap());
             assert_eq!(p.camera, h.camera);
-            assert_eq!(
-                h.distractors.len() - p.distractors.len(),
-                usize::from(h.distractors.len() > p.distractors.len())
-            );
-            if h.distractors.len() == p.distractors.len() {
+            let (n_plain, n_half) = (p.distractors.len(), h.distractors.len());
+            assert!(n_half == n_plain || n_half == n_plain + 1, "seed {seed}: {n_plain} distractors became {n_half}");
+            if n_half == n_plain {
                 continue;
             }
             tables += 1;

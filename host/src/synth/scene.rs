@@ -12,6 +12,10 @@ use crate::synth::hand_geometry::{SKIN_TONES, hand_primitives, joint_radius_mm};
 use egograsp::skeleton::NUM_JOINTS;
 use egograsp::taxonomy::Feix;
 
+/// The elbow of the right arm every scene draws, seen from the head (camera frame, mm):
+/// below, to the right, a little behind.
+pub(crate) const ELBOW_MM: DVec3 = DVec3::new(260.0, 420.0, 120.0);
+
 /// One sampled moment: the hand, what it holds, and how the world looks.
 #[derive(Debug, Clone)]
 pub struct Moment {
@@ -96,9 +100,7 @@ impl Moment {
     /// The renderable scene, with or without the object.
     pub fn scene(&self, with_object: bool) -> Scene {
         let rot = hand::rotation_matrix(self.params.rotation());
-        // The elbow of a right arm seen from the head: below, to the right, a little behind.
-        let elbow = DVec3::new(260.0, 420.0, 120.0);
-        let mut primitives = hand_primitives(&self.joints_mm, rot, self.skin, elbow);
+        let mut primitives = hand_primitives(&self.joints_mm, rot, self.skin, ELBOW_MM);
         if with_object {
             primitives.push(Primitive {
                 shape: self.object.clone(),
