@@ -194,6 +194,8 @@ pub struct RunSummary {
     /// Weak tracks re-seeded from a box on them, and weak tracks dropped for want of one.
     pub weak_reseeds: u64,
     pub weak_drops: u64,
+    /// Detector boxes refused because the keypoint confidence on them was under the take-up level.
+    pub takeup_refusals: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -279,6 +281,7 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
     let cfg = crate::pipeline::PipelineConfig {
         hand: opts.hand.unwrap_or(g.hand),
         min_hand_confidence: g.min_hand_confidence,
+        min_takeup_confidence: g.min_takeup_confidence.unwrap_or(g.min_hand_confidence),
         smoothing: crate::smoothing::SmoothingConfig {
             enter: g.enter_confidence,
             exit: g.exit_confidence,
@@ -455,6 +458,7 @@ fn run_frames(
     summary.drift_drops = pipeline.drift_drops;
     summary.weak_reseeds = pipeline.weak_reseeds;
     summary.weak_drops = pipeline.weak_drops;
+    summary.takeup_refusals = pipeline.takeup_refusals;
     summary.decode_failures = source.decode_failures();
     summary.dropped = source.dropped();
     summary.elapsed_s = start.elapsed().as_secs_f64();

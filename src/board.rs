@@ -96,6 +96,13 @@ pub struct GraspProfile {
     pub hand: Hand,
     /// Mean keypoint confidence below which the hand counts as lost (re-detection).
     pub min_hand_confidence: f32,
+    /// Mean keypoint confidence a hand must reach to start a track (on a detector box or a
+    /// search window); a track then lasts down to `min_hand_confidence`. Absent: the same as
+    /// `min_hand_confidence`. MediaPipe's split of detection and tracking thresholds: clutter
+    /// that a detector box lands on gives the keypoint model a low, flat confidence, a hand a
+    /// higher one (docs/detector.md, "A take-up confidence").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_takeup_confidence: Option<f32>,
     /// Smoothed class probability at which a grasp event starts.
     pub enter_confidence: f32,
     /// Smoothed class probability below which it ends (hysteresis: below `enter_confidence`).
@@ -208,6 +215,14 @@ impl BoardProfile {
                 return Err(bad(field, format!("{v} is not in (0, 1]")));
             }
         }
+        if let Some(v) = g.min_takeup_confidence
+            && !(v.is_finite() && v >= g.min_hand_confidence && v <= 1.0)
+        {
+            return Err(bad(
+                "grasp.min_takeup_confidence",
+                format!("{v} is not in [min_hand_confidence {}, 1]", g.min_hand_confidence),
+            ));
+        }
         if g.exit_confidence >= g.enter_confidence {
             return Err(bad(
                 "grasp.exit_confidence",
@@ -313,6 +328,19 @@ min_event_frames = 5
         assert_eq!(field(&GOOD.replace("width = 640", "width = \"640\"")), "camera.width");
         assert_eq!(field(&GOOD.replace("exit_confidence = 0.4", "exit_confidence = 0.7")), "grasp.exit_confidence");
         assert_eq!(field(&GOOD.replace("\"/dev/video0\"", "\"video0\"")), "camera.device");
+        let takeup = |v: &str| {
+            GOOD.replace(
+                "min_hand_confidence = 0.3",
+                &format!("min_hand_confidence = 0.3\nmin_takeup_confidence = {v}"),
+            )
+        };
+        assert_eq!(field(&takeup("0.45")), "ok");
+        assert_eq!(field(&takeup("0.3")), "ok");
+        assert_eq!(field(&takeup("0.2")), "grasp.min_takeup_confidence");
+        assert_eq!(field(&takeup("1.5")), "grasp.min_takeup_confidence");
+        assert_eq!(field(&takeup("nan")), "grasp.min_takeup_confidence");
+        assert_eq!(BoardProfile::from_toml(&takeup("0.45")).unwrap().grasp.min_takeup_confidence, Some(0.45));
+        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_takeup_confidence, None);
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

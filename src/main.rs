@@ -215,10 +215,10 @@ fn print_summary(s: &app::RunSummary) {
         s.dropped,
         s.events_total
     );
-    if s.drift_drops + s.weak_reseeds + s.weak_drops > 0 {
+    if s.drift_drops + s.weak_reseeds + s.weak_drops + s.takeup_refusals > 0 {
         eprintln!(
-            "tracking: {} weak tracks re-seeded by the detector, {} weak and {} drifted tracks dropped",
-            s.weak_reseeds, s.weak_drops, s.drift_drops
+            "tracking: {} weak tracks re-seeded by the detector, {} weak and {} drifted tracks dropped, {} boxes refused at take-up",
+            s.weak_reseeds, s.weak_drops, s.drift_drops, s.takeup_refusals
         );
     }
 }

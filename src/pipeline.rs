@@ -250,6 +250,9 @@ impl Latencies {
 pub struct PipelineConfig {
     pub hand: Hand,
     pub min_hand_confidence: f32,
+    /// The keypoint confidence a new hand must reach to start a track (at least
+    /// `min_hand_confidence`; a track then lasts down to that).
+    pub min_takeup_confidence: f32,
     pub smoothing: SmoothingConfig,
     /// Wall-clock epoch (s) of stream time 0.
     pub epoch_s: f64,
@@ -309,6 +312,9 @@ pub struct Pipeline {
     pub weak_reseeds: u64,
     /// Weak tracks dropped because the detector saw no hand where they were.
     pub weak_drops: u64,
+    /// Detector boxes not taken up because the keypoint model's confidence on them, though at
+    /// `min_hand_confidence` or more, stayed under `min_takeup_confidence`.
+    pub takeup_refusals: u64,
     last_time_s: f64,
 }
 
@@ -347,6 +353,7 @@ impl Pipeline {
             detector_ms: 0.0,
             next_square: None,
             weak_drops: 0,
+            takeup_refusals: 0,
             classifier,
             roi: None,
             search_cursor: 0,
@@ -502,6 +509,9 @@ impl Pipeline {
             self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
             *conf = self.estimate.mean_confidence();
         }
+        if *conf < self.cfg.min_takeup_confidence {
+            *conf = 0.0;
+        }
         if *conf >= self.cfg.min_hand_confidence {
             self.search_cursor = 0;
         }
@@ -577,6 +587,12 @@ impl Pipeline {
             self.track_left = d.left;
             self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
             *conf = self.estimate.mean_confidence();
+            if *conf < self.cfg.min_takeup_confidence {
+                if *conf >= self.cfg.min_hand_confidence {
+                    self.takeup_refusals += 1;
+                }
+                *conf = 0.0;
+            }
         }
         Ok(true)
     }

@@ -154,3 +154,42 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     assert!((1..=10).contains(&pipeline.weak_reseeds), "{} weak tracks re-seeded", pipeline.weak_reseeds);
     assert_eq!(pipeline.weak_drops, 0, "the clip's hand is never lost to a weak track");
 }
+
+/// Runs the bundled clip through a pipeline built from `opts`; (hand frames, confidence at each
+/// take-up, boxes refused at take-up).
+fn take_ups(opts: &egograsp::app::RunOptions) -> (usize, Vec<f32>, u64) {
+    let mut pipeline = egograsp::app::build_pipeline(opts, 0.0).unwrap();
+    let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
+    let (w, h) = src.size();
+    let mut buf = egograsp::source::FrameBuf::new(w, h);
+    let (mut event, mut hands, mut ups, mut was_hand) = (None, 0, Vec::new(), false);
+    while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+        let r = pipeline.process(&buf, meta, &mut event).unwrap();
+        hands += usize::from(r.hand);
+        if r.hand && !was_hand {
+            ups.push(r.confidence);
+        }
+        was_hand = r.hand;
+    }
+    (hands, ups, pipeline.takeup_refusals)
+}
+
+#[test]
+fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_confidence() {
+    use egograsp::app::RunOptions;
+    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    let g = opts.board.grasp.clone();
+    let takeup = g.min_takeup_confidence.expect("the default board sets a take-up confidence");
+    assert!(takeup > g.min_hand_confidence, "take-up {takeup} must be above the tracking level");
+    let (hands, ups, _) = take_ups(&opts);
+    // Every take-up reached the take-up level; the track then held on lower confidences.
+    assert!(!ups.is_empty() && ups.iter().all(|&c| c >= takeup), "take-ups at {ups:?} under {takeup}");
+    // Measured: 47 hand frames of 76 with the int8 pair (the script holds a hand in 54).
+    assert!(hands >= 35, "{hands} hand frames");
+    // A level no hand on the clip reaches: nothing is taken up, and the refusals are counted.
+    let mut strict = opts.clone();
+    strict.board.grasp.min_takeup_confidence = Some(0.95);
+    let (none, ups, refused) = take_ups(&strict);
+    assert_eq!((none, ups.len()), (0, 0), "hands taken up at {ups:?} under a 0.95 take-up level");
+    assert!(refused >= 5, "{refused} boxes refused at take-up");
+}

@@ -192,6 +192,11 @@ enum Command {
         /// folder, or an f32 ONNX file that `export` wrote, e.g. models/edge-f32.onnx.
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Average these f32 exports of the same network with --init's (an f32 ONNX file) into
+        /// the starting weights, a uniform model soup: FILE[,FILE...]. With --steps 0 and then
+        /// `export`, the soup itself is the model.
+        #[arg(long, value_delimiter = ',')]
+        soup: Vec<PathBuf>,
         /// cpu (Flex backend) or gpu (CUDA GPU 0; needs a build with `--features gpu`).
         #[arg(long, value_enum, default_value = "cpu")]
         device: egograsp_host::train::Compute,
@@ -681,6 +686,7 @@ fn run(cli: Cli) -> Result<()> {
             workers,
             out,
             init,
+            soup,
             device,
             data,
             synthetic_share,
@@ -710,7 +716,11 @@ fn run(cli: Cli) -> Result<()> {
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
             cfg.workers = workers;
+            if !soup.is_empty() && init.is_none() {
+                anyhow::bail!("--soup averages with --init's weights: pass --init FILE-f32.onnx");
+            }
             cfg.init_from = init;
+            cfg.soup = soup;
             cfg.style = style;
             cfg.style_omit = style_omit;
             cfg.hand_texture = hand_texture;

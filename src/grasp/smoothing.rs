@@ -99,17 +99,17 @@ impl GraspSmoother {
             State::Idle => {
                 if lead_p >= self.cfg.enter {
                     self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
-                    self.promote();
+                    self.promote(time);
                 }
                 None
             }
             State::Candidate { class, since, frames, sum } => {
                 if lead == class && lead_p >= self.cfg.enter {
                     self.state = State::Candidate { class, since, frames: frames + 1, sum: sum + p[class] };
-                    self.promote();
+                    self.promote(time);
                 } else if lead_p >= self.cfg.enter {
                     self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
-                    self.promote();
+                    self.promote(time);
                 } else {
                     self.state = State::Idle;
                 }
@@ -120,7 +120,7 @@ impl GraspSmoother {
                     let ended = self.finish();
                     if lead_p >= self.cfg.enter {
                         self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
-                        self.promote();
+                        self.promote(time);
                     }
                     return ended;
                 }
@@ -176,14 +176,15 @@ impl GraspSmoother {
         }
     }
 
-    fn promote(&mut self) {
+    /// `time`: the frame that made the candidate an event, its last frame so far.
+    fn promote(&mut self, time: f64) {
         if let State::Candidate { class, since, frames, sum } = self.state
             && frames >= self.cfg.min_frames
         {
             // The candidate's frames all led with `class`: its mean stands for their sum.
             let mut sums = [0.0; NUM_FEIX];
             sums[class] = sum;
-            self.state = State::Active { start: since, last: since, frames, sums, missing: 0, rival: None };
+            self.state = State::Active { start: since, last: time, frames, sums, missing: 0, rival: None };
         }
     }
 
@@ -234,6 +235,22 @@ mod tests {
 
     fn cfg() -> SmoothingConfig {
         SmoothingConfig { enter: 0.6, exit: 0.4, min_frames: 3, alpha: 0.5 }
+    }
+
+    #[test]
+    fn an_event_that_ends_as_soon_as_it_starts_ends_at_its_last_frame() {
+        // Exactly min_frames (3) frames of class 1, then the stream ends: the event spans its
+        // three frames (it used to end where it started, at 0.0 s).
+        let mut s = GraspSmoother::new(cfg(), 4);
+        let mut events = Vec::new();
+        for i in 0..3 {
+            events.extend(s.update(i as f64 * 0.1, Some(&probs(1, 0.95))));
+        }
+        events.extend(s.flush());
+        assert_eq!(events.len(), 1, "{events:?}");
+        let e = events[0];
+        assert_eq!((e.class, e.frames), (1, 3), "{e:?}");
+        assert!((e.start - 0.0).abs() < 1e-9 && (e.end - 0.2).abs() < 1e-9, "{e:?}");
     }
 
     #[test]

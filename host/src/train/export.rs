@@ -622,6 +622,34 @@ fn style_note(cfg: &super::TrainConfig) -> String {
 fn lineage(cfg: &super::TrainConfig) -> String {
     let Some(mut init) = cfg.init_from.clone() else { return String::new() };
     let mut out = format!("; fine-tuned (fresh AdamW, peak lr {}) from {}", cfg.learning_rate, init.display());
+    if !cfg.soup.is_empty() {
+        // The soup's other files, each with what its card says; the chain below is --init's.
+        let parts: Vec<String> = cfg
+            .soup
+            .iter()
+            .map(|p| {
+                match egograsp::contract::ModelCard::from_json(
+                    &std::fs::read_to_string(egograsp::model::card_path(p)).unwrap_or_default(),
+                ) {
+                    Ok(card) => format!(
+                        "{} (its card: {} (command `{}`, seed {}, commit {}))",
+                        p.display(),
+                        card.provenance.data,
+                        card.provenance.command,
+                        card.provenance.seed,
+                        card.provenance.commit
+                    ),
+                    Err(_) => format!("{} (whose card could not be read)", p.display()),
+                }
+            })
+            .collect();
+        out.push_str(&format!(
+            ", its weights averaged (a uniform model soup of {} f32 files) with {}; and {}",
+            1 + cfg.soup.len(),
+            parts.join(", "),
+            init.display()
+        ));
+    }
     // A chain longer than this is a loop of configs naming each other.
     for _ in 0..16 {
         if super::is_onnx_init(&init) {

@@ -108,6 +108,53 @@ fn read_layers(path: &Path) -> Result<Vec<Layer>, ImportError> {
     Ok(layers)
 }
 
+/// The weighted layers of `path`, averaged with those of each file of `soup` (f32 exports of
+/// the same network, fine-tuned from one parent): a uniform model soup (Wortsman et al.,
+/// "Model soups", ICML 2022). Averaging the folded weights is averaging the networks'
+/// inference-time parameters; the batch norms are then re-inflated on the average.
+fn soup_layers(path: &Path, soup: &[PathBuf]) -> Result<Vec<Layer>, ImportError> {
+    let mut layers = read_layers(path)?;
+    for other in soup {
+        let more = read_layers(other)?;
+        if more.len() != layers.len() {
+            return Err(ImportError::Graph {
+                path: other.clone(),
+                message: format!(
+                    "has {} weighted layers where {} has {}: a soup needs one network",
+                    more.len(),
+                    path.display(),
+                    layers.len()
+                ),
+            });
+        }
+        for (i, (a, b)) in layers.iter_mut().zip(&more).enumerate() {
+            if a.op != b.op || a.dims != b.dims || a.bias.len() != b.bias.len() {
+                return Err(ImportError::Graph {
+                    path: other.clone(),
+                    message: format!(
+                        "weighted layer {} is {} {:?} where {} has {} {:?}: a soup needs one network",
+                        i + 1,
+                        b.op,
+                        b.dims,
+                        path.display(),
+                        a.op,
+                        a.dims
+                    ),
+                });
+            }
+            a.weight.iter_mut().zip(&b.weight).for_each(|(x, y)| *x += y);
+            a.bias.iter_mut().zip(&b.bias).for_each(|(x, y)| *x += y);
+        }
+    }
+    if !soup.is_empty() {
+        let k = 1.0 / (1 + soup.len()) as f32;
+        for l in &mut layers {
+            l.weight.iter_mut().chain(l.bias.iter_mut()).for_each(|v| *v *= k);
+        }
+    }
+    Ok(layers)
+}
+
 /// Consumes the file's layers in the order `Ir::from_net` wrote them, checking each shape.
 struct Reader<'a> {
     path: &'a Path,
@@ -204,7 +251,18 @@ pub fn net_from_onnx(
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<HandNet, ImportError> {
-    let mut r = Reader { path, layers: read_layers(path)?.into_iter(), index: 0 };
+    net_from_onnx_soup(path, &[], cfg, calibration, device)
+}
+
+/// `net_from_onnx` of the uniform average of `path` and the files of `soup` (`soup_layers`).
+pub fn net_from_onnx_soup(
+    path: &Path,
+    soup: &[PathBuf],
+    cfg: &NetConfig,
+    calibration: &[Vec<f32>],
+    device: &Device,
+) -> Result<HandNet, ImportError> {
+    let mut r = Reader { path, layers: soup_layers(path, soup)?.into_iter(), index: 0 };
     let mut net = HandNet::new(cfg, device);
     load_conv_bn(&mut r, &mut net.stem, "the stem", device)?;
     for (s, stage) in net.stages.iter_mut().enumerate() {
@@ -503,6 +561,60 @@ mod tests {
             "training mode moves heatmaps by {}",
             max_diff(&train_mode, &h1)
         );
+    }
+
+    #[test]
+    fn a_soup_is_the_mean_of_its_files_and_refuses_another_network() {
+        let device = Device::flex();
+        let cfg = NetConfig::tiny();
+        let dir = tempfile::tempdir().expect("tempdir");
+        let write = |seed: u64, name: &str| {
+            device.seed(seed);
+            let net = HandNet::new(&cfg, &device);
+            let bytes = Ir::from_net(&net, &cfg).map(|ir| ir.to_f32_onnx("t", false)).expect("export");
+            let path = dir.path().join(name);
+            std::fs::write(&path, &bytes).expect("write");
+            path
+        };
+        let (a, b) = (write(3, "a-f32.onnx"), write(4, "b-f32.onnx"));
+        let (la, lb) = (read_layers(&a).expect("a"), read_layers(&b).expect("b"));
+        let mean = soup_layers(&a, std::slice::from_ref(&b)).expect("soup");
+        assert_eq!(mean.len(), la.len());
+        let mut moved = 0.0f32;
+        for ((m, x), y) in mean.iter().zip(&la).zip(&lb) {
+            assert_eq!((&m.op, &m.dims), (&x.op, &x.dims));
+            for ((v, p), q) in
+                m.weight.iter().chain(&m.bias).zip(x.weight.iter().chain(&x.bias)).zip(y.weight.iter().chain(&y.bias))
+            {
+                assert!(
+                    (v - 0.5 * (p + q)).abs() <= 1e-6 * (1.0 + p.abs() + q.abs()),
+                    "{v} is not the mean of {p} and {q}"
+                );
+                moved = moved.max((v - p).abs());
+            }
+        }
+        // The two seeds' weights differ, so the mean is neither file.
+        assert!(moved > 1e-3, "the soup equals its first file");
+        // A soup of a file with itself is that file, and reads back into the same network.
+        let same = soup_layers(&a, &[a.clone(), a.clone()]).expect("soup");
+        for (m, x) in same.iter().zip(&la) {
+            assert!(max_diff(&m.weight, &x.weight) < 1e-6 && max_diff(&m.bias, &x.bias) < 1e-6);
+        }
+        let images = synthetic_images(5, 4, cfg.input_size);
+        let flat: Vec<f32> = images.iter().flatten().copied().collect();
+        let one = net_from_onnx(&a, &cfg, &images, &device).expect("import");
+        let three = net_from_onnx_soup(&a, &[a.clone(), a.clone()], &cfg, &images, &device).expect("import soup");
+        let (h1, _) = predict(&one, &flat, 4, &device);
+        let (h3, _) = predict(&three, &flat, 4, &device);
+        assert!(max_diff(&h1, &h3) < 1e-4, "heatmaps differ by {}", max_diff(&h1, &h3));
+        // Another network in the soup is refused, naming its file.
+        let det_cfg = crate::detect::net::DetConfig::tiny();
+        let det = crate::detect::net::DetNet::new(&det_cfg, &device);
+        let det_path = dir.path().join("det-f32.onnx");
+        std::fs::write(&det_path, det.ir(&det_cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export"))
+            .expect("write");
+        let e = soup_layers(&a, &[b.clone(), det_path]).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("det-f32.onnx") && e.contains("a soup needs one network"), "{e}");
     }
 
     #[test]

@@ -80,6 +80,10 @@ pub struct TrainConfig {
     /// schedule); `None` starts from random weights.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<PathBuf>,
+    /// Further f32 exports of the same network averaged with `init_from` (an ONNX file) into
+    /// the starting weights: a uniform model soup (`train --soup`); empty by default.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub soup: Vec<PathBuf>,
     /// The synthetic images' look; checkpoints from before the styles are classic.
     #[serde(default, skip_serializing_if = "is_classic")]
     pub style: sample::Style,
@@ -136,6 +140,7 @@ impl TrainConfig {
             checkpoint_every: 250,
             workers: 1,
             init_from: None,
+            soup: Vec::new(),
             style: sample::Style::Classic,
             style_omit: crate::synth::look::LookOmit::default(),
             hand_texture: 0.0,
@@ -631,11 +636,22 @@ pub fn is_onnx_init(init: &Path) -> bool {
 
 /// The starting weights of a fine-tuning run: a checkpoint folder, or an f32 ONNX file that
 /// `export` wrote (batch norm re-inflated on 64 synthetic crops, `import`).
-pub fn init_net(init: &Path, net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
+/// With `soup`, the uniform average of `init` and those files (all f32 exports of one network).
+pub fn init_net(init: &Path, soup: &[PathBuf], net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
+    if let Some(bad) = std::iter::once(init).chain(soup.iter().map(PathBuf::as_path)).find(|p| !is_onnx_init(p))
+        && !soup.is_empty()
+    {
+        return Err(TrainError::Checkpoint {
+            path: bad.to_path_buf(),
+            message:
+                "a soup averages f32 ONNX exports (`export` writes them): --init and every --soup file must be one"
+                    .into(),
+        });
+    }
     if is_onnx_init(init) {
         let flex = Device::flex();
         let calib = export::synthetic_images(IMPORT_CALIBRATION_SEED, 64, net_cfg.input_size);
-        let net = import::net_from_onnx(init, net_cfg, &calib, &flex)?;
+        let net = import::net_from_onnx_soup(init, soup, net_cfg, &calib, &flex)?;
         // Through a record into a network made on the training device, so that its parameters
         // are the tracked leaves a backward pass needs.
         Ok(HandNet::new(net_cfg, device).load_record(net.into_record()))
@@ -718,7 +734,10 @@ pub fn train_with(
         let net = match &cfg.init_from {
             Some(init) => {
                 log::info!("initialising from {}", init.display());
-                init_net(init, &cfg.net, &device)?
+                for other in &cfg.soup {
+                    log::info!("averaged with {} (soup)", other.display());
+                }
+                init_net(init, &cfg.soup, &cfg.net, &device)?
             }
             None => HandNet::new(&cfg.net, &device),
         };
