@@ -184,7 +184,7 @@ fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_c
     let (hands, ups, _) = take_ups(&opts);
     // Every take-up reached the take-up level; the track then held on lower confidences.
     assert!(!ups.is_empty() && ups.iter().all(|&c| c >= takeup), "take-ups at {ups:?} under {takeup}");
-    // Measured: 47 hand frames of 76 with the int8 pair (the script holds a hand in 54).
+    // Measured: 48 hand frames of 76 with the int8 pair (the script holds a hand in 54).
     assert!(hands >= 35, "{hands} hand frames");
     // A level no hand on the clip reaches: nothing is taken up, and the refusals are counted.
     let mut strict = opts.clone();
