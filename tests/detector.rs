@@ -192,4 +192,13 @@ fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_c
     let (none, ups, refused) = take_ups(&strict);
     assert_eq!((none, ups.len()), (0, 0), "hands taken up at {ups:?} under a 0.95 take-up level");
     assert!(refused >= 5, "{refused} boxes refused at take-up");
+    // The window search (no detector) takes hands up by the same rule (f32 pair: its several
+    // keypoint runs a frame are slow in int8 on CPUs without VNNI).
+    let windows = RunOptions { no_detector: true, precision: Some(egograsp::contract::Precision::F32), ..opts.clone() };
+    let (hands, ups, _) = take_ups(&windows);
+    assert!(!ups.is_empty() && ups.iter().all(|&c| c >= takeup), "window take-ups at {ups:?} under {takeup}");
+    assert!(hands >= 30, "{hands} hand frames with the window search");
+    let mut strict = windows;
+    strict.board.grasp.min_takeup_confidence = Some(0.95);
+    assert_eq!(take_ups(&strict).0, 0, "the window search took a hand up under a 0.95 take-up level");
 }
