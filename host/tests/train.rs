@@ -111,6 +111,10 @@ fn a_checkpoint_of_another_configuration_is_a_clear_error() {
     assert!(matches!(err, TrainError::ConfigMismatch { .. }), "{err}");
     let msg = err.to_string();
     assert!(msg.contains("model.bpk") && msg.contains("`tiny`") && msg.contains("`edge`"), "{msg}");
+    // A soup averages ONNX exports: a checkpoint folder as --init is refused, naming it.
+    let soup = [dir.path().join("other-f32.onnx")];
+    let err = train::init_net(dir.path(), &soup, &cfg.net, &device).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(err.contains(&dir.path().display().to_string()) && err.contains("a soup averages"), "{err}");
     let mut other = cfg.clone();
     other.learning_rate = 1e-2;
     let err = train::train(dir.path(), &other, &Augment::none(), None, |_, _| {}).unwrap_err();

@@ -615,6 +615,12 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     }
 }
 
+/// The card beside a model file, if it reads (provenance text only: a missing card is said so).
+fn card_beside(model: &std::path::Path) -> Option<egograsp::contract::ModelCard> {
+    let text = std::fs::read_to_string(egograsp::model::card_path(model)).ok()?;
+    egograsp::contract::ModelCard::from_json(&text).ok()
+}
+
 /// The chain of runs a fine-tuned checkpoint started from, back to random weights, read from
 /// each run's `config.json` and `state.json`: `"; fine-tuned (fresh AdamW, peak lr 0.001) from
 /// A, itself seed 2, 1200 steps x 16 images, mode pairs, peak lr 0.0005, fine-tuned from B, …"`.
@@ -627,20 +633,16 @@ fn lineage(cfg: &super::TrainConfig) -> String {
         let parts: Vec<String> = cfg
             .soup
             .iter()
-            .map(|p| {
-                match egograsp::contract::ModelCard::from_json(
-                    &std::fs::read_to_string(egograsp::model::card_path(p)).unwrap_or_default(),
-                ) {
-                    Ok(card) => format!(
-                        "{} (its card: {} (command `{}`, seed {}, commit {}))",
-                        p.display(),
-                        card.provenance.data,
-                        card.provenance.command,
-                        card.provenance.seed,
-                        card.provenance.commit
-                    ),
-                    Err(_) => format!("{} (whose card could not be read)", p.display()),
-                }
+            .map(|p| match card_beside(p) {
+                Some(card) => format!(
+                    "{} (its card: {} (command `{}`, seed {}, commit {}))",
+                    p.display(),
+                    card.provenance.data,
+                    card.provenance.command,
+                    card.provenance.seed,
+                    card.provenance.commit
+                ),
+                None => format!("{} (whose card could not be read)", p.display()),
             })
             .collect();
         out.push_str(&format!(
@@ -654,14 +656,12 @@ fn lineage(cfg: &super::TrainConfig) -> String {
     for _ in 0..16 {
         if super::is_onnx_init(&init) {
             // A shipped model: its card says how it was made.
-            match egograsp::contract::ModelCard::from_json(
-                &std::fs::read_to_string(egograsp::model::card_path(&init)).unwrap_or_default(),
-            ) {
-                Ok(card) => out.push_str(&format!(
+            match card_beside(&init) {
+                Some(card) => out.push_str(&format!(
                     " (batch norm re-inflated on 64 synthetic crops), whose card says: {} (commit {})",
                     card.provenance.data, card.provenance.commit
                 )),
-                Err(_) => out.push_str(", whose card could not be read"),
+                None => out.push_str(", whose card could not be read"),
             }
             return out;
         }

@@ -638,8 +638,8 @@ pub fn is_onnx_init(init: &Path) -> bool {
 /// `export` wrote (batch norm re-inflated on 64 synthetic crops, `import`).
 /// With `soup`, the uniform average of `init` and those files (all f32 exports of one network).
 pub fn init_net(init: &Path, soup: &[PathBuf], net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
-    if let Some(bad) = std::iter::once(init).chain(soup.iter().map(PathBuf::as_path)).find(|p| !is_onnx_init(p))
-        && !soup.is_empty()
+    if !soup.is_empty()
+        && let Some(bad) = std::iter::once(init).chain(soup.iter().map(PathBuf::as_path)).find(|p| !is_onnx_init(p))
     {
         return Err(TrainError::Checkpoint {
             path: bad.to_path_buf(),
