@@ -96,6 +96,80 @@ pub enum EvalError {
     Empty(String),
     #[error("{0}")]
     Usage(String),
+    #[error("{}: cannot write the card: {source}", path.display())]
+    CardWrite { path: PathBuf, source: std::io::Error },
+}
+
+/// Metric names that `--record-card NAME` writes: a name of letters, digits, `_` and `-`,
+/// so that `NAME.with_object.auc_2d_0_30px` reads back as one figure of one measurement.
+pub fn check_record_name(name: &str) -> Result<(), EvalError> {
+    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        return Err(EvalError::Usage(format!(
+            "--record-card `{name}`: use letters, digits, `_` and `-` only (e.g. realval_ganerated_left)"
+        )));
+    }
+    Ok(())
+}
+
+/// The figures of a keypoint evaluation under `NAME.SUBSET.` (`with_object`, `no_object`,
+/// or `all` without a subset), as the shipped cards name them.
+pub fn keypoint_metrics(name: &str, r: &EvalReport) -> Vec<(String, f64)> {
+    let subset = match r.subset {
+        Some("withObject") => "with_object",
+        Some("noObject") => "no_object",
+        _ => "all",
+    };
+    let key = |k: &str| format!("{name}.{subset}.{k}");
+    let mut m = vec![
+        (key("auc_2d_0_30px"), f64::from(r.auc_2d)),
+        (key("mean_2d_px"), f64::from(r.mean_2d_px)),
+        (key("frames"), r.frames as f64),
+    ];
+    if let Some(v) = r.mean_3d_mm {
+        m.push((key("mean_3d_mm"), f64::from(v)));
+    }
+    if let Some(v) = r.auc_3d {
+        m.push((key("auc_3d_0_50mm"), f64::from(v)));
+    }
+    m
+}
+
+/// The figures of a grasp evaluation under `NAME.`, for the classifier's card.
+pub fn grasp_metrics(name: &str, r: &GraspEvalReport) -> Vec<(String, f64)> {
+    let key = |k: &str| format!("{name}.{k}");
+    let mut m = vec![
+        (key("accuracy_17"), f64::from(r.accuracy_17)),
+        (key("frames"), r.frames as f64),
+        (key("no_hand_frames"), r.no_hand_frames as f64),
+    ];
+    if let Some(v) = r.accuracy_33 {
+        m.push((key("accuracy_33"), f64::from(v)));
+    }
+    m
+}
+
+/// Writes `metrics` into the card beside `model`, keeping every other field and figure, so
+/// that a shipped card's measured figures come from a command and not from an editor. The
+/// card is written to a temporary file and renamed over the old one: an interrupted write
+/// leaves the old card whole. Returns the card's path.
+pub fn record_in_card(model: &Path, metrics: &[(String, f64)]) -> Result<PathBuf, EvalError> {
+    let mut card = egograsp::model::load_card(model)?;
+    for (k, v) in metrics {
+        card.metrics.insert(k.clone(), *v);
+    }
+    let path = egograsp::model::card_path(model);
+    let tmp = path.with_extension("json.tmp");
+    let write = |p: &Path| -> std::io::Result<()> {
+        use std::io::Write;
+        let mut f = std::fs::File::create(p)?;
+        f.write_all(card.to_json().as_bytes())?;
+        f.sync_all()
+    };
+    if let Err(source) = write(&tmp).and_then(|()| std::fs::rename(&tmp, &path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(EvalError::CardWrite { path, source });
+    }
+    Ok(path)
 }
 
 /// Fewer labelled joints in view than this (EgoDexter's fingertips, GUN-71's none) and the

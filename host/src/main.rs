@@ -314,6 +314,10 @@ enum Command {
         /// Write one JSON line per scored frame (errors, predicted and labelled joints).
         #[arg(long)]
         frames_out: Option<PathBuf>,
+        /// Also write the figures into the model's card as `NAME.SUBSET.auc_2d_0_30px` and
+        /// so on (SUBSET: with_object, no_object or all), keeping the rest of the card.
+        #[arg(long, value_name = "NAME")]
+        record_card: Option<String>,
     },
     /// Grasp classifier: train on synthetic grasps, or evaluate with a keypoint model.
     Grasp {
@@ -422,6 +426,10 @@ enum GraspCommand {
         /// classifier's figure with a perfect pose.
         #[arg(long, value_enum, default_value = "model")]
         poses: egograsp_host::eval::PoseSource,
+        /// Also write the figures into the classifier's card as `NAME.accuracy_33` and so on,
+        /// keeping the rest of the card.
+        #[arg(long, value_name = "NAME")]
+        record_card: Option<String>,
     },
 }
 
@@ -903,9 +911,17 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
-        Command::Eval { model, dataset, subset, json, plot, frames_out } => {
+        Command::Eval { model, dataset, subset, json, plot, frames_out, record_card } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
+            if let Some(name) = &record_card {
+                egograsp_host::eval::check_record_name(name)?;
+            }
             let (r, records) = egograsp_host::eval::evaluate_frames(&model, &source, subset)?;
+            if let Some(name) = &record_card {
+                let card =
+                    egograsp_host::eval::record_in_card(&model, &egograsp_host::eval::keypoint_metrics(name, &r))?;
+                eprintln!("recorded under `{name}` in {}", card.display());
+            }
             if let Some(p) = &frames_out {
                 let mut text = String::new();
                 for rec in &records {
@@ -1025,9 +1041,13 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}: accuracy {:.3} on {} held-out synthetic poses", onnx.display(), rep.accuracy, rep.samples);
         }
         Command::Grasp {
-            command: GraspCommand::Eval { model, classifier, dataset, json, confusion, detector, min_score, poses },
+            command:
+                GraspCommand::Eval { model, classifier, dataset, json, confusion, detector, min_score, poses, record_card },
         } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
+            if let Some(name) = &record_card {
+                egograsp_host::eval::check_record_name(name)?;
+            }
             let r = egograsp_host::eval::grasp_evaluate(
                 model.as_deref(),
                 &classifier,
@@ -1037,6 +1057,11 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             if let Some(p) = &confusion {
                 egograsp_host::train::grasp::confusion_png(&r.report, p)?;
+            }
+            if let Some(name) = &record_card {
+                let card =
+                    egograsp_host::eval::record_in_card(&classifier, &egograsp_host::eval::grasp_metrics(name, &r))?;
+                eprintln!("recorded under `{name}` in {}", card.display());
             }
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);

@@ -456,3 +456,70 @@ fn dataset_check_cli_reports_public_formats_and_names_bad_folders() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("is none of the formats"), "{stderr}");
 }
+
+/// `eval --record-card NAME` and `grasp eval --record-card NAME`: the report's figures go
+/// into the card under the name, every other field and figure stays, the card still loads,
+/// and nothing is left half-written.
+#[test]
+fn evaluations_record_their_figures_in_the_card_and_keep_the_rest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    for f in ["edge-int8.onnx", "edge-int8.json", "grasp-feix33.onnx", "grasp-feix33.json"] {
+        std::fs::copy(repo.join(f), tmp.path().join(f)).unwrap();
+    }
+    let (model, cls) = (tmp.path().join("edge-int8.onnx"), tmp.path().join("grasp-feix33.onnx"));
+    let read = |p: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let before = read(&tmp.path().join("edge-int8.json"));
+
+    let src = Source::Synthetic { seed: SEED, count: 3, size: 256 };
+    let r = eval::evaluate(&model, &src, Some(Subset::NoObject)).unwrap();
+    let card = eval::record_in_card(&model, &eval::keypoint_metrics("check_set", &r)).unwrap();
+    assert_eq!(card, tmp.path().join("edge-int8.json"));
+    let after = read(&card);
+    let (b, a) = (before.as_object().unwrap(), after.as_object().unwrap());
+    assert_eq!(b.keys().collect::<Vec<_>>(), a.keys().collect::<Vec<_>>());
+    for (k, v) in b.iter().filter(|(k, _)| *k != "metrics") {
+        assert_eq!(&a[k], v, "field {k} changed");
+    }
+    let (bm, am) = (b["metrics"].as_object().unwrap(), a["metrics"].as_object().unwrap());
+    for (k, v) in bm {
+        assert_eq!(&am[k], v, "metric {k} changed");
+    }
+    assert_eq!(am.len(), bm.len() + 5, "{am:?}");
+    let got = |k: &str| am[&format!("check_set.no_object.{k}")].as_f64().unwrap();
+    assert_eq!(got("auc_2d_0_30px"), f64::from(r.auc_2d));
+    assert_eq!(got("mean_2d_px"), f64::from(r.mean_2d_px));
+    assert_eq!(got("mean_3d_mm"), f64::from(r.mean_3d_mm.unwrap()));
+    assert_eq!(got("frames"), 3.0);
+    assert!(got("auc_2d_0_30px") > 0.5, "{}", got("auc_2d_0_30px"));
+    // Recording again under the same name replaces the figures rather than adding any.
+    eval::record_in_card(&model, &eval::keypoint_metrics("check_set", &r)).unwrap();
+    assert_eq!(read(&card), after);
+    LoadedModel::load(&model).unwrap();
+
+    let g = eval::grasp_evaluate(
+        Some(&model),
+        &cls,
+        &Source::Synthetic { seed: SEED, count: 3, size: 256 },
+        None,
+        PoseSource::Model,
+    );
+    let g = g.unwrap();
+    let card = eval::record_in_card(&cls, &eval::grasp_metrics("check_set", &g)).unwrap();
+    let gm = read(&card)["metrics"].clone();
+    assert_eq!(gm["check_set.accuracy_17"].as_f64(), Some(f64::from(g.accuracy_17)));
+    assert_eq!(gm["check_set.accuracy_33"].as_f64(), g.accuracy_33.map(f64::from));
+    assert_eq!(gm["check_set.frames"].as_f64(), Some(g.frames as f64));
+    let names: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 4, "a temporary file was left: {names:?}");
+
+    for bad in ["", "a.b", "x y", "ü"] {
+        let e = eval::check_record_name(bad).unwrap_err().to_string();
+        assert!(e.contains("--record-card") && e.contains("letters, digits"), "{e}");
+    }
+    // A card that is not there is named, and nothing is created in its place.
+    std::fs::remove_file(tmp.path().join("grasp-feix33.json")).unwrap();
+    let e = eval::record_in_card(&cls, &eval::grasp_metrics("check_set", &g)).unwrap_err().to_string();
+    assert!(e.contains("grasp-feix33.json"), "{e}");
+    assert!(!tmp.path().join("grasp-feix33.json").exists());
+}
