@@ -282,6 +282,10 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
         hand: opts.hand.unwrap_or(g.hand),
         min_hand_confidence: g.min_hand_confidence,
         min_takeup_confidence: g.min_takeup_confidence.unwrap_or(g.min_hand_confidence),
+        min_window_takeup_confidence: g
+            .min_window_takeup_confidence
+            .or(g.min_takeup_confidence)
+            .unwrap_or(g.min_hand_confidence),
         smoothing: crate::smoothing::SmoothingConfig {
             enter: g.enter_confidence,
             exit: g.exit_confidence,

@@ -103,6 +103,11 @@ pub struct GraspProfile {
     /// higher one (docs/detector.md, "A take-up confidence").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_takeup_confidence: Option<f32>,
+    /// The same for a hand found by the window search (no `[detector]`, or `--no-detector`).
+    /// A fixed window rarely frames the hand as a detector's box does, so the keypoint model is
+    /// less confident on it. Absent: `min_takeup_confidence`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_window_takeup_confidence: Option<f32>,
     /// Smoothed class probability at which a grasp event starts.
     pub enter_confidence: f32,
     /// Smoothed class probability below which it ends (hysteresis: below `enter_confidence`).
@@ -215,13 +220,15 @@ impl BoardProfile {
                 return Err(bad(field, format!("{v} is not in (0, 1]")));
             }
         }
-        if let Some(v) = g.min_takeup_confidence
-            && !(v.is_finite() && v >= g.min_hand_confidence && v <= 1.0)
-        {
-            return Err(bad(
-                "grasp.min_takeup_confidence",
-                format!("{v} is not in [min_hand_confidence {}, 1]", g.min_hand_confidence),
-            ));
+        for (field, v) in [
+            ("grasp.min_takeup_confidence", g.min_takeup_confidence),
+            ("grasp.min_window_takeup_confidence", g.min_window_takeup_confidence),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v >= g.min_hand_confidence && v <= 1.0)
+            {
+                return Err(bad(field, format!("{v} is not in [min_hand_confidence {}, 1]", g.min_hand_confidence)));
+            }
         }
         if g.exit_confidence >= g.enter_confidence {
             return Err(bad(
@@ -341,6 +348,18 @@ min_event_frames = 5
         assert_eq!(field(&takeup("nan")), "grasp.min_takeup_confidence");
         assert_eq!(BoardProfile::from_toml(&takeup("0.45")).unwrap().grasp.min_takeup_confidence, Some(0.45));
         assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_takeup_confidence, None);
+        let window = |v: &str| {
+            GOOD.replace(
+                "min_hand_confidence = 0.3",
+                &format!("min_hand_confidence = 0.3\nmin_window_takeup_confidence = {v}"),
+            )
+        };
+        assert_eq!(field(&window("0.4")), "ok");
+        assert_eq!(field(&window("0.29")), "grasp.min_window_takeup_confidence");
+        assert_eq!(field(&window("2")), "grasp.min_window_takeup_confidence");
+        assert_eq!(field(&window("inf")), "grasp.min_window_takeup_confidence");
+        assert_eq!(BoardProfile::from_toml(&window("0.4")).unwrap().grasp.min_window_takeup_confidence, Some(0.4));
+        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_window_takeup_confidence, None);
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

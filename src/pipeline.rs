@@ -253,6 +253,8 @@ pub struct PipelineConfig {
     /// The keypoint confidence a new hand must reach to start a track (at least
     /// `min_hand_confidence`; a track then lasts down to that).
     pub min_takeup_confidence: f32,
+    /// The same for a hand found by the window search (no detector).
+    pub min_window_takeup_confidence: f32,
     pub smoothing: SmoothingConfig,
     /// Wall-clock epoch (s) of stream time 0.
     pub epoch_s: f64,
@@ -509,7 +511,7 @@ impl Pipeline {
             self.estimator.estimate(frame.view(), &roi.crop(size, mirror), &mut self.estimate)?;
             *conf = self.estimate.mean_confidence();
         }
-        if *conf < self.cfg.min_takeup_confidence {
+        if *conf < self.cfg.min_window_takeup_confidence {
             *conf = 0.0;
         }
         if *conf >= self.cfg.min_hand_confidence {

@@ -194,11 +194,24 @@ fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_c
     assert!(refused >= 5, "{refused} boxes refused at take-up");
     // The window search (no detector) takes hands up by the same rule (f32 pair: its several
     // keypoint runs a frame are slow in int8 on CPUs without VNNI).
+    // Its own level (`min_window_takeup_confidence`, 0.45 on the boards: a fixed window frames
+    // the hand worse than a box, and at the box's 0.5 the soup took the hand up on 11 frames).
     let windows = RunOptions { no_detector: true, precision: Some(egograsp::contract::Precision::F32), ..opts.clone() };
+    let window_takeup = g.min_window_takeup_confidence.expect("the default board sets a window take-up level");
+    assert!(window_takeup > g.min_hand_confidence && window_takeup < takeup, "window take-up {window_takeup}");
     let (hands, ups, _) = take_ups(&windows);
-    assert!(!ups.is_empty() && ups.iter().all(|&c| c >= takeup), "window take-ups at {ups:?} under {takeup}");
+    assert!(
+        !ups.is_empty() && ups.iter().all(|&c| c >= window_takeup),
+        "window take-ups at {ups:?} under {window_takeup}"
+    );
+    // Measured: 35 hand frames with the soup (f32) at 0.45, 11 at 0.5.
     assert!(hands >= 30, "{hands} hand frames with the window search");
-    let mut strict = windows;
-    strict.board.grasp.min_takeup_confidence = Some(0.95);
+    let mut strict = windows.clone();
+    strict.board.grasp.min_window_takeup_confidence = Some(0.95);
     assert_eq!(take_ups(&strict).0, 0, "the window search took a hand up under a 0.95 take-up level");
+    // Without a level of its own it takes the box's.
+    let mut inherit = windows;
+    inherit.board.grasp.min_window_takeup_confidence = None;
+    inherit.board.grasp.min_takeup_confidence = Some(0.95);
+    assert_eq!(take_ups(&inherit).0, 0, "without its own level the window search must take the box's");
 }
