@@ -335,12 +335,11 @@ min_event_frames = 5
         assert_eq!(field(&GOOD.replace("width = 640", "width = \"640\"")), "camera.width");
         assert_eq!(field(&GOOD.replace("exit_confidence = 0.4", "exit_confidence = 0.7")), "grasp.exit_confidence");
         assert_eq!(field(&GOOD.replace("\"/dev/video0\"", "\"video0\"")), "camera.device");
-        let takeup = |v: &str| {
-            GOOD.replace(
-                "min_hand_confidence = 0.3",
-                &format!("min_hand_confidence = 0.3\nmin_takeup_confidence = {v}"),
-            )
+        let with = |key: &str, v: &str| {
+            GOOD.replace("min_hand_confidence = 0.3", &format!("min_hand_confidence = 0.3\n{key} = {v}"))
         };
+        let takeup = |v: &str| with("min_takeup_confidence", v);
+        let window = |v: &str| with("min_window_takeup_confidence", v);
         assert_eq!(field(&takeup("0.45")), "ok");
         assert_eq!(field(&takeup("0.3")), "ok");
         assert_eq!(field(&takeup("0.2")), "grasp.min_takeup_confidence");
@@ -348,12 +347,6 @@ min_event_frames = 5
         assert_eq!(field(&takeup("nan")), "grasp.min_takeup_confidence");
         assert_eq!(BoardProfile::from_toml(&takeup("0.45")).unwrap().grasp.min_takeup_confidence, Some(0.45));
         assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_takeup_confidence, None);
-        let window = |v: &str| {
-            GOOD.replace(
-                "min_hand_confidence = 0.3",
-                &format!("min_hand_confidence = 0.3\nmin_window_takeup_confidence = {v}"),
-            )
-        };
         assert_eq!(field(&window("0.4")), "ok");
         assert_eq!(field(&window("0.29")), "grasp.min_window_takeup_confidence");
         assert_eq!(field(&window("2")), "grasp.min_window_takeup_confidence");
