@@ -335,24 +335,24 @@ min_event_frames = 5
         assert_eq!(field(&GOOD.replace("width = 640", "width = \"640\"")), "camera.width");
         assert_eq!(field(&GOOD.replace("exit_confidence = 0.4", "exit_confidence = 0.7")), "grasp.exit_confidence");
         assert_eq!(field(&GOOD.replace("\"/dev/video0\"", "\"video0\"")), "camera.device");
-        let with = |key: &str, v: &str| {
-            GOOD.replace("min_hand_confidence = 0.3", &format!("min_hand_confidence = 0.3\n{key} = {v}"))
-        };
-        let takeup = |v: &str| with("min_takeup_confidence", v);
-        let window = |v: &str| with("min_window_takeup_confidence", v);
-        assert_eq!(field(&takeup("0.45")), "ok");
-        assert_eq!(field(&takeup("0.3")), "ok");
-        assert_eq!(field(&takeup("0.2")), "grasp.min_takeup_confidence");
-        assert_eq!(field(&takeup("1.5")), "grasp.min_takeup_confidence");
-        assert_eq!(field(&takeup("nan")), "grasp.min_takeup_confidence");
-        assert_eq!(BoardProfile::from_toml(&takeup("0.45")).unwrap().grasp.min_takeup_confidence, Some(0.45));
-        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_takeup_confidence, None);
-        assert_eq!(field(&window("0.4")), "ok");
-        assert_eq!(field(&window("0.29")), "grasp.min_window_takeup_confidence");
-        assert_eq!(field(&window("2")), "grasp.min_window_takeup_confidence");
-        assert_eq!(field(&window("inf")), "grasp.min_window_takeup_confidence");
-        assert_eq!(BoardProfile::from_toml(&window("0.4")).unwrap().grasp.min_window_takeup_confidence, Some(0.4));
-        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_window_takeup_confidence, None);
+        // Both take-up levels: in [min_hand_confidence, 1], finite, absent by default.
+        type Level = fn(&GraspProfile) -> Option<f32>;
+        let levels: [(&str, Level); 2] = [
+            ("min_takeup_confidence", |g| g.min_takeup_confidence),
+            ("min_window_takeup_confidence", |g| g.min_window_takeup_confidence),
+        ];
+        for (key, get) in levels {
+            let with =
+                |v: &str| GOOD.replace("min_hand_confidence = 0.3", &format!("min_hand_confidence = 0.3\n{key} = {v}"));
+            for ok in ["0.45", "0.3", "1"] {
+                assert_eq!(field(&with(ok)), "ok", "{key} = {ok}");
+            }
+            for bad in ["0.29", "1.5", "nan", "inf"] {
+                assert_eq!(field(&with(bad)), format!("grasp.{key}"), "{key} = {bad}");
+            }
+            assert_eq!(get(&BoardProfile::from_toml(&with("0.45")).unwrap().grasp), Some(0.45), "{key}");
+            assert_eq!(get(&BoardProfile::from_toml(GOOD).unwrap().grasp), None, "{key}");
+        }
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

@@ -105,7 +105,7 @@ pub enum EvalError {
 pub fn check_record_name(name: &str) -> Result<(), EvalError> {
     if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
         return Err(EvalError::Usage(format!(
-            "--record-card `{name}`: use letters, digits, `_` and `-` only (e.g. realval_ganerated_left)"
+            "--record-card `{name}`: use letters, digits, `_` and `-` only (e.g. heldout_renders)"
         )));
     }
     Ok(())
