@@ -222,15 +222,22 @@ pub(crate) fn now_epoch_s() -> f64 {
 }
 
 impl RunOptions {
-    /// The detector model and its score threshold, where the run uses one.
-    pub fn detector(&self) -> Option<(PathBuf, f32, u32)> {
+    /// The detector model, its take-up and track scores and its check period, where the run
+    /// uses one.
+    pub fn detector(&self) -> Option<DetectorRun> {
         if self.no_detector {
             return None;
         }
         let profile = self.board.detector.as_ref();
         let path = self.detector_model.clone().or_else(|| profile.map(|d| self.root.join(&d.model)))?;
         let path = self.precision.map_or(path.clone(), |p| with_precision(&path, p));
-        Some((path, profile.map_or(0.5, |d| d.min_score), profile.map_or(10, |d| d.every_frames)))
+        let min_score = profile.map_or(0.5, |d| d.min_score);
+        Some(DetectorRun {
+            path,
+            min_score,
+            track_min_score: profile.map_or(min_score * crate::pipeline::TRACK_SCORE_RATIO, |d| d.track_score()),
+            every_frames: profile.map_or(10, |d| d.every_frames),
+        })
     }
 
     /// The keypoint model: `--model`, else the profile's, in the asked precision.
@@ -238,6 +245,17 @@ impl RunOptions {
         let path = self.keypoint_model.clone().unwrap_or_else(|| self.root.join(&self.board.model.keypoints));
         self.precision.map_or(path.clone(), |p| with_precision(&path, p))
     }
+}
+
+/// The detector a run uses (`RunOptions::detector`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorRun {
+    pub path: PathBuf,
+    /// Box score that takes a hand up.
+    pub min_score: f32,
+    /// Box score that confirms a tracked hand (at most `min_score`).
+    pub track_min_score: f32,
+    pub every_frames: u32,
 }
 
 /// The file of a model in another precision: the shipped models come in pairs named
@@ -293,12 +311,13 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
             alpha: 0.5,
         },
         epoch_s,
-        detect_every: opts.detector().map_or(0, |d| d.2),
+        detect_every: opts.detector().map_or(0, |d| d.every_frames),
+        track_min_score: opts.detector().map_or(0.0, |d| d.track_min_score),
     };
     let detector = match opts.detector() {
-        Some((path, min_score, _)) => {
-            let d = crate::detector::HandDetector::load(&path, min_score)?;
-            check_precision(opts, d.card(), &path)?;
+        Some(run) => {
+            let d = crate::detector::HandDetector::load(&run.path, run.min_score)?;
+            check_precision(opts, d.card(), &run.path)?;
             Some(d)
         }
         None => None,
@@ -316,7 +335,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, AppError> {
     // refused before the source opens.
     check_precision(opts, &load_card(&kp)?, &kp)?;
     load_card(&opts.root.join(&opts.board.model.grasp))?;
-    if let Some((det, _, _)) = opts.detector() {
+    if let Some(DetectorRun { path: det, .. }) = opts.detector() {
         check_precision(opts, &load_card(&det)?, &det)?;
     }
     match &opts.input {

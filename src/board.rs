@@ -128,7 +128,25 @@ pub struct DetectorProfile {
     /// While a hand is tracked, the detector runs every this many frames to catch a drift
     /// (no hand where the track is) or the other hand.
     pub every_frames: u32,
+    /// Box score that confirms a tracked hand at a check (score hysteresis: taking a hand up
+    /// needs `min_score`, keeping it a box of this on the track). Absent: `min_score` x
+    /// `pipeline::TRACK_SCORE_RATIO`. At most `min_score`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub track_min_score: Option<f32>,
 }
+
+impl DetectorProfile {
+    /// The box score that confirms a track (`track_min_score`, or its default).
+    pub fn track_score(&self) -> f32 {
+        self.track_min_score.unwrap_or(self.min_score * TRACK_SCORE_RATIO)
+    }
+}
+
+/// Score hysteresis: a hand is taken up at the profile's `min_score`, and a track is
+/// confirmed by a box of this share of it (the keypoint model vouches for the hand too),
+/// unless the profile sets `[detector] track_min_score`. Here, not in `pipeline`, because
+/// build.rs validates profiles with this module alone.
+pub const TRACK_SCORE_RATIO: f32 = 0.5;
 
 /// A whole board profile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -249,6 +267,14 @@ impl BoardProfile {
             if !(1..=10_000).contains(&d.every_frames) {
                 return Err(bad("detector.every_frames", format!("{} is not in 1..=10000", d.every_frames)));
             }
+            if let Some(t) = d.track_min_score {
+                if !(t.is_finite() && t > 0.0 && t <= d.min_score) {
+                    return Err(bad(
+                        "detector.track_min_score",
+                        format!("{t} is not in (0, min_score {}]", d.min_score),
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -362,6 +388,17 @@ min_event_frames = 5
         assert_eq!(field(&det.replace("every_frames = 10", "every_frames = 0")), "detector.every_frames");
         assert_eq!(field(&det.replace("detector-int8.onnx", "detector.pt")), "detector.model");
         assert_eq!(field(&det.replace("every_frames = 10", "")), "detector");
+        // The confirming score: in (0, min_score], finite; absent, the ratio of min_score.
+        let track = |v: &str| det.replace("every_frames = 10", &format!("every_frames = 10\ntrack_min_score = {v}"));
+        for ok in ["0.3", "0.5", "0.01"] {
+            assert_eq!(field(&track(ok)), "ok", "track_min_score = {ok}");
+        }
+        for bad in ["0.51", "0", "-0.1", "nan", "inf"] {
+            assert_eq!(field(&track(bad)), "detector.track_min_score", "track_min_score = {bad}");
+        }
+        let score = |t: &str| BoardProfile::from_toml(t).unwrap().detector.unwrap().track_score();
+        assert_eq!(score(&track("0.3")), 0.3);
+        assert_eq!(score(&det), 0.5 * TRACK_SCORE_RATIO);
         let e = BoardProfile::from_toml(&GOOD.replace("fps = 30", "")).unwrap_err().to_string();
         assert!(e.contains("fps"), "{e}");
     }

@@ -84,9 +84,7 @@ fn keypoint_box(est: &HandEstimate) -> Detection {
 /// centre lies inside the track's square.
 pub const TRACK_MATCH_IOU: f32 = 0.2;
 
-/// Score hysteresis: a hand is taken up at the profile's `min_score`, and a track is
-/// confirmed by a box of this share of it (the keypoint model vouches for the hand too).
-pub const TRACK_SCORE_RATIO: f32 = 0.5;
+pub use crate::board::TRACK_SCORE_RATIO;
 
 /// Checks in a row that find no box on the track before it counts as a drift and is dropped.
 pub const DRIFT_MISSES: u32 = 2;
@@ -260,6 +258,9 @@ pub struct PipelineConfig {
     pub epoch_s: f64,
     /// With a detector: while a hand is tracked, check it every this many frames (0: never).
     pub detect_every: u32,
+    /// With a detector: the box score that confirms a track at a check, at most the
+    /// detector's take-up score (a larger value is clamped to it).
+    pub track_min_score: f32,
 }
 
 /// What one frame gave.
@@ -337,7 +338,9 @@ impl Pipeline {
         // The detector decodes down to the confirming score; taking a hand up needs the full one.
         let acquire_score = detector.as_ref().map_or(1.0, |d| d.min_score);
         if let Some(d) = detector.as_mut() {
-            d.min_score = acquire_score * TRACK_SCORE_RATIO;
+            // A config without a valid confirming score (0, NaN) falls back to the ratio.
+            let track = if cfg.track_min_score > 0.0 { cfg.track_min_score } else { acquire_score * TRACK_SCORE_RATIO };
+            d.min_score = track.min(acquire_score);
         }
         Pipeline {
             smoother: GraspSmoother::new(cfg.smoothing, classes),
@@ -393,6 +396,12 @@ impl Pipeline {
     /// The score at which a box starts a track.
     pub fn acquire_score(&self) -> f32 {
         self.acquire_score
+    }
+
+    /// The score at which a box on a track confirms it (the detector decodes down to it);
+    /// `None` without a detector.
+    pub fn track_score(&self) -> Option<f32> {
+        self.detector.as_ref().map(|d| d.min_score)
     }
 
     /// Runs one frame; an event that ended on it is written to `event`.
@@ -523,7 +532,7 @@ impl Pipeline {
     /// The detector: run when no hand is tracked, when the track's confidence fell, and every
     /// `detect_every` tracked frames. A hand is taken up only from a box scoring the profile's
     /// `min_score`: where it finds none, the frame has no hand, whatever the keypoint model
-    /// says. A track is confirmed by a box on it scoring `TRACK_SCORE_RATIO` of that; after
+    /// says. A track is confirmed by a box on it scoring `track_min_score`; after
     /// `DRIFT_MISSES` checks in a row without one it is dropped (a drift) and the strongest box
     /// taken instead, of the board's side if there is one.
     fn find_with_detector(&mut self, frame: &FrameBuf, conf: &mut f32, min_side: f32) -> Result<bool, ModelError> {

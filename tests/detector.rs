@@ -30,7 +30,7 @@ struct Clip {
 fn detector() -> (HandDetector, f32) {
     let board = egograsp::app::load_board(egograsp::app::DEFAULT_BOARD).unwrap();
     let d = board.detector.expect("the default board names a detector");
-    let keep = d.min_score * egograsp::pipeline::TRACK_SCORE_RATIO;
+    let keep = d.track_score();
     (HandDetector::load(&root().join(&d.model), keep).unwrap(), d.min_score)
 }
 
@@ -214,4 +214,64 @@ fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_c
     inherit.board.grasp.min_window_takeup_confidence = None;
     inherit.board.grasp.min_takeup_confidence = Some(0.95);
     assert_eq!(take_ups(&inherit).0, 0, "without its own level the window search must take the box's");
+}
+
+/// Runs the bundled clip; (hand frames, the lowest box score any pass kept, weak tracks
+/// re-seeded, weak tracks dropped).
+fn track_scores(opts: &egograsp::app::RunOptions) -> (usize, f32, u64, u64) {
+    let mut pipeline = egograsp::app::build_pipeline(opts, 0.0).unwrap();
+    let track = pipeline.track_score().expect("a detector");
+    assert_eq!(track, opts.board.detector.as_ref().unwrap().track_score());
+    let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
+    let (w, h) = src.size();
+    let mut buf = egograsp::source::FrameBuf::new(w, h);
+    let (mut event, mut hands, mut lowest) = (None, 0, f32::INFINITY);
+    while let Some(meta) = src.next_frame(&mut buf).unwrap() {
+        let r = pipeline.process(&buf, meta, &mut event).unwrap();
+        hands += usize::from(r.hand);
+        if r.detected {
+            lowest = pipeline.detections().iter().map(|d| d.score).fold(lowest, f32::min);
+        }
+    }
+    (hands, lowest, pipeline.weak_reseeds, pipeline.weak_drops)
+}
+
+#[test]
+fn a_track_is_confirmed_at_the_profiles_track_score() {
+    use egograsp::app::RunOptions;
+    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    let d = opts.board.detector.clone().expect("the default board names a detector");
+    let track = d.track_score();
+    assert!(track > d.min_score * egograsp::pipeline::TRACK_SCORE_RATIO && track < d.min_score, "track score {track}");
+    // The board's level: no pass keeps a box under it.
+    let (hands, lowest, _, _) = track_scores(&opts);
+    assert!(lowest >= track, "lowest box {lowest}");
+    // Measured: 48 hand frames of 76 at every track score from 0.25 to 0.5 (int8 and f32).
+    assert!(hands >= 35, "{hands} hand frames");
+    // The level decides which weak tracks live: with a take-up score of 0.7, boxes between
+    // 0.35 and 0.7 on a weak track re-seed it at a track score of 0.35 and are no boxes at
+    // 0.7, where the track is dropped. Measured (int8): 5 re-seeds and 0 drops, against 1
+    // and 3.
+    let at = |track_min_score: f32| {
+        let mut o = opts.clone();
+        if let Some(det) = o.board.detector.as_mut() {
+            (det.min_score, det.track_min_score) = (0.7, Some(track_min_score));
+        }
+        track_scores(&o)
+    };
+    let (_, lowest, reseeds_low, drops_low) = at(0.35);
+    assert!(lowest >= 0.35, "lowest box {lowest} at a track score of 0.35");
+    let (_, lowest, reseeds_high, drops_high) = at(0.7);
+    assert!(lowest >= 0.7, "lowest box {lowest} at a track score of 0.7");
+    assert_eq!(drops_low, 0, "weak tracks dropped at a track score of 0.35");
+    assert!(drops_high >= 1, "no weak track dropped at a track score of 0.7");
+    assert!(reseeds_low > reseeds_high, "re-seeds {reseeds_low} at 0.35, {reseeds_high} at 0.7");
+    // Without the field the ratio's level holds.
+    let mut ratio = opts.clone();
+    if let Some(det) = ratio.board.detector.as_mut() {
+        det.track_min_score = None;
+    }
+    let (ratio_hands, ratio_lowest, _, _) = track_scores(&ratio);
+    assert!(ratio_lowest >= d.min_score * egograsp::pipeline::TRACK_SCORE_RATIO);
+    assert!(ratio_hands >= 35, "{ratio_hands} hand frames without the field");
 }
