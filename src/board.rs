@@ -267,13 +267,10 @@ impl BoardProfile {
             if !(1..=10_000).contains(&d.every_frames) {
                 return Err(bad("detector.every_frames", format!("{} is not in 1..=10000", d.every_frames)));
             }
-            if let Some(t) = d.track_min_score {
-                if !(t.is_finite() && t > 0.0 && t <= d.min_score) {
-                    return Err(bad(
-                        "detector.track_min_score",
-                        format!("{t} is not in (0, min_score {}]", d.min_score),
-                    ));
-                }
+            if let Some(t) = d.track_min_score
+                && !(t.is_finite() && t > 0.0 && t <= d.min_score)
+            {
+                return Err(bad("detector.track_min_score", format!("{t} is not in (0, min_score {}]", d.min_score)));
             }
         }
         Ok(())
