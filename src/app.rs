@@ -139,7 +139,7 @@ pub struct RunOptions {
     pub no_detector: bool,
     /// Run the keypoint model and the detector in this precision instead of the profile's:
     /// each model file's `-int8.onnx` / `-f32.onnx` sibling. On x86 CPUs with AVX2 but no
-    /// AVX-512 VNNI, tract's int8 kernels run 30-50x slower than its f32 ones (docs/speed.md).
+    /// AVX-512 VNNI, tract's int8 kernels run 5-50x slower than its f32 ones (docs/speed.md).
     pub precision: Option<crate::contract::Precision>,
     pub print_events: bool,
     pub stats_every_s: f64,

@@ -28,15 +28,16 @@ pub enum ModelError {
 
 /// Why int8 graphs are slow on this CPU, where they are: an x86-64 CPU without VNNI runs
 /// tract 0.23's integer products in its AVX2 kernel, whose inner loop loads with a non-VEX
-/// `movq` (a transition penalty on every step: 30-50x slower than the f32 graph, measured in
-/// docs/speed.md), and even with that fixed it is 3-4x slower than f32 there. `None` on aarch64,
+/// `movq` (a transition penalty on every step: 30-50x slower than the f32 graph on Zen 3; 5x
+/// on a Zen 1, not profiled; docs/speed.md), and even with that fixed it is 3-4x
+/// slower than f32 there. `None` on aarch64,
 /// where tract's NEON int8 kernels are the fast path, and on VNNI parts.
 pub fn int8_slow_here() -> Option<&'static str> {
     #[cfg(target_arch = "x86_64")]
     {
         if !std::arch::is_x86_feature_detected!("avx512vnni") && !std::arch::is_x86_feature_detected!("avxvnni") {
             return Some(
-                "this x86-64 CPU has no VNNI: tract's int8 kernels run 30-50x slower than f32 here; \
+                "this x86-64 CPU has no VNNI: tract's int8 kernels run 5-50x slower than f32 here; \
                  --precision f32 is the fast form (docs/speed.md)",
             );
         }
