@@ -92,6 +92,27 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
         board.camera.fps,
         board.camera.device
     ));
+    let g = &board.grasp;
+    let takeup = g.min_takeup_confidence.unwrap_or(g.min_hand_confidence);
+    report(&format!(
+        "grasp: {:?} hand, take-up at keypoint confidence {:.2} (window search {:.2}), tracked down to {:.2}; \
+         events from {:.2} to {:.2}, {} frames or more",
+        g.hand,
+        takeup,
+        g.min_window_takeup_confidence.unwrap_or(takeup),
+        g.min_hand_confidence,
+        g.enter_confidence,
+        g.exit_confidence,
+        g.min_event_frames
+    ));
+    if let Some(d) = &board.detector {
+        report(&format!(
+            "detector: take-up at box score {:.2}, a track confirmed at {:.2}, checked every {} frames",
+            d.min_score,
+            d.track_score(),
+            d.every_frames
+        ));
+    }
     let detector = board.detector.as_ref().map(|d| &d.model);
     for rel in [Some(&board.model.keypoints), Some(&board.model.grasp), detector].into_iter().flatten() {
         let path = root.join(rel);

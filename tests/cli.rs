@@ -144,6 +144,29 @@ fn a_missing_camera_is_exit_code_5_naming_the_device() {
 }
 
 #[test]
+fn check_reports_the_profiles_levels_before_the_missing_camera() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let board = egograsp::app::load_board(egograsp::app::DEFAULT_BOARD).unwrap();
+    let (g, d) = (&board.grasp, board.detector.as_ref().expect("the default board names a detector"));
+    let out = egograsp(&["check"], repo);
+    let (stdout, stderr) = text(&out);
+    // No camera here: the profile and models are reported, then the camera fails.
+    assert_eq!(out.status.code(), Some(5), "{stderr}");
+    let levels = format!(
+        "detector: take-up at box score {:.2}, a track confirmed at {:.2}, checked every {} frames",
+        d.min_score,
+        d.track_score(),
+        d.every_frames
+    );
+    assert!(stdout.contains(&levels), "{levels} missing:\n{stdout}");
+    assert!(
+        stdout.contains(&format!("take-up at keypoint confidence {:.2}", g.min_takeup_confidence.unwrap())),
+        "{stdout}"
+    );
+    assert!(stdout.contains(&format!("tracked down to {:.2}", g.min_hand_confidence)), "{stdout}");
+}
+
+#[test]
 fn bench_profile_prints_the_time_per_operator_and_needs_models() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let out = egograsp(&["bench", "--profile", "--rounds", "1", "--models", "models/detector-int8.onnx"], root);
