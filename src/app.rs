@@ -93,13 +93,12 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
         board.camera.device
     ));
     let g = &board.grasp;
-    let takeup = g.min_takeup_confidence.unwrap_or(g.min_hand_confidence);
     report(&format!(
         "grasp: {:?} hand, take-up at keypoint confidence {:.2} (window search {:.2}), tracked down to {:.2}; \
          events from {:.2} to {:.2}, {} frames or more",
         g.hand,
-        takeup,
-        g.min_window_takeup_confidence.unwrap_or(takeup),
+        g.takeup_confidence(),
+        g.window_takeup_confidence(),
         g.min_hand_confidence,
         g.enter_confidence,
         g.exit_confidence,
@@ -256,7 +255,7 @@ impl RunOptions {
         Some(DetectorRun {
             path,
             min_score,
-            track_min_score: profile.map_or(min_score * crate::pipeline::TRACK_SCORE_RATIO, |d| d.track_score()),
+            track_min_score: profile.map_or(min_score * crate::board::TRACK_SCORE_RATIO, |d| d.track_score()),
             every_frames: profile.map_or(10, |d| d.every_frames),
         })
     }
@@ -320,11 +319,8 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
     let cfg = crate::pipeline::PipelineConfig {
         hand: opts.hand.unwrap_or(g.hand),
         min_hand_confidence: g.min_hand_confidence,
-        min_takeup_confidence: g.min_takeup_confidence.unwrap_or(g.min_hand_confidence),
-        min_window_takeup_confidence: g
-            .min_window_takeup_confidence
-            .or(g.min_takeup_confidence)
-            .unwrap_or(g.min_hand_confidence),
+        min_takeup_confidence: g.takeup_confidence(),
+        min_window_takeup_confidence: g.window_takeup_confidence(),
         smoothing: crate::smoothing::SmoothingConfig {
             enter: g.enter_confidence,
             exit: g.exit_confidence,

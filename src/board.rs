@@ -135,6 +135,19 @@ pub struct DetectorProfile {
     pub track_min_score: Option<f32>,
 }
 
+impl GraspProfile {
+    /// The keypoint confidence that starts a track on a detector box (`min_takeup_confidence`,
+    /// or `min_hand_confidence`).
+    pub fn takeup_confidence(&self) -> f32 {
+        self.min_takeup_confidence.unwrap_or(self.min_hand_confidence)
+    }
+
+    /// The same for the window search (`min_window_takeup_confidence`, or the box's).
+    pub fn window_takeup_confidence(&self) -> f32 {
+        self.min_window_takeup_confidence.unwrap_or_else(|| self.takeup_confidence())
+    }
+}
+
 impl DetectorProfile {
     /// The box score that confirms a track (`track_min_score`, or its default).
     pub fn track_score(&self) -> f32 {
@@ -376,6 +389,14 @@ min_event_frames = 5
             assert_eq!(get(&BoardProfile::from_toml(&with("0.45")).unwrap().grasp), Some(0.45), "{key}");
             assert_eq!(get(&BoardProfile::from_toml(GOOD).unwrap().grasp), None, "{key}");
         }
+        // The effective levels: each inherits the one above it.
+        let g = |t: &str| BoardProfile::from_toml(t).unwrap().grasp;
+        let (plain, takeup) = (
+            g(GOOD),
+            g(&GOOD.replace("min_hand_confidence = 0.3", "min_hand_confidence = 0.3\nmin_takeup_confidence = 0.45")),
+        );
+        assert_eq!((plain.takeup_confidence(), plain.window_takeup_confidence()), (0.3, 0.3));
+        assert_eq!((takeup.takeup_confidence(), takeup.window_takeup_confidence()), (0.45, 0.45));
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =
