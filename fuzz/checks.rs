@@ -1,5 +1,5 @@
 //! What every fuzz input must satisfy: no panic, and each parser's promises. Shared by the
-//! cargo-fuzz targets (fuzz_targets/) and tests/fuzz_regressions.rs, which replays the
+//! cargo-fuzz targets (fuzz_targets/) and tests/integration/fuzz_regressions.rs, which replays the
 //! committed seeds and regressions on stable.
 
 #![allow(dead_code)]

@@ -4,7 +4,7 @@
 # Needs a nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`). New corpus entries
 # go to fuzz/corpus/<target>/ (not committed); a crash leaves its input in
 # fuzz/artifacts/<target>/ and stops that target: copy it to fuzz/regressions/<target>/ with
-# the fix, where tests/fuzz_regressions.rs replays it on stable.
+# the fix, where tests/integration/fuzz_regressions.rs replays it on stable.
 set -euo pipefail
 cd "$(dirname "$0")"
 secs=${1:-600}

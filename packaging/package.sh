@@ -1,18 +1,21 @@
 #!/usr/bin/env bash
 # Builds the board binary and the release tarball:
-#   packaging/package.sh [--target TRIPLE] [--out DIR] [--no-build]
+#   packaging/package.sh [--target TRIPLE] [--out DIR] [--no-build] [--profile NAME]
 # -> DIR/egograsp-VERSION-ARCH.tar.gz with bin/egograsp, models/, clips/demo, the systemd
-#    unit, install.sh and README.md. --no-build packages an already built binary.
+#    unit, install.sh and README.md. --no-build packages an already built binary; --profile
+#    takes it from another cargo profile than release (CI's ci-cross, built without LTO).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 target=aarch64-unknown-linux-gnu
 out=dist
 build=1
+profile=release
 while [ $# -gt 0 ]; do
     case "$1" in
         --target) target="$2"; shift 2 ;;
         --out) out="$2"; shift 2 ;;
         --no-build) build=0; shift ;;
+        --profile) profile="$2"; shift 2 ;;
         *) echo "package.sh: unknown option $1" >&2; exit 2 ;;
     esac
 done
@@ -22,9 +25,9 @@ if [ "$build" = 1 ]; then
     # does not watch the index, so the flag comes from here).
     dirty=0
     git diff --quiet HEAD -- 2>/dev/null || dirty=1
-    EGOGRASP_BUILD_DIRTY=$dirty cargo build --release --target "$target" -p egograsp
+    EGOGRASP_BUILD_DIRTY=$dirty cargo build --profile "$profile" --target "$target" -p egograsp
 fi
-bin="$target_dir/$target/release/egograsp"
+bin="$target_dir/$target/$profile/egograsp"
 [ -x "$bin" ] || { echo "package.sh: $bin is not built (drop --no-build)" >&2; exit 1; }
 version=$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 arch=${target%%-*}

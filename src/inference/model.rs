@@ -53,7 +53,7 @@ pub const LAZY_IM2COL_KNOB: &str = "TRACT_LAZY_IM2COL_MIN_KERNEL";
 /// four 2x2 phase convolutions per stage (4 taps), which tract's default leaves to the
 /// eager copy, one copy per phase of the same input. Gathered lazily, the f32 pipeline's
 /// p50 fell by about 7 % on a Zen 3 core (docs/speed.md, session 21); the products are the
-/// same, so the outputs are too (`tests/models.rs`). int8 graphs are not
+/// same, so the outputs are too (`tests/integration/models.rs`). int8 graphs are not
 /// affected: tract copies every quantised convolution's patches eagerly.
 pub const LAZY_IM2COL_MIN_TAPS: &str = "4";
 

@@ -2,7 +2,7 @@
 //! (fuzz/seeds/<target>/) and every input a fuzzing run found a fault with
 //! (fuzz/regressions/<target>/, kept after the fix) must pass.
 
-#[path = "../fuzz/checks.rs"]
+#[path = "../../fuzz/checks.rs"]
 mod checks;
 
 use std::path::Path;

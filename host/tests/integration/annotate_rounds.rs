@@ -3,7 +3,7 @@
 //! the fit's reprojections, fine-tuning from an exported model, round 1 through the new model,
 //! and a rerun that resumes without training again.
 
-mod common;
+use crate::common;
 
 use common::host;
 use egograsp_host::camera::Camera;

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-mod common;
+use crate::common;
 
 use egograsp::skeleton::NUM_JOINTS;
 use egograsp_host::rng::Rng;

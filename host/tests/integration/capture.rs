@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-mod common;
+use crate::common;
 
 use common::host;
 use egograsp_host::annotate::pairs::{GREEN_SCREEN, onion_skin};
