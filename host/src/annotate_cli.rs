@@ -16,6 +16,13 @@ use egograsp_host::camera::Camera;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
+/// `annotate rounds --precision`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum RoundsPrecision {
+    Int8,
+    F32,
+}
+
 #[derive(Subcommand)]
 pub enum AnnotateCommand {
     /// Fit the hand model to every frame of a rig session: cameras from rig.json (`calib rig`),
@@ -106,6 +113,12 @@ pub enum AnnotateCommand {
         /// The f32 ONNX to fine-tune from in round 0 (default: MODEL's -f32 sibling).
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Run MODEL and each round's exported model in this form (MODEL's -int8 / -f32
+        /// sibling, then round-R/model-int8.onnx or model-f32.onnx). f32 is the fast one on
+        /// x86 CPUs without VNNI, where tract's int8 kernels run 5-50x slower; int8 measures
+        /// what a board runs.
+        #[arg(long, value_enum, default_value = "int8")]
+        precision: RoundsPrecision,
         /// Round 0 fits these keypoint files (NNNNNN_CAMERA.json) instead of MODEL's (which is
         /// still run and measured).
         #[arg(long)]
@@ -770,6 +783,7 @@ pub fn annotate(command: AnnotateCommand) -> Result<()> {
             rig,
             model,
             init,
+            precision,
             keypoints,
             out,
             rounds,
@@ -790,6 +804,10 @@ pub fn annotate(command: AnnotateCommand) -> Result<()> {
                 model,
                 keypoints,
                 init,
+                precision: match precision {
+                    RoundsPrecision::Int8 => egograsp::contract::Precision::Int8,
+                    RoundsPrecision::F32 => egograsp::contract::Precision::F32,
+                },
                 out,
                 rounds,
                 steps,

@@ -28,6 +28,9 @@ pub struct RoundsOptions {
     pub keypoints: Option<PathBuf>,
     /// The f32 ONNX that round 0's fine-tuning starts from (default: MODEL's `-f32` sibling).
     pub init: Option<PathBuf>,
+    /// The form every round's model runs in: MODEL's sibling of that precision in round 0,
+    /// the round's `model-int8.onnx` or `model-f32.onnx` after it.
+    pub precision: egograsp::contract::Precision,
     pub out: PathBuf,
     pub rounds: usize,
     pub steps: usize,
@@ -382,11 +385,6 @@ fn merge_best(previous: Option<&Path>, fit: &Path, out: &Path, max_error_px: f64
     Ok((good, n))
 }
 
-fn f32_sibling(model: &Path) -> PathBuf {
-    let name = model.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-    model.with_file_name(name.replace("-int8.onnx", "-f32.onnx"))
-}
-
 /// Runs the rounds; every stage resumes (keypoints marked done, annotations kept, the
 /// checkpoint resumed, an exported model kept), so an interrupted run continues.
 pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
@@ -395,8 +393,10 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
     let truth = session_truth(&o.session);
     let net = NetConfig::named(&o.config)
         .ok_or_else(|| anyhow::anyhow!("--config `{}` is not one of {}", o.config, NetConfig::NAMES.join(", ")))?;
-    let mut model = o.model.clone();
-    let mut init = o.init.clone().unwrap_or_else(|| f32_sibling(&o.model));
+    use egograsp::app::with_precision;
+    use egograsp::contract::Precision;
+    let mut model = with_precision(&o.model, o.precision);
+    let mut init = o.init.clone().unwrap_or_else(|| with_precision(&o.model, Precision::F32));
     if o.rounds > 0 && !init.is_file() {
         anyhow::bail!("{}: the f32 model to fine-tune from does not exist (pass --init FILE-f32.onnx)", init.display());
     }
@@ -496,7 +496,7 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
                 train::export::export_checkpoint(&ck, &prefix, 64, 0, &command)?;
             }
             report.next_model = Some(int8.clone());
-            model = int8;
+            model = with_precision(&int8, o.precision);
             init = dir.join("model-f32.onnx");
         }
         let line = |r: &RoundReport| {

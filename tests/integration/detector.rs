@@ -34,6 +34,19 @@ fn detector() -> (HandDetector, f32) {
     (HandDetector::load(&root().join(&d.model), keep).unwrap(), d.min_score)
 }
 
+/// The default board on the bundled clip with the f32 pair. These tests are of the pipeline's
+/// rules, not of a precision: in int8 a run over the clip took 20 s on an x86 CPU without
+/// VNNI (CI's kind; 0.7 s in f32, session 28), and each test runs it three to five times.
+/// The int8 pair's run is checked by `replay.rs`, natively and under qemu for aarch64.
+fn demo_f32() -> egograsp::app::RunOptions {
+    egograsp::app::RunOptions {
+        print_events: false,
+        stats_every_s: 0.0,
+        precision: Some(egograsp::contract::Precision::F32),
+        ..egograsp::app::RunOptions::demo(&root()).unwrap()
+    }
+}
+
 /// Every frame of the bundled clip as (time, RGB).
 fn frames() -> (Vec<(f64, Vec<u8>)>, usize, usize) {
     let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
@@ -105,8 +118,8 @@ fn detector_finds_the_held_hand_with_its_side_and_nothing_where_no_hand_is() {
 
 #[test]
 fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
-    use egograsp::app::{RunOptions, build_pipeline};
-    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    use egograsp::app::build_pipeline;
+    let opts = demo_f32();
     let mut pipeline = build_pipeline(&opts, 0.0).unwrap();
     assert!(pipeline.has_detector());
     let mut src = ReplaySource::open(&root().join(egograsp::app::DEMO_CLIP), 30.0).unwrap();
@@ -147,8 +160,8 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     }
     assert!(checked > 0 && hands > 0, "{checked} detector passes, {hands} hand frames");
     assert_eq!(pipeline.drift_drops, 0, "the clip's single hand is never lost to a drift");
-    // Measured (int8 pair): 2 weak tracks re-seeded during the approaches (4 before session
-    // 18's one-pass-per-frame rule), none dropped (the hand is always under a box). None would
+    // Measured: 7 weak tracks re-seeded during the approaches with the f32 pair (2 with the
+    // int8 pair, 4 before session 18's one-pass-per-frame rule), none dropped (the hand is always under a box). None would
     // mean the weak path no longer runs.
     eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
     assert!((1..=10).contains(&pipeline.weak_reseeds), "{} weak tracks re-seeded", pipeline.weak_reseeds);
@@ -177,14 +190,14 @@ fn take_ups(opts: &egograsp::app::RunOptions) -> (usize, Vec<f32>, u64) {
 #[test]
 fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_confidence() {
     use egograsp::app::RunOptions;
-    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    let opts = demo_f32();
     let g = opts.board.grasp.clone();
     let takeup = g.min_takeup_confidence.expect("the default board sets a take-up confidence");
     assert!(takeup > g.min_hand_confidence, "take-up {takeup} must be above the tracking level");
     let (hands, ups, _) = take_ups(&opts);
     // Every take-up reached the take-up level; the track then held on lower confidences.
     assert!(!ups.is_empty() && ups.iter().all(|&c| c >= takeup), "take-ups at {ups:?} under {takeup}");
-    // Measured: 48 hand frames of 76 with the int8 pair (the script holds a hand in 54).
+    // Measured: 48 hand frames of 76 with either pair (the script holds a hand in 54).
     assert!(hands >= 35, "{hands} hand frames");
     // A level no hand on the clip reaches: nothing is taken up, and the refusals are counted.
     let mut strict = opts.clone();
@@ -192,11 +205,9 @@ fn a_hand_is_taken_up_only_at_the_take_up_confidence_and_kept_down_to_the_hand_c
     let (none, ups, refused) = take_ups(&strict);
     assert_eq!((none, ups.len()), (0, 0), "hands taken up at {ups:?} under a 0.95 take-up level");
     assert!(refused >= 5, "{refused} boxes refused at take-up");
-    // The window search (no detector) takes hands up by the same rule (f32 pair: its several
-    // keypoint runs a frame are slow in int8 on CPUs without VNNI).
-    // Its own level (`min_window_takeup_confidence`, 0.45 on the boards: a fixed window frames
+    // The window search (no detector) takes hands up by the same rule, at its own level (`min_window_takeup_confidence`, 0.45 on the boards: a fixed window frames
     // the hand worse than a box, and at the box's 0.5 the soup took the hand up on 11 frames).
-    let windows = RunOptions { no_detector: true, precision: Some(egograsp::contract::Precision::F32), ..opts.clone() };
+    let windows = RunOptions { no_detector: true, ..opts.clone() };
     let window_takeup = g.min_window_takeup_confidence.expect("the default board sets a window take-up level");
     assert!(window_takeup > g.min_hand_confidence && window_takeup < takeup, "window take-up {window_takeup}");
     let (hands, ups, _) = take_ups(&windows);
@@ -238,8 +249,7 @@ fn track_scores(opts: &egograsp::app::RunOptions) -> (usize, f32, u64, u64) {
 
 #[test]
 fn a_track_is_confirmed_at_the_profiles_track_score() {
-    use egograsp::app::RunOptions;
-    let opts = RunOptions { print_events: false, stats_every_s: 0.0, ..RunOptions::demo(&root()).unwrap() };
+    let opts = demo_f32();
     let d = opts.board.detector.clone().expect("the default board names a detector");
     let track = d.track_score();
     assert!(track > d.min_score * egograsp::pipeline::TRACK_SCORE_RATIO && track < d.min_score, "track score {track}");
@@ -250,8 +260,8 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     assert!(hands >= 35, "{hands} hand frames");
     // The level decides which weak tracks live: with a take-up score of 0.7, boxes between
     // 0.35 and 0.7 on a weak track re-seed it at a track score of 0.35 and are no boxes at
-    // 0.7, where the track is dropped. Measured (int8): 5 re-seeds and 0 drops, against 1
-    // and 3.
+    // 0.7, where the track is dropped. Measured: 3 re-seeds and 0 drops, against 1 and 2
+    // (f32; int8: 5 and 0 against 1 and 3).
     let at = |track_min_score: f32| {
         let mut o = opts.clone();
         if let Some(det) = o.board.detector.as_mut() {

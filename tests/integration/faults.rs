@@ -17,6 +17,9 @@ fn run(plan: FaultPlan) -> (RunSummary, FaultCounts, Vec<egograsp::events::Grasp
         events: Some(log.clone()),
         print_events: false,
         stats_every_s: 0.0,
+        // The camera path is under test, not a precision: f32 ran the six passes in seconds
+        // where int8 took 114 s on an x86 CPU without VNNI (session 28).
+        precision: Some(egograsp::contract::Precision::F32),
         ..RunOptions::demo(&root).unwrap()
     };
     let mut camera = EmulatedCamera::open(&root.join(app::DEMO_CLIP), Some(3), plan).unwrap();

@@ -40,6 +40,10 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
         kp.to_str().unwrap(),
         "--model",
         tiny_model.to_str().unwrap(),
+        // Every round's model runs on all 12 views; in f32, as int8 runs 5-50x slower on x86
+        // CPUs without VNNI (CI's kind). Round 1 runs round 0's model-f32.onnx.
+        "--precision",
+        "f32",
         "--config",
         "tiny",
         "--rounds",
@@ -76,6 +80,9 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     // Round 1 ran the fine-tuned model on every view (its error is whatever three steps of a
     // tiny network give: reported, not bounded).
     assert!(r0["next_model"].as_str().unwrap().ends_with("round-0/model-int8.onnx"));
+    // --precision f32: each round ran its model's f32 form.
+    assert!(r0["model"].as_str().unwrap().ends_with("tiny-f32.onnx"), "{}", r0["model"]);
+    assert!(reports[1]["model"].as_str().unwrap().ends_with("round-0/model-f32.onnx"), "{}", reports[1]["model"]);
     assert!(reports[1]["detector"]["joints"].as_u64().unwrap() > 0);
     for round in 0..2 {
         let n = std::fs::read_dir(out_dir.join(format!("round-{round}/keypoints"))).unwrap().count();

@@ -460,12 +460,13 @@ fn annotation_of_a_calibrated_session_recovers_the_hand() {
         assert_eq!(overlays.len(), 3, "{q}");
         assert!(image::open(overlays[0].as_str().unwrap()).is_ok());
     }
-    // Keypoints from the shipped model through the device's estimator (one view: the window
-    // search takes seconds a view in the dev profile): a file with 21 keypoints and
+    // Keypoints from the shipped model (its f32 form: int8 runs 5-50x slower on x86 CPUs
+    // without VNNI, CI's kind) through the device's estimator (one view: the window search
+    // takes seconds a view in the dev profile): a file with 21 keypoints and
     // confidences in [0, 1], which `annotate fit` takes; every frame then has fewer than two
     // views and is failed with the reason, not fatal.
     let (kpm, annm) = (d.join("kpm"), d.join("annm"));
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/edge-real-int8.onnx");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/edge-real-f32.onnx");
     let (rc, out, err) = host(&[
         "annotate",
         "keypoints",
