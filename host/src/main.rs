@@ -101,6 +101,10 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
+        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
+        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        posture: f64,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -178,6 +182,10 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
+        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
+        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        posture: f64,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -345,6 +353,10 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
+        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
+        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        posture: f64,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -477,7 +489,7 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
-    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0)
+    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0, 0.0)
 }
 
 /// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`) and
@@ -487,6 +499,7 @@ fn backgrounds_and_assets_omitting(
     omit: egograsp_host::synth::look::LookOmit,
     hand_texture: f64,
     table: f64,
+    posture: f64,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
@@ -497,6 +510,7 @@ fn backgrounds_and_assets_omitting(
     assets.omit = omit;
     assets.hand_texture = hand_texture;
     assets.table = table;
+    assets.posture = posture;
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
 }
 
@@ -545,12 +559,13 @@ fn run(cli: Cli) -> Result<()> {
             style_omit,
             hand_texture,
             table,
+            posture,
         } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
             let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -689,6 +704,7 @@ fn run(cli: Cli) -> Result<()> {
             style_omit,
             hand_texture,
             table,
+            posture,
             val_every,
             val_pairs,
             workers,
@@ -733,6 +749,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.style_omit = style_omit;
             cfg.hand_texture = hand_texture;
             cfg.table = table;
+            cfg.posture = posture;
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -768,7 +785,7 @@ fn run(cli: Cli) -> Result<()> {
                 None => None,
             };
             let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -1083,6 +1100,7 @@ fn run(cli: Cli) -> Result<()> {
             style_omit,
             hand_texture,
             table,
+            posture,
             augment,
             randconv,
             out,
@@ -1092,7 +1110,7 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
             let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table)?;
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

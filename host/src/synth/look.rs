@@ -40,6 +40,10 @@ pub struct Assets {
     /// plane seen from the head, pitched as a head bent over a desk sees it, below the hand,
     /// its object and the elbow; 0 by default, and then no random number is drawn for it.
     pub table: f64,
+    /// Share of scenes (0 to 1) whose posture is varied beyond the rig's 33 grasps
+    /// (`--posture`, `synth::scene::vary_posture`): any style; 0 by default, and then no random
+    /// number is drawn for it.
+    pub posture: f64,
 }
 
 /// Parts of the realistic style that can be left out one by one, to measure what each buys

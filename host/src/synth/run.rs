@@ -129,6 +129,7 @@ pub fn render_frame(opts: &SynthOptions, index: usize) -> FrameOut {
         _ => None,
     };
     let mut moment = scene::sample_moment(&geometry, feix, &mut rng);
+    crate::train::sample::vary_posture(&mut moment, &geometry, &opts.assets, opts.seed, index as u64);
     if let Some(b) = backdrop(opts, index) {
         moment.background = b;
     }

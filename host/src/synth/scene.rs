@@ -96,6 +96,38 @@ pub fn sample_moment_with(geometry: &HandGeometry, feix: Option<Feix>, theta_sig
     Moment { feix, params, joints_mm, object, object_colour, skin, light, background, realism: None }
 }
 
+/// Joint-angle jitter (rad) that `vary_posture` adds on top of its blend of two grasps.
+pub const POSTURE_SIGMA_RAD: f64 = 0.15;
+
+/// Posture variety (`--posture P`): with probability `share`, the moment's joint angles become a
+/// blend of its grasp's and another random grasp's (a uniform share of the way), jittered by
+/// `POSTURE_SIGMA_RAD`; the grip then closes on the object of whichever grasp the blend is
+/// nearer, which also becomes the moment's label. The rig's 33 postures with 0.06 rad of jitter
+/// are a narrow prior that a keypoint network can learn instead of reading the fingers; a hand
+/// seen by a user's camera holds postures between and beyond them. Draws from `rng` only, and
+/// nothing when `share` is 0. Wrist pose, hand size, light and background are unchanged.
+pub fn vary_posture(moment: &mut Moment, geometry: &HandGeometry, share: f64, rng: &mut Rng) {
+    if share <= 0.0 || rng.f64() >= share {
+        return;
+    }
+    let a = grasps::grasp(moment.feix);
+    let b = &GRASPS[rng.below(GRASPS.len())];
+    let u = rng.f64();
+    let mut params = moment.params;
+    for (i, v) in params.theta.iter_mut().enumerate() {
+        *v = (1.0 - u) * a.theta[i] + u * b.theta[i] + POSTURE_SIGMA_RAD * rng.normal();
+    }
+    params.theta = hand::clamp_theta(&params.theta);
+    let held = if u < 0.5 { a } else { b };
+    let params = grasps::close_grip(geometry, &params, held);
+    moment.object = grasps::place_object(geometry, &params, held, rng.range(0.85, 1.15));
+    moment.joints_mm = hand::forward(geometry, &params);
+    moment.params = params;
+    if let Ok(f) = Feix::new(held.feix) {
+        moment.feix = f;
+    }
+}
+
 impl Moment {
     /// The renderable scene, with or without the object.
     pub fn scene(&self, with_object: bool) -> Scene {
@@ -239,5 +271,46 @@ pub fn degrade(img: &mut image::RgbImage, noise_sigma: f64, blur: bool, rng: &mu
                 p[c] = v.round().clamp(0.0, 255.0) as u8;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vary_posture_moves_only_the_fingers_and_draws_nothing_at_zero() {
+        let geometry = HandGeometry::default();
+        let mut moved = 0;
+        let mut theta_change = 0.0;
+        for seed in 0..24u64 {
+            let m = sample_moment(&geometry, None, &mut Rng::new(seed));
+            // Share 0: nothing drawn, nothing changed.
+            let mut same = m.clone();
+            let mut rng = Rng::new(99);
+            vary_posture(&mut same, &geometry, 0.0, &mut rng);
+            assert_eq!(rng.next_u64(), Rng::new(99).next_u64(), "share 0 drew a number");
+            assert_eq!(same.joints_mm, m.joints_mm);
+            assert_eq!(same.params, m.params);
+            // Share 1: a new posture on the same wrist, hand size and world.
+            let mut v = m.clone();
+            vary_posture(&mut v, &geometry, 1.0, &mut Rng::new(1000 + seed));
+            assert_eq!(v.params.phi, m.params.phi, "the wrist pose moved");
+            assert_eq!(v.params.gamma, m.params.gamma, "the hand size changed");
+            assert_eq!(v.joints_mm[0], m.joints_mm[0], "the wrist joint moved");
+            assert_eq!(v.skin, m.skin);
+            assert_eq!(v.joints_mm, hand::forward(&geometry, &v.params), "joints do not follow the posture");
+            assert_eq!(v.params.theta, hand::clamp_theta(&v.params.theta), "posture outside the joint limits");
+            let d: f64 = v.params.theta.iter().zip(&m.params.theta).map(|(a, b)| (a - b).abs()).sum::<f64>()
+                / v.params.theta.len() as f64;
+            theta_change += d;
+            if v.joints_mm != m.joints_mm {
+                moved += 1;
+            }
+        }
+        assert_eq!(moved, 24);
+        // The rig's own jitter is 0.06 rad; the blend and 0.15 rad move each angle much more.
+        let mean = theta_change / 24.0;
+        assert!(mean > 0.12, "mean change per joint angle {mean:.3} rad");
     }
 }

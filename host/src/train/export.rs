@@ -607,6 +607,9 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     if cfg.table > 0.0 {
         omitted.push_str(&format!(", a table top under {} of the scenes", cfg.table));
     }
+    if cfg.posture > 0.0 {
+        omitted.push_str(&format!(", postures varied beyond the rig's grasps in {} of the scenes", cfg.posture));
+    }
     let randconv =
         if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
     match cfg.style {

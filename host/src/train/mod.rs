@@ -96,6 +96,9 @@ pub struct TrainConfig {
     /// Share of realistic-style scenes with a table top under the hands (`--table`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub table: f64,
+    /// Share of scenes whose posture is varied beyond the rig's grasps (`--posture`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub posture: f64,
     /// Datasets on disk that training draws from (`--data`), with their content hashes and
     /// splits; empty: synthetic pairs only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -145,6 +148,7 @@ impl TrainConfig {
             style_omit: crate::synth::look::LookOmit::default(),
             hand_texture: 0.0,
             table: 0.0,
+            posture: 0.0,
             data: Vec::new(),
             val_data: Vec::new(),
             synthetic_share: 0.0,

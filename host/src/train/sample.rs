@@ -92,6 +92,9 @@ impl Style {
 /// moment's, so that a classic render of a seed does not depend on the style code.
 const REALISM_STREAM: u64 = 0x5EA1_1571;
 
+/// `--posture`'s random stream for pair `index`, separate from the moment's and the look's.
+const POSTURE_STREAM: u64 = 0x9057_04E5;
+
 /// What both images of synthetic pair `index` share: the moment, its crop camera, and the
 /// sensor degradation (noise σ, blur, or the realistic camera's faults) with the generator
 /// state both images degrade from.
@@ -115,10 +118,20 @@ pub fn realistic_stream(style: Style, seed: u64, index: u64) -> Option<Rng> {
     realistic.then_some(look_rng)
 }
 
+/// `scene::vary_posture` at `assets.posture` for item `index` of a run, from a stream of its
+/// own: with the share at 0 nothing is drawn and every image renders as before.
+pub fn vary_posture(moment: &mut scene::Moment, geometry: &HandGeometry, assets: &Assets, seed: u64, index: u64) {
+    if assets.posture > 0.0 {
+        let mut posture_rng = Rng::derive(seed ^ POSTURE_STREAM, index);
+        scene::vary_posture(moment, geometry, assets.posture, &mut posture_rng);
+    }
+}
+
 fn pair_setup(seed: u64, index: u64, size: u32, style: Style, assets: &Assets) -> PairSetup {
     let mut rng = Rng::derive(seed, index);
     let geometry = HandGeometry::default();
     let mut moment = scene::sample_moment(&geometry, None, &mut rng);
+    vary_posture(&mut moment, &geometry, assets, seed, index);
     let noise = rng.range(0.5, 4.0);
     let blur = rng.f64() < 0.3;
     if let Some(mut look_rng) = realistic_stream(style, seed, index) {
