@@ -105,6 +105,10 @@ enum Command {
         /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         posture: f64,
+        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
+        /// blend of two grasps (default 0.15).
+        #[arg(long, value_parser = parse_share)]
+        posture_sigma: Option<f64>,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -186,6 +190,10 @@ enum Command {
         /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         posture: f64,
+        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
+        /// blend of two grasps (default 0.15).
+        #[arg(long, value_parser = parse_share)]
+        posture_sigma: Option<f64>,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -357,6 +365,10 @@ enum Command {
         /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         posture: f64,
+        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
+        /// blend of two grasps (default 0.15).
+        #[arg(long, value_parser = parse_share)]
+        posture_sigma: Option<f64>,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -489,7 +501,7 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
-    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0, 0.0)
+    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0, 0.0, None)
 }
 
 /// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`) and
@@ -500,6 +512,7 @@ fn backgrounds_and_assets_omitting(
     hand_texture: f64,
     table: f64,
     posture: f64,
+    posture_sigma_rad: Option<f64>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
@@ -511,6 +524,7 @@ fn backgrounds_and_assets_omitting(
     assets.hand_texture = hand_texture;
     assets.table = table;
     assets.posture = posture;
+    assets.posture_sigma_rad = posture_sigma_rad;
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
 }
 
@@ -560,12 +574,19 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
+            posture_sigma,
         } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(
+                backgrounds.as_deref(),
+                style_omit,
+                hand_texture,
+                table,
+                posture,
+                posture_sigma,
+            )?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -705,6 +726,7 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
+            posture_sigma,
             val_every,
             val_pairs,
             workers,
@@ -750,6 +772,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.hand_texture = hand_texture;
             cfg.table = table;
             cfg.posture = posture;
+            cfg.posture_sigma_rad = posture_sigma;
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -784,8 +807,14 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(
+                backgrounds.as_deref(),
+                style_omit,
+                hand_texture,
+                table,
+                posture,
+                posture_sigma,
+            )?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -1101,6 +1130,7 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
+            posture_sigma,
             augment,
             randconv,
             out,
@@ -1109,8 +1139,14 @@ fn run(cli: Cli) -> Result<()> {
             if randconv > 0.0 && augment == AugmentLevel::None {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
-            let (bgs, assets) =
-                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
+            let (bgs, assets) = backgrounds_and_assets_omitting(
+                backgrounds.as_deref(),
+                style_omit,
+                hand_texture,
+                table,
+                posture,
+                posture_sigma,
+            )?;
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

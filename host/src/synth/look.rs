@@ -44,6 +44,9 @@ pub struct Assets {
     /// (`--posture`, `synth::scene::vary_posture`): any style; 0 by default, and then no random
     /// number is drawn for it.
     pub posture: f64,
+    /// Joint-angle jitter (rad) of those scenes on top of the blend (`--posture-sigma`);
+    /// `None`: `synth::scene::POSTURE_SIGMA_RAD`.
+    pub posture_sigma_rad: Option<f64>,
 }
 
 /// Parts of the realistic style that can be left out one by one, to measure what each buys

@@ -101,12 +101,12 @@ pub const POSTURE_SIGMA_RAD: f64 = 0.15;
 
 /// Posture variety (`--posture P`): with probability `share`, the moment's joint angles become a
 /// blend of its grasp's and another random grasp's (a uniform share of the way), jittered by
-/// `POSTURE_SIGMA_RAD`; the grip then closes on the object of whichever grasp the blend is
+/// `sigma_rad` per angle (`--posture-sigma`, `POSTURE_SIGMA_RAD` by default); the grip then closes on the object of whichever grasp the blend is
 /// nearer, which also becomes the moment's label. The rig's 33 postures with 0.06 rad of jitter
 /// are a narrow prior that a keypoint network can learn instead of reading the fingers; a hand
 /// seen by a user's camera holds postures between and beyond them. Draws from `rng` only, and
 /// nothing when `share` is 0. Wrist pose, hand size, light and background are unchanged.
-pub fn vary_posture(moment: &mut Moment, geometry: &HandGeometry, share: f64, rng: &mut Rng) {
+pub fn vary_posture(moment: &mut Moment, geometry: &HandGeometry, share: f64, sigma_rad: f64, rng: &mut Rng) {
     if share <= 0.0 || rng.f64() >= share {
         return;
     }
@@ -115,7 +115,7 @@ pub fn vary_posture(moment: &mut Moment, geometry: &HandGeometry, share: f64, rn
     let u = rng.f64();
     let mut params = moment.params;
     for (i, v) in params.theta.iter_mut().enumerate() {
-        *v = (1.0 - u) * a.theta[i] + u * b.theta[i] + POSTURE_SIGMA_RAD * rng.normal();
+        *v = (1.0 - u) * a.theta[i] + u * b.theta[i] + sigma_rad * rng.normal();
     }
     params.theta = hand::clamp_theta(&params.theta);
     let held = if u < 0.5 { a } else { b };
@@ -288,13 +288,13 @@ mod tests {
             // Share 0: nothing drawn, nothing changed.
             let mut same = m.clone();
             let mut rng = Rng::new(99);
-            vary_posture(&mut same, &geometry, 0.0, &mut rng);
+            vary_posture(&mut same, &geometry, 0.0, POSTURE_SIGMA_RAD, &mut rng);
             assert_eq!(rng.next_u64(), Rng::new(99).next_u64(), "share 0 drew a number");
             assert_eq!(same.joints_mm, m.joints_mm);
             assert_eq!(same.params, m.params);
             // Share 1: a new posture on the same wrist, hand size and world.
             let mut v = m.clone();
-            vary_posture(&mut v, &geometry, 1.0, &mut Rng::new(1000 + seed));
+            vary_posture(&mut v, &geometry, 1.0, POSTURE_SIGMA_RAD, &mut Rng::new(1000 + seed));
             assert_eq!(v.params.phi, m.params.phi, "the wrist pose moved");
             assert_eq!(v.params.gamma, m.params.gamma, "the hand size changed");
             assert_eq!(v.joints_mm[0], m.joints_mm[0], "the wrist joint moved");
@@ -312,5 +312,24 @@ mod tests {
         // The rig's own jitter is 0.06 rad; the blend and 0.15 rad move each angle much more.
         let mean = theta_change / 24.0;
         assert!(mean > 0.12, "mean change per joint angle {mean:.3} rad");
+    }
+
+    #[test]
+    fn posture_sigma_widens_the_postures() {
+        let geometry = HandGeometry::default();
+        // The same blends (the same stream) at two jitters: only the jitter differs.
+        let mean_change = |sigma_rad: f64| {
+            let mut total = 0.0;
+            for seed in 0..24u64 {
+                let m = sample_moment(&geometry, None, &mut Rng::new(seed));
+                let mut v = m.clone();
+                vary_posture(&mut v, &geometry, 1.0, sigma_rad, &mut Rng::new(1000 + seed));
+                total += v.params.theta.iter().zip(&m.params.theta).map(|(a, b)| (a - b).abs()).sum::<f64>()
+                    / v.params.theta.len() as f64;
+            }
+            total / 24.0
+        };
+        let (none, default, wide) = (mean_change(0.0), mean_change(POSTURE_SIGMA_RAD), mean_change(0.35));
+        assert!(default > none + 0.03 && wide > default + 0.06, "{none:.3} / {default:.3} / {wide:.3} rad");
     }
 }

@@ -609,6 +609,9 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     }
     if cfg.posture > 0.0 {
         omitted.push_str(&format!(", postures varied beyond the rig's grasps in {} of the scenes", cfg.posture));
+        if let Some(sigma) = cfg.posture_sigma_rad {
+            omitted.push_str(&format!(" with {sigma} rad of jitter"));
+        }
     }
     let randconv =
         if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };

@@ -99,6 +99,9 @@ pub struct TrainConfig {
     /// Share of scenes whose posture is varied beyond the rig's grasps (`--posture`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub posture: f64,
+    /// Their joint-angle jitter (rad, `--posture-sigma`); `None`: the default 0.15.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub posture_sigma_rad: Option<f64>,
     /// Datasets on disk that training draws from (`--data`), with their content hashes and
     /// splits; empty: synthetic pairs only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -149,6 +152,7 @@ impl TrainConfig {
             hand_texture: 0.0,
             table: 0.0,
             posture: 0.0,
+            posture_sigma_rad: None,
             data: Vec::new(),
             val_data: Vec::new(),
             synthetic_share: 0.0,

@@ -123,7 +123,8 @@ pub fn realistic_stream(style: Style, seed: u64, index: u64) -> Option<Rng> {
 pub fn vary_posture(moment: &mut scene::Moment, geometry: &HandGeometry, assets: &Assets, seed: u64, index: u64) {
     if assets.posture > 0.0 {
         let mut posture_rng = Rng::derive(seed ^ POSTURE_STREAM, index);
-        scene::vary_posture(moment, geometry, assets.posture, &mut posture_rng);
+        let sigma_rad = assets.posture_sigma_rad.unwrap_or(scene::POSTURE_SIGMA_RAD);
+        scene::vary_posture(moment, geometry, assets.posture, sigma_rad, &mut posture_rng);
     }
 }
 
