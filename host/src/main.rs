@@ -101,14 +101,8 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
-        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
-        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
-        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
-        posture: f64,
-        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
-        /// blend of two grasps (default 0.15).
-        #[arg(long, value_parser = parse_share)]
-        posture_sigma: Option<f64>,
+        #[command(flatten)]
+        posture: PostureArgs,
     },
     /// Render a 640x480 replay clip with a scripted grasp timeline (frames + clip.json).
     Clip {
@@ -186,14 +180,8 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
-        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
-        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
-        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
-        posture: f64,
-        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
-        /// blend of two grasps (default 0.15).
-        #[arg(long, value_parser = parse_share)]
-        posture_sigma: Option<f64>,
+        #[command(flatten)]
+        posture: PostureArgs,
         #[arg(long, default_value_t = 250)]
         val_every: usize,
         #[arg(long, default_value_t = 64)]
@@ -361,14 +349,8 @@ enum Command {
         /// textured plane seen from a head bent over a desk (docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         table: f64,
-        /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus 0.15 rad of
-        /// jitter instead of one of the rig's 33 (posture variety; docs/models.md).
-        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
-        posture: f64,
-        /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
-        /// blend of two grasps (default 0.15).
-        #[arg(long, value_parser = parse_share)]
-        posture_sigma: Option<f64>,
+        #[command(flatten)]
+        posture: PostureArgs,
         /// The augmentation level, as for `train`.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::AugmentLevel::Standard)]
         augment: egograsp_host::train::sample::AugmentLevel,
@@ -501,7 +483,27 @@ fn backgrounds_arg(dir: Option<&std::path::Path>) -> Result<std::sync::Arc<Vec<i
 pub(crate) fn backgrounds_and_assets(
     dir: Option<&std::path::Path>,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
-    backgrounds_and_assets_omitting(dir, egograsp_host::synth::look::LookOmit::default(), 0.0, 0.0, 0.0, None)
+    backgrounds_and_assets_omitting(
+        dir,
+        egograsp_host::synth::look::LookOmit::default(),
+        0.0,
+        0.0,
+        PostureArgs::default(),
+    )
+}
+
+/// Posture variety (docs/models.md, "Posture variety"), shared by `synth`, `train` and
+/// `augment-preview`.
+#[derive(clap::Args, Debug, Clone, Copy, Default)]
+struct PostureArgs {
+    /// Share of scenes (0 to 1) whose posture is a blend of two grasps plus jitter
+    /// (`--posture-sigma`) instead of one of the rig's 33.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+    posture: f64,
+    /// Joint-angle jitter (rad, 0 to 1) of the scenes `--posture` varies, on top of the
+    /// blend of two grasps (default 0.15).
+    #[arg(long, value_parser = parse_share)]
+    posture_sigma: Option<f64>,
 }
 
 /// `backgrounds_and_assets` with parts of the realistic style left out (`--style-omit`) and
@@ -511,8 +513,7 @@ fn backgrounds_and_assets_omitting(
     omit: egograsp_host::synth::look::LookOmit,
     hand_texture: f64,
     table: f64,
-    posture: f64,
-    posture_sigma_rad: Option<f64>,
+    posture: PostureArgs,
 ) -> Result<(std::sync::Arc<Vec<image::RgbImage>>, std::sync::Arc<egograsp_host::synth::look::Assets>)> {
     let named = match dir {
         Some(d) => egograsp_host::train::sample::load_named_backgrounds(d)?,
@@ -523,8 +524,7 @@ fn backgrounds_and_assets_omitting(
     assets.omit = omit;
     assets.hand_texture = hand_texture;
     assets.table = table;
-    assets.posture = posture;
-    assets.posture_sigma_rad = posture_sigma_rad;
+    (assets.posture, assets.posture_sigma_rad) = (posture.posture, posture.posture_sigma);
     Ok((std::sync::Arc::new(all), std::sync::Arc::new(assets)))
 }
 
@@ -574,19 +574,12 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
-            posture_sigma,
         } => {
             if count == 0 {
                 anyhow::bail!("--count must be at least 1");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(
-                backgrounds.as_deref(),
-                style_omit,
-                hand_texture,
-                table,
-                posture,
-                posture_sigma,
-            )?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             let backgrounds = bgs.iter().cloned().map(std::sync::Arc::new).collect();
             let opts = SynthOptions {
                 scene,
@@ -726,7 +719,6 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
-            posture_sigma,
             val_every,
             val_pairs,
             workers,
@@ -771,8 +763,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.style_omit = style_omit;
             cfg.hand_texture = hand_texture;
             cfg.table = table;
-            cfg.posture = posture;
-            cfg.posture_sigma_rad = posture_sigma;
+            (cfg.posture, cfg.posture_sigma_rad) = (posture.posture, posture.posture_sigma);
             // Datasets are read, hashed and split before anything is written into `out`.
             let train_data = match &data {
                 Some(spec) => {
@@ -807,14 +798,8 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let (bgs, assets) = backgrounds_and_assets_omitting(
-                backgrounds.as_deref(),
-                style_omit,
-                hand_texture,
-                table,
-                posture,
-                posture_sigma,
-            )?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             if style != egograsp_host::train::sample::Style::Classic && assets.photos.is_empty() {
                 log::warn!(
                     "--style {} without --backgrounds: procedural backdrops only \
@@ -1130,7 +1115,6 @@ fn run(cli: Cli) -> Result<()> {
             hand_texture,
             table,
             posture,
-            posture_sigma,
             augment,
             randconv,
             out,
@@ -1139,14 +1123,8 @@ fn run(cli: Cli) -> Result<()> {
             if randconv > 0.0 && augment == AugmentLevel::None {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
-            let (bgs, assets) = backgrounds_and_assets_omitting(
-                backgrounds.as_deref(),
-                style_omit,
-                hand_texture,
-                table,
-                posture,
-                posture_sigma,
-            )?;
+            let (bgs, assets) =
+                backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

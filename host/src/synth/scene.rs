@@ -101,8 +101,9 @@ pub const POSTURE_SIGMA_RAD: f64 = 0.15;
 
 /// Posture variety (`--posture P`): with probability `share`, the moment's joint angles become a
 /// blend of its grasp's and another random grasp's (a uniform share of the way), jittered by
-/// `sigma_rad` per angle (`--posture-sigma`, `POSTURE_SIGMA_RAD` by default); the grip then closes on the object of whichever grasp the blend is
-/// nearer, which also becomes the moment's label. The rig's 33 postures with 0.06 rad of jitter
+/// `sigma_rad` per angle (`--posture-sigma`, `POSTURE_SIGMA_RAD` by default); the grip then
+/// closes on the object of whichever grasp the blend is nearer, which also becomes the
+/// moment's label. The rig's 33 postures with 0.06 rad of jitter
 /// are a narrow prior that a keypoint network can learn instead of reading the fingers; a hand
 /// seen by a user's camera holds postures between and beyond them. Draws from `rng` only, and
 /// nothing when `share` is 0. Wrist pose, hand size, light and background are unchanged.
