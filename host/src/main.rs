@@ -393,9 +393,11 @@ enum GraspCommand {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Also learn from this keypoint model's own poses on rendered grasp frames
-        /// (--model-share of every batch), so the classifier knows the model's errors.
-        #[arg(long)]
-        from_model: Option<PathBuf>,
+        /// (--model-share of every batch), so the classifier knows the model's errors. Several
+        /// models, comma-separated, pool their poses of the same frames; the held-out figure is
+        /// the first model's, the one the classifier is paired with.
+        #[arg(long, value_delimiter = ',')]
+        from_model: Vec<PathBuf>,
         /// Share of every batch taken from --from-model's poses (0 to 1).
         #[arg(long, default_value_t = 0.8)]
         model_share: f32,
@@ -1022,29 +1024,37 @@ fn run(cli: Cli) -> Result<()> {
             if hidden == 0 {
                 anyhow::bail!("--hidden must be at least 1");
             }
+            // Every model is loaded once before the long estimation starts, so that a bad path
+            // is named at once and not after the first model's minutes of work.
+            for kp in &from_model {
+                egograsp::model::LoadedModel::load(kp).with_context(|| format!("--from-model {}", kp.display()))?;
+            }
             const POSE_SEED: u64 = 77;
-            let (train_poses, held_out) = match &from_model {
-                Some(kp) => {
-                    let n_train = frames * 4 / 5;
-                    eprintln!("estimating poses with {} on {frames} rendered frames", kp.display());
-                    let tr = egograsp_host::eval::predicted_poses(kp, POSE_SEED, 0, n_train, 256)?;
-                    let ho = egograsp_host::eval::predicted_poses(kp, POSE_SEED, n_train, frames - n_train, 256)?;
-                    (tr, ho)
+            let n_train = frames * 4 / 5;
+            let mut train_poses = Vec::new();
+            let mut held_out = Vec::new();
+            for (i, kp) in from_model.iter().enumerate() {
+                eprintln!("estimating poses with {} on {frames} rendered frames", kp.display());
+                train_poses.extend(egograsp_host::eval::predicted_poses(kp, POSE_SEED, 0, n_train, 256)?);
+                if i == 0 {
+                    held_out = egograsp_host::eval::predicted_poses(kp, POSE_SEED, n_train, frames - n_train, 256)?;
                 }
-                None => (Vec::new(), Vec::new()),
-            };
+            }
             let (net, rep) = grasp::train_classifier(&cfg, &train_poses);
             let held_out_rep = (!held_out.is_empty()).then(|| grasp::evaluate_mlp(&net, &held_out, taxonomy));
             let name = out.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or("grasp".into());
-            let model_data = match &from_model {
-                Some(kp) => format!(
-                    "; {:.0} % of every batch: the poses {} estimates on {} rendered frames (synth seed {POSE_SEED}, frames 0..{})",
+            let model_data = if from_model.is_empty() {
+                String::new()
+            } else {
+                let names: Vec<String> = from_model.iter().map(|p| p.display().to_string()).collect();
+                format!(
+                    "; {:.0} % of every batch: the poses {} {} on {} rendered frames (synth seed {POSE_SEED}, frames 0..{n_train}; {} poses)",
                     model_share * 100.0,
-                    kp.display(),
+                    names.join(" and "),
+                    if names.len() == 1 { "estimates" } else { "estimate" },
+                    n_train,
                     train_poses.len(),
-                    frames * 4 / 5
-                ),
-                None => String::new(),
+                )
             };
             let provenance = egograsp::contract::Provenance {
                 command: std::env::args().collect::<Vec<_>>().join(" "),

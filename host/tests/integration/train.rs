@@ -187,3 +187,43 @@ fn grasp_train_refuses_bad_settings_before_writing_anything() {
         assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0, "{flag} {value} wrote files");
     }
 }
+
+#[test]
+fn grasp_train_pools_the_poses_of_several_keypoint_models() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_egograsp-host");
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let a = models.join("edge96-posture-f32.onnx");
+    let b = models.join("edge96-soup-f32.onnx");
+    let out = tmp.path().join("cls");
+    let run = |from: String| {
+        std::process::Command::new(bin)
+            .args(["grasp", "train", "--steps", "2", "--samples", "33", "--hidden", "8", "--frames", "20", "--out"])
+            .arg(&out)
+            .args(["--from-model", &from])
+            .output()
+            .unwrap()
+    };
+    let r = run(format!("{},{}", a.display(), b.display()));
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let card = egograsp::contract::ModelCard::from_json(&std::fs::read_to_string(tmp.path().join("cls.json")).unwrap())
+        .unwrap();
+    let data = &card.provenance.data;
+    assert!(
+        data.contains(&format!("the poses {} and {} estimate on 16 rendered frames", a.display(), b.display())),
+        "{data}"
+    );
+    // 16 training frames per model: pooled, more poses than one model can give.
+    let poses: usize = data.rsplit("; ").next().and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
+    assert!((17..=32).contains(&poses), "{data}");
+    // The held-out figure is the first model's alone: 4 frames.
+    let held_out = card.metrics["model_poses_held_out.samples"];
+    assert!((1.0..=4.0).contains(&held_out), "{held_out}");
+    // A missing model is named, and nothing is written.
+    std::fs::remove_file(tmp.path().join("cls.json")).unwrap();
+    let missing = tmp.path().join("nope.onnx");
+    let r = run(format!("{},{}", a.display(), missing.display()));
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && stderr.contains("nope.onnx"), "{stderr}");
+    assert!(!tmp.path().join("cls.json").exists());
+}
