@@ -95,14 +95,15 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
     let g = &board.grasp;
     report(&format!(
         "grasp: {:?} hand, take-up at keypoint confidence {:.2} (window search {:.2}), tracked down to {:.2}; \
-         events from {:.2} to {:.2}, {} frames or more",
+         events from {:.2} to {:.2}, {} frames and {:.2} s or more",
         g.hand,
         g.takeup_confidence(),
         g.window_takeup_confidence(),
         g.min_hand_confidence,
         g.enter_confidence,
         g.exit_confidence,
-        g.min_event_frames
+        g.min_event_frames,
+        g.min_event_secs.unwrap_or(0.0)
     ));
     if let Some(d) = &board.detector {
         report(&format!(
@@ -216,6 +217,8 @@ pub struct RunSummary {
     pub weak_drops: u64,
     /// Detector boxes refused because the keypoint confidence on them was under the take-up level.
     pub takeup_refusals: u64,
+    /// Events dropped for lasting less than the board's `min_event_secs`.
+    pub short_events: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -325,6 +328,7 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
             enter: g.enter_confidence,
             exit: g.exit_confidence,
             min_frames: g.min_event_frames,
+            min_secs: g.min_event_secs.unwrap_or(0.0),
             alpha: 0.5,
         },
         epoch_s,
@@ -499,6 +503,7 @@ fn run_frames(
     summary.weak_reseeds = pipeline.weak_reseeds;
     summary.weak_drops = pipeline.weak_drops;
     summary.takeup_refusals = pipeline.takeup_refusals;
+    summary.short_events = u64::from(pipeline.short_events());
     summary.decode_failures = source.decode_failures();
     summary.dropped = source.dropped();
     summary.elapsed_s = start.elapsed().as_secs_f64();

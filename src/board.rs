@@ -114,6 +114,12 @@ pub struct GraspProfile {
     pub exit_confidence: f32,
     /// Frames a grasp must persist to be logged.
     pub min_event_frames: u32,
+    /// Shortest event logged, first to last frame, in seconds: a shorter one is dropped when
+    /// it ends and counted. Absent: no minimum. Unlike `min_event_frames`, which also sets how
+    /// long a hold outlasts a missing hand, this leaves opening and fault tolerance alone and
+    /// does not change with the camera's frame rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_event_secs: Option<f64>,
 }
 
 /// The full-frame hand detector (`detector`): where hands are while none is tracked, and a
@@ -270,6 +276,11 @@ impl BoardProfile {
         if !(1..=10_000).contains(&g.min_event_frames) {
             return Err(bad("grasp.min_event_frames", format!("{} is not in 1..=10000", g.min_event_frames)));
         }
+        if let Some(v) = g.min_event_secs
+            && !(v.is_finite() && (0.0..=60.0).contains(&v))
+        {
+            return Err(bad("grasp.min_event_secs", format!("{v} is not in [0, 60] seconds")));
+        }
         if let Some(d) = &self.detector {
             if !d.model.ends_with(".onnx") {
                 return Err(bad("detector.model", format!("`{}` is not an .onnx file", d.model)));
@@ -397,6 +408,17 @@ min_event_frames = 5
         );
         assert_eq!((plain.takeup_confidence(), plain.window_takeup_confidence()), (0.3, 0.3));
         assert_eq!((takeup.takeup_confidence(), takeup.window_takeup_confidence()), (0.45, 0.45));
+        // The shortest event: [0, 60] s, finite, absent by default.
+        let secs =
+            |v: &str| GOOD.replace("min_event_frames = 5", &format!("min_event_frames = 5\nmin_event_secs = {v}"));
+        for ok in ["0", "0.8", "60"] {
+            assert_eq!(field(&secs(ok)), "ok", "min_event_secs = {ok}");
+        }
+        for bad in ["-0.1", "61", "nan", "inf", "\"1s\""] {
+            assert_eq!(field(&secs(bad)), "grasp.min_event_secs", "min_event_secs = {bad}");
+        }
+        assert_eq!(BoardProfile::from_toml(&secs("0.8")).unwrap().grasp.min_event_secs, Some(0.8));
+        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_event_secs, None);
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

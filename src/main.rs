@@ -221,6 +221,9 @@ fn print_summary(s: &app::RunSummary) {
             s.weak_reseeds, s.weak_drops, s.drift_drops, s.takeup_refusals
         );
     }
+    if s.short_events > 0 {
+        eprintln!("grasp: {} events shorter than the board's min_event_secs dropped", s.short_events);
+    }
 }
 
 fn main() -> ExitCode {

@@ -4,7 +4,10 @@
 //! `min_frames` frames). The event's class is the one with the most probability summed over
 //! its frames, so a classifier that wavers between neighbouring types during one hold still
 //! gives one event; only a class that leads above `enter` for `SPLIT_FACTOR * min_frames`
-//! frames in a row splits it (a re-grasp without release). Fixed-size state, no allocation.
+//! frames in a row splits it (a re-grasp without release). An event shorter than `min_secs`
+//! (first to last frame) is dropped when it ends and counted: a short false track on clutter
+//! can lead above `enter` for `min_frames`, a held grasp lasts longer. Fixed-size state, no
+//! allocation.
 
 use crate::taxonomy::NUM_FEIX;
 
@@ -13,6 +16,8 @@ pub struct SmoothingConfig {
     pub enter: f32,
     pub exit: f32,
     pub min_frames: u32,
+    /// Shortest event kept, first to last frame, in seconds (0: all).
+    pub min_secs: f64,
     /// Weight of the newest frame in the exponential moving average.
     pub alpha: f32,
 }
@@ -74,11 +79,34 @@ pub struct GraspSmoother {
     ema: [f32; NUM_FEIX],
     have_ema: bool,
     state: State,
+    short_dropped: u32,
 }
 
 impl GraspSmoother {
     pub fn new(cfg: SmoothingConfig, classes: usize) -> Self {
-        GraspSmoother { cfg, classes: classes.min(NUM_FEIX), ema: [0.0; NUM_FEIX], have_ema: false, state: State::Idle }
+        GraspSmoother {
+            cfg,
+            classes: classes.min(NUM_FEIX),
+            ema: [0.0; NUM_FEIX],
+            have_ema: false,
+            state: State::Idle,
+            short_dropped: 0,
+        }
+    }
+
+    /// Events dropped for lasting less than `min_secs`.
+    pub fn short_dropped(&self) -> u32 {
+        self.short_dropped
+    }
+
+    /// The event, unless it is shorter than `min_secs` (then it is counted).
+    fn keep(&mut self, e: SmoothedEvent) -> Option<SmoothedEvent> {
+        if e.end - e.start < self.cfg.min_secs {
+            self.short_dropped += 1;
+            None
+        } else {
+            Some(e)
+        }
     }
 
     fn leader(&self) -> (usize, f32) {
@@ -168,7 +196,7 @@ impl GraspSmoother {
                         missing: 0,
                         rival: None,
                     };
-                    return Some(ended);
+                    return self.keep(ended);
                 }
                 self.state = State::Active { start, last: time, frames: frames + 1, sums, missing: 0, rival };
                 None
@@ -211,7 +239,9 @@ impl GraspSmoother {
         match s {
             State::Active { start, last, frames, sums, .. } => {
                 let class = argmax(&sums[..self.classes]);
-                Some(SmoothedEvent { class, start, end: last, confidence: sums[class] / frames.max(1) as f32, frames })
+                let e =
+                    SmoothedEvent { class, start, end: last, confidence: sums[class] / frames.max(1) as f32, frames };
+                self.keep(e)
             }
             _ => None,
         }
@@ -234,7 +264,35 @@ mod tests {
     }
 
     fn cfg() -> SmoothingConfig {
-        SmoothingConfig { enter: 0.6, exit: 0.4, min_frames: 3, alpha: 0.5 }
+        SmoothingConfig { enter: 0.6, exit: 0.4, min_frames: 3, min_secs: 0.0, alpha: 0.5 }
+    }
+
+    #[test]
+    fn an_event_shorter_than_min_secs_is_dropped_and_counted() {
+        // At 10 fps: 6 frames of class 1 span 0.5 s, 12 frames of class 2 span 1.1 s, with
+        // four frames of no hand between them. At 0.8 s the first is dropped, the second kept.
+        let run = |min_secs: f64| {
+            let mut s = GraspSmoother::new(SmoothingConfig { min_secs, ..cfg() }, 4);
+            let mut events = Vec::new();
+            let mut t = 0.0;
+            for (class, frames) in [(Some(1), 6), (None, 4), (Some(2), 12), (None, 5)] {
+                for _ in 0..frames {
+                    let p = class.map(|c| probs(c, 0.95));
+                    events.extend(s.update(t, p.as_ref().map(|p| &p[..])));
+                    t += 0.1;
+                }
+            }
+            events.extend(s.flush());
+            (events, s.short_dropped())
+        };
+        let (all, dropped) = run(0.0);
+        assert_eq!((all.iter().map(|e| (e.class, e.frames)).collect::<Vec<_>>(), dropped), (vec![(1, 6), (2, 12)], 0));
+        let (kept, dropped) = run(0.8);
+        assert_eq!((kept.len(), dropped), (1, 1), "{kept:?}");
+        assert_eq!(kept[0], all[1]);
+        // The limit is inclusive: an event of exactly 0.5 s is kept at 0.5.
+        let (kept, dropped) = run(0.5 - 1e-9);
+        assert_eq!((kept.len(), dropped), (2, 0), "{kept:?}");
     }
 
     #[test]

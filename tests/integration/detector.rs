@@ -127,10 +127,21 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     let mut buf = egograsp::source::FrameBuf::new(w, h);
     let mut event = None;
     let (mut checked, mut hands, mut was_hand) = (0, 0, false);
+    // Time of the frame whose pass dropped a weak track, until the next frame is seen.
+    let mut dropped_at: Option<f64> = None;
     let weak_below = opts.board.grasp.min_hand_confidence * egograsp::pipeline::WEAK_TRACK_RATIO;
     while let Some(meta) = src.next_frame(&mut buf).unwrap() {
-        let (kp_runs, passes) = (pipeline.keypoint_runs(), pipeline.detections);
+        let (kp_runs, passes, drops) = (pipeline.keypoint_runs(), pipeline.detections, pipeline.weak_drops);
         let r = pipeline.process(&buf, meta, &mut event).unwrap();
+        // A weak track is dropped only where the detector sees no box on it; the clip has one
+        // hand, always in view while tracked, so the box it has moved to is taken up at once.
+        if let Some(t) = dropped_at.take() {
+            assert!(r.hand && r.detected, "the hand was not taken up again after the weak track dropped at {t} s");
+        }
+        if pipeline.weak_drops > drops {
+            assert!(!r.hand, "a dropped weak track still gave a hand at {} s", meta.time_s);
+            dropped_at = Some(meta.time_s);
+        }
         // A frame's work is bounded: one detector pass and one keypoint run at most (what a
         // pass finds for a track serves the next frame).
         assert!(
@@ -160,12 +171,16 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     }
     assert!(checked > 0 && hands > 0, "{checked} detector passes, {hands} hand frames");
     assert_eq!(pipeline.drift_drops, 0, "the clip's single hand is never lost to a drift");
-    // Measured: 7 weak tracks re-seeded during the approaches with the f32 pair (2 with the
-    // int8 pair, 4 before session 18's one-pass-per-frame rule), none dropped (the hand is always under a box). None would
-    // mean the weak path no longer runs.
+    // Measured with the f32 pair: edge96-soup re-seeded 7 weak tracks during the approaches
+    // (2 with the int8 pair, 4 before session 18's one-pass-per-frame rule) and dropped none;
+    // edge96-posture re-seeds 4 and drops one at 1.4 s, where the hand has moved off the
+    // square taken up at 1.3 s and the detector's box (0.84) lies beside it; the next frame
+    // takes the hand up from that box. No re-seed would mean the weak path no longer runs;
+    // more than one drop, that tracks are lost on a hand the detector sees.
     eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
     assert!((1..=10).contains(&pipeline.weak_reseeds), "{} weak tracks re-seeded", pipeline.weak_reseeds);
-    assert_eq!(pipeline.weak_drops, 0, "the clip's hand is never lost to a weak track");
+    assert!(pipeline.weak_drops <= 1, "{} weak tracks dropped on the clip's single hand", pipeline.weak_drops);
+    assert!(dropped_at.is_none(), "the clip ended on a dropped weak track");
 }
 
 /// Runs the bundled clip through a pipeline built from `opts`; (hand frames, confidence at each

@@ -28,7 +28,7 @@ fn events_on_the_bundled_clip_match_its_script() {
     script_matches(None);
 }
 
-/// The f32 pair (`--precision f32`: `edge96-soup-f32` and `detector-f32`), the fast form on
+/// The f32 pair (`--precision f32`: `edge96-posture-f32` and `detector-f32`), the fast form on
 /// x86 CPUs without AVX-512 VNNI, logs the same two holds. Before weak tracks were re-seeded
 /// by the detector it logged a third, spurious 6-frame event (docs/detector.md).
 /// `bench`'s protocol: a warm-up pass and timed passes over the clip as one stream. Every
