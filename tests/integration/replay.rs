@@ -111,3 +111,23 @@ fn script_matches(precision: Option<egograsp::contract::Precision>) {
         summary.frames
     );
 }
+
+/// The board's `min_event_secs` reaches the smoothing: above both scripted holds (1.8-1.9 s)
+/// it drops both and counts them; the board's own 0.8 s keeps both (the f32 pair).
+#[test]
+fn min_event_secs_drops_and_counts_the_shorter_events() {
+    let opts = RunOptions {
+        print_events: false,
+        stats_every_s: 0.0,
+        precision: Some(egograsp::contract::Precision::F32),
+        ..RunOptions::demo(&root()).unwrap()
+    };
+    assert_eq!(opts.board.grasp.min_event_secs, Some(0.8));
+    let kept = app::run(&opts).unwrap();
+    assert_eq!((kept.events.len(), kept.short_events), (2, 0), "{:?}", kept.events);
+    let mut board = opts.board.clone();
+    board.grasp.min_event_secs = Some(10.0);
+    let dropped = app::run(&RunOptions { board, ..opts }).unwrap();
+    assert_eq!((dropped.events.len(), dropped.short_events, dropped.events_total), (0, 2, 0), "{:?}", dropped.events);
+    assert_eq!(dropped.hand_frames, kept.hand_frames);
+}
