@@ -626,12 +626,12 @@ impl Pipeline {
         })
     }
 
-    /// Ends a running event at the end of the stream.
     /// Events the smoothing dropped for lasting less than `min_secs`.
     pub fn short_events(&self) -> u32 {
         self.smoother.short_dropped()
     }
 
+    /// Ends a running event at the end of the stream.
     pub fn flush(&mut self) -> Option<GraspEvent> {
         self.smoother.flush().and_then(|e| self.to_event(e))
     }

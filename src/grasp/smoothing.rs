@@ -274,12 +274,13 @@ mod tests {
         let run = |min_secs: f64| {
             let mut s = GraspSmoother::new(SmoothingConfig { min_secs, ..cfg() }, 4);
             let mut events = Vec::new();
-            let mut t = 0.0;
+            let mut frame = 0u32;
             for (class, frames) in [(Some(1), 6), (None, 4), (Some(2), 12), (None, 5)] {
                 for _ in 0..frames {
                     let p = class.map(|c| probs(c, 0.95));
-                    events.extend(s.update(t, p.as_ref().map(|p| &p[..])));
-                    t += 0.1;
+                    // Times from the frame number, so the first event spans exactly 0.5 s.
+                    events.extend(s.update(f64::from(frame) * 0.1, p.as_ref().map(|p| &p[..])));
+                    frame += 1;
                 }
             }
             events.extend(s.flush());
@@ -290,9 +291,11 @@ mod tests {
         let (kept, dropped) = run(0.8);
         assert_eq!((kept.len(), dropped), (1, 1), "{kept:?}");
         assert_eq!(kept[0], all[1]);
-        // The limit is inclusive: an event of exactly 0.5 s is kept at 0.5.
-        let (kept, dropped) = run(0.5 - 1e-9);
+        // The limit is inclusive: the event of exactly 0.5 s is kept at 0.5, dropped just above.
+        let (kept, dropped) = run(0.5);
         assert_eq!((kept.len(), dropped), (2, 0), "{kept:?}");
+        let (kept, dropped) = run(0.5 + 1e-9);
+        assert_eq!((kept.len(), dropped), (1, 1), "{kept:?}");
     }
 
     #[test]
