@@ -54,7 +54,7 @@ pub enum DetectorCommand {
     Train {
         #[arg(long)]
         out: PathBuf,
-        /// det-s (shipped) or det-tiny (tests).
+        /// det-s (160x128 input, shipped), det-s120 (the same network on 160x120: a 4:3 frame without letterbox rows) or det-tiny (tests).
         #[arg(long, default_value = "det-s")]
         net: String,
         #[arg(long, default_value_t = 1)]
@@ -179,7 +179,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             table,
         } => {
             let Some(net) = DetConfig::named(&net) else {
-                anyhow::bail!("--net {net} is not one of det-s, det-tiny");
+                anyhow::bail!("--net {net} is not one of det-s, det-s120, det-tiny");
             };
             if frames == 0 || batch == 0 || val_every == 0 {
                 anyhow::bail!("--frames, --batch and --val-every must be at least 1");

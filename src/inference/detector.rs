@@ -74,11 +74,13 @@ impl Letterbox {
 }
 
 /// Buffers `fill_input_with` reuses from frame to frame: one frame row of per-channel sums
-/// and the frame columns each input column covers.
+/// (16-bit while a footprint has at most 257 rows, so that 255 x rows fits) and the frame
+/// columns each input column covers, with the reciprocal of their count.
 #[derive(Debug, Clone, Default)]
 pub struct FillScratch {
-    row_sums: Vec<u32>,
-    columns: Vec<(usize, usize)>,
+    sums16: Vec<u16>,
+    sums32: Vec<u32>,
+    columns: Vec<(usize, usize, f32)>,
 }
 
 /// Fills the planar `3 x input_h x input_w` input with the letterboxed frame: each input pixel
@@ -95,11 +97,116 @@ pub fn fill_input(
     fill_input_with(frame, lb, input_w, input_h, norm, out, &mut FillScratch::default());
 }
 
+/// One input row's three channel rows.
+struct RowOut<'a> {
+    r: &'a mut [f32],
+    g: &'a mut [f32],
+    b: &'a mut [f32],
+}
+
+/// How an input row turns its row of sums into values: `gain` (the normalisation's scale over
+/// the footprint's row count) and the normalisation's offset.
+#[derive(Clone, Copy)]
+struct RowScale {
+    gain: [f32; 3],
+    offset: [f32; 3],
+}
+
+/// The columns `[start, end)` of the input, all `k` frame pixels wide and side by side: the
+/// usual case of a whole-number scale, whose inner loop the compiler unrolls.
+#[derive(Clone, Copy)]
+struct UniformRun {
+    start: usize,
+    end: usize,
+    k: usize,
+}
+
+impl UniformRun {
+    fn find(columns: &[(usize, usize, f32)]) -> UniformRun {
+        let Some(start) = columns.iter().position(|c| c.1 > c.0) else { return UniformRun { start: 0, end: 0, k: 0 } };
+        let k = columns[start].1 - columns[start].0;
+        let mut end = start + 1;
+        while end < columns.len() && columns[end].0 == columns[end - 1].1 && columns[end].1 - columns[end].0 == k {
+            end += 1;
+        }
+        UniformRun { start, end, k }
+    }
+}
+
+fn uniform_columns<const K: usize, T: Copy + Into<u32>>(
+    sums: &[T],
+    x_first: usize,
+    inv_cols: f32,
+    scale: RowScale,
+    out: RowOut<'_>,
+) {
+    let n = out.r.len();
+    let gain = scale.gain.map(|g| g * inv_cols);
+    let Some(src) = sums.get(x_first * 3..(x_first + n * K) * 3) else { return };
+    for (((p, r), g), b) in src.chunks_exact(3 * K).zip(out.r.iter_mut()).zip(out.g.iter_mut()).zip(out.b.iter_mut()) {
+        let mut acc = [0u32; 3];
+        for j in 0..K {
+            acc[0] += p[3 * j].into();
+            acc[1] += p[3 * j + 1].into();
+            acc[2] += p[3 * j + 2].into();
+        }
+        *r = acc[0] as f32 * gain[0] + scale.offset[0];
+        *g = acc[1] as f32 * gain[1] + scale.offset[1];
+        *b = acc[2] as f32 * gain[2] + scale.offset[2];
+    }
+}
+
+/// One input row from its row of sums: the uniform run through its unrolled loop where `k`
+/// is one the loop is made for, every other column through the general one.
+fn columns_pass<T: Copy + Into<u32>>(
+    sums: &[T],
+    columns: &[(usize, usize, f32)],
+    run: UniformRun,
+    scale: RowScale,
+    out: RowOut<'_>,
+) {
+    let RowOut { r, g, b } = out;
+    let mut done = run.end > run.start;
+    if done {
+        let (x0, inv) = (columns[run.start].0, columns[run.start].2);
+        let span = run.start..run.end;
+        let part = RowOut { r: &mut r[span.clone()], g: &mut g[span.clone()], b: &mut b[span] };
+        match run.k {
+            1 => uniform_columns::<1, T>(sums, x0, inv, scale, part),
+            2 => uniform_columns::<2, T>(sums, x0, inv, scale, part),
+            3 => uniform_columns::<3, T>(sums, x0, inv, scale, part),
+            4 => uniform_columns::<4, T>(sums, x0, inv, scale, part),
+            5 => uniform_columns::<5, T>(sums, x0, inv, scale, part),
+            6 => uniform_columns::<6, T>(sums, x0, inv, scale, part),
+            8 => uniform_columns::<8, T>(sums, x0, inv, scale, part),
+            _ => done = false,
+        }
+    }
+    for (x, &(x0, x1, inv_cols)) in columns.iter().enumerate() {
+        if x1 <= x0 || (done && (run.start..run.end).contains(&x)) {
+            continue;
+        }
+        let mut acc = [0u32; 3];
+        for p in sums[x0 * 3..x1 * 3].chunks_exact(3) {
+            acc[0] += p[0].into();
+            acc[1] += p[1].into();
+            acc[2] += p[2].into();
+        }
+        r[x] = acc[0] as f32 * (scale.gain[0] * inv_cols) + scale.offset[0];
+        g[x] = acc[1] as f32 * (scale.gain[1] * inv_cols) + scale.offset[1];
+        b[x] = acc[2] as f32 * (scale.gain[2] * inv_cols) + scale.offset[2];
+    }
+}
+
 /// `fill_input` with caller-owned buffers, which grow on the first frame and are then reused:
 /// the device's detector pass allocates nothing. The footprint's rows are first summed into
-/// one row of per-channel sums (a loop over contiguous bytes the compiler vectorises), then
-/// each input pixel adds its columns' sums: 0.57 ms became 0.25-0.29 ms for 640x480 to 160x128
-/// (docs/speed.md). The sums are the same integers in another order, so the values are too.
+/// one row of per-channel sums (a loop over contiguous bytes the compiler vectorises, 16 bits
+/// wide where that cannot overflow), then each input pixel adds its columns' sums and scales
+/// them by the footprint's reciprocal count. Columns of one whole-number width (640 frame
+/// pixels into 160) take a loop unrolled for that width. 0.57 ms became 0.25-0.29 ms in
+/// session 21, and 0.24 ms became 0.13 ms in session 32 (docs/speed.md). The sums are exact
+/// integers; the mean is within one rounding of a division by the count (exactly it where the
+/// count is a power of two, as for 640x480 into 160x128 with 4x4 footprints).
 pub fn fill_input_with(
     frame: RgbView<'_>,
     lb: &Letterbox,
@@ -124,35 +231,44 @@ pub fn fill_input_with(
         (a.min(n), b)
     };
     scratch.columns.clear();
-    scratch.columns.extend((0..input_w).map(|x| span(x, lb.offset[0], frame.width)));
-    scratch.row_sums.resize(stride, 0);
-    let sums = &mut scratch.row_sums[..stride];
+    scratch.columns.extend((0..input_w).map(|x| {
+        let (x0, x1) = span(x, lb.offset[0], frame.width);
+        (x0, x1, if x1 > x0 { 1.0 / (x1 - x0) as f32 } else { 0.0 })
+    }));
+    let run = UniformRun::find(&scratch.columns);
+    let columns = &scratch.columns;
+    let (r_plane, gb) = out.split_at_mut(plane);
+    let (g_plane, b_plane) = gb.split_at_mut(plane);
     for y in 0..input_h {
         let (y0, y1) = span(y, lb.offset[1], frame.height);
         if y1 <= y0 {
             continue;
         }
-        sums.fill(0);
-        for row in frame.data[y0 * stride..y1 * stride].chunks_exact(stride) {
-            for (s, &p) in sums.iter_mut().zip(row) {
-                *s += u32::from(p);
+        let inv_rows = 1.0 / (y1 - y0) as f32;
+        let scale = RowScale { gain: norm.scale.map(|s| s * inv_rows), offset: norm.offset };
+        let at = y * input_w..(y + 1) * input_w;
+        let row_out = RowOut { r: &mut r_plane[at.clone()], g: &mut g_plane[at.clone()], b: &mut b_plane[at] };
+        let rows = &frame.data[y0 * stride..y1 * stride];
+        if y1 - y0 <= 257 {
+            scratch.sums16.resize(stride, 0);
+            let sums = &mut scratch.sums16[..stride];
+            sums.fill(0);
+            for row in rows.chunks_exact(stride) {
+                for (s, &p) in sums.iter_mut().zip(row) {
+                    *s += u16::from(p);
+                }
             }
-        }
-        for (x, &(x0, x1)) in scratch.columns.iter().enumerate() {
-            if x1 <= x0 {
-                continue;
+            columns_pass(sums, columns, run, scale, row_out);
+        } else {
+            scratch.sums32.resize(stride, 0);
+            let sums = &mut scratch.sums32[..stride];
+            sums.fill(0);
+            for row in rows.chunks_exact(stride) {
+                for (s, &p) in sums.iter_mut().zip(row) {
+                    *s += u32::from(p);
+                }
             }
-            let mut acc = [0u32; 3];
-            for p in sums[x0 * 3..x1 * 3].chunks_exact(3) {
-                acc[0] += p[0];
-                acc[1] += p[1];
-                acc[2] += p[2];
-            }
-            let n = ((y1 - y0) * (x1 - x0)) as f32;
-            let i = y * input_w + x;
-            for k in 0..3 {
-                out[k * plane + i] = acc[k] as f32 / n * norm.scale[k] + norm.offset[k];
-            }
+            columns_pass(sums, columns, run, scale, row_out);
         }
     }
 }
@@ -399,10 +515,22 @@ mod tests {
     #[test]
     fn row_sums_give_the_same_values_as_the_pixel_by_pixel_filter() {
         let norm = Normalisation { scale: [0.5; 3], offset: [-1.0; 3] };
-        // The board's 640x480, a 16:9 frame (padding above and below), a tall one (padding at
-        // the sides) and sizes whose footprints are not whole pixels.
+        // The board's 640x480 (into the shipped input and a 160x120 one), a 16:9 frame (padding
+        // above and below), a tall one (padding at the sides), sizes whose footprints are not
+        // whole pixels, whole-number footprints of 2, 3 and 1 pixels (the unrolled loops), and
+        // footprints of 300 rows (the 32-bit sums) and 64 columns (no unrolled loop).
         let mut scratch = FillScratch::default();
-        for (w, h, iw, ih) in [(640, 480, 160, 128), (1280, 720, 160, 128), (300, 500, 160, 128), (97, 61, 23, 17)] {
+        for (w, h, iw, ih) in [
+            (640, 480, 160, 128),
+            (640, 480, 160, 120),
+            (1280, 720, 160, 128),
+            (300, 500, 160, 128),
+            (97, 61, 23, 17),
+            (320, 240, 160, 120),
+            (480, 360, 160, 120),
+            (160, 120, 160, 120),
+            (64, 600, 4, 2),
+        ] {
             let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 2654435761usize) >> 7) as u8).collect();
             let frame = RgbView { data: &data, width: w, height: h };
             let lb = Letterbox::fit(w, h, iw, ih);
@@ -410,8 +538,18 @@ mod tests {
             let mut want = vec![f32::NAN; 3 * iw * ih];
             fill_input_with(frame, &lb, iw, ih, &norm, &mut fast, &mut scratch);
             fill_reference(frame, &lb, iw, ih, &mut want);
+            // Power-of-two footprints (the board's 640x480) give the division's very bits;
+            // others are within one rounding of it.
+            let exact = (w, h) == (640, 480);
             for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
-                assert_eq!(a.to_bits(), b.to_bits(), "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}");
+                if exact {
+                    assert_eq!(a.to_bits(), b.to_bits(), "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}");
+                } else {
+                    assert!(
+                        (a - b).abs() <= 2.0 * f32::EPSILON * b.abs().max(1.0),
+                        "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}"
+                    );
+                }
             }
         }
     }

@@ -31,6 +31,13 @@ impl DetConfig {
         DetConfig { name: "det-s".into(), input_w: 160, input_h: 128, channels: [16, 32, 48, 96] }
     }
 
+    /// The same network on a 160x120 input: a 4:3 frame fills it, so no letterbox rows are
+    /// computed (6 % fewer multiply-accumulates), and the upsampled stride-16 map (16 rows)
+    /// is cropped to the stride-8 grid's 15.
+    pub fn small_120() -> Self {
+        DetConfig { name: "det-s120".into(), input_w: 160, input_h: 120, channels: [16, 32, 48, 96] }
+    }
+
     /// For tests: the same graph at a quarter of the width on a 64x48 input.
     pub fn tiny() -> Self {
         DetConfig { name: "det-tiny".into(), input_w: 64, input_h: 48, channels: [8, 8, 12, 16] }
@@ -39,6 +46,7 @@ impl DetConfig {
     pub fn named(name: &str) -> Option<Self> {
         match name {
             "det-s" => Some(Self::small()),
+            "det-s120" => Some(Self::small_120()),
             "det-tiny" => Some(Self::tiny()),
             _ => None,
         }
@@ -48,6 +56,19 @@ impl DetConfig {
 
     pub fn grid(&self) -> (usize, usize) {
         (self.input_w / Self::STRIDE, self.input_h / Self::STRIDE)
+    }
+
+    /// `(width, height)` of the upsampled stride-16 map: each stride-2 convolution (3x3, pad
+    /// 1) rounds up, so it can be a row or column larger than the grid.
+    pub fn upsampled(&self) -> (usize, usize) {
+        let down = |n: usize, times: u32| (0..times).fold(n, |m, _| m.div_ceil(2));
+        (2 * down(self.input_w, 4), 2 * down(self.input_h, 4))
+    }
+
+    /// The crop of the upsampled map to the grid, `[height, width]`, where they differ.
+    pub fn crop(&self) -> Option<[usize; 2]> {
+        let (gw, gh) = self.grid();
+        (self.upsampled() != (gw, gh)).then_some([gh, gw])
     }
 
     /// Multiply-accumulates of one pass.
@@ -115,7 +136,7 @@ impl DetNet {
         for b in &self.s16 {
             s16 = b.forward(s16);
         }
-        let m = relu(self.up.forward(s16) + s8);
+        let m = relu(crop_to(self.up.forward(s16), &s8) + s8);
         self.head.forward(relu(self.fuse.forward(m)))
     }
 
@@ -130,7 +151,7 @@ impl DetNet {
         let s16 = ir.push_blocks(&self.s16, "s16", s8)?;
         // The upsampling's ReLU is in its phases; the sum then has one of its own.
         let u = ir.fresh();
-        ir.nodes.push(Node::Upsample { x: s16, phases: fold_upsample("up", &self.up)?, out: u });
+        ir.nodes.push(Node::Upsample { x: s16, phases: fold_upsample("up", &self.up)?, crop: cfg.crop(), out: u });
         let m = ir.fresh();
         ir.nodes.push(Node::AddRelu { a: u, b: s8, out: m });
         let f = ir.fresh();
@@ -147,6 +168,14 @@ impl DetNet {
             head_shape: vec![1, DET_CHANNELS, gh, gw],
         })
     }
+}
+
+/// `x` cut to `like`'s height and width from the top left (the upsampled map's extra row or
+/// column lies past the frame's end).
+pub fn crop_to(x: Tensor<4>, like: &Tensor<4>) -> Tensor<4> {
+    let [n, c, h, w] = x.dims();
+    let [_, _, lh, lw] = like.dims();
+    if (h, w) == (lh, lw) { x } else { x.slice([0..n, 0..c, 0..lh.min(h), 0..lw.min(w)]) }
 }
 
 /// Training targets of one image on the `grid_w x grid_h` grid, channel-first.

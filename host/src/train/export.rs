@@ -55,10 +55,12 @@ pub enum Node {
         b: usize,
         out: usize,
     },
-    /// Four phase convolutions (ReLU folded in), interleaved by DepthToSpace (DCR).
+    /// Four phase convolutions (ReLU folded in), interleaved by DepthToSpace (DCR), then
+    /// cut to `crop` (`[height, width]` from the top left) where that is given.
     Upsample {
         x: usize,
         phases: Vec<FoldedConv>,
+        crop: Option<[usize; 2]>,
         out: usize,
     },
     /// Global average pool, Gemm, ReLU, Gemm: the 3-D pose head (f32 in both precisions).
@@ -215,7 +217,12 @@ impl Ir {
         });
         for (i, up) in net.decoder.iter().enumerate() {
             let o = ir.fresh();
-            ir.nodes.push(Node::Upsample { x: y, phases: fold_upsample(&format!("decoder.{i}"), up)?, out: o });
+            ir.nodes.push(Node::Upsample {
+                x: y,
+                phases: fold_upsample(&format!("decoder.{i}"), up)?,
+                crop: None,
+                out: o,
+            });
             y = o;
         }
         let hm = ir.fresh();
@@ -233,6 +240,15 @@ impl Ir {
 
     fn has_pose(&self) -> bool {
         self.nodes.iter().any(|n| matches!(n, Node::Pose { .. }))
+    }
+
+    /// `dst` = `x` cut to `[height, width]` from the top left (ONNX Slice on axes 2 and 3;
+    /// the values pass through, so a quantised map keeps its codes).
+    fn crop_hw(g: &mut GraphBuilder, x: &str, hw: [usize; 2], dst: &str) {
+        let starts = g.const_i64("crop_starts", &[2], &[0, 0]);
+        let ends = g.const_i64("crop_ends", &[2], &[hw[0] as i64, hw[1] as i64]);
+        let axes = g.const_i64("crop_axes", &[2], &[2, 3]);
+        g.node("Slice", &[x, &starts, &ends, &axes], &[dst], &[]);
     }
 
     fn conv_attrs(c: &FoldedConv) -> (Vec<i64>, Vec<i64>, Vec<i64>) {
@@ -289,7 +305,7 @@ impl Ir {
                     g.node("Relu", &[&sum], &[&dst], &[]);
                     names.insert(*out, dst);
                 }
-                Node::Upsample { x, phases, out } => {
+                Node::Upsample { x, phases, crop, out } => {
                     let mut outs = Vec::new();
                     for c in phases {
                         let (k, st, p) = Self::conv_attrs(c);
@@ -305,7 +321,21 @@ impl Ir {
                     let refs: Vec<&str> = outs.iter().map(|s| s.as_str()).collect();
                     let cat = g.op("Concat", &refs, &[Attr::Int("axis", 1)]);
                     let dst = tname(*out);
-                    g.node("DepthToSpace", &[&cat], &[&dst], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                    match crop {
+                        None => {
+                            g.node(
+                                "DepthToSpace",
+                                &[&cat],
+                                &[&dst],
+                                &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")],
+                            );
+                        }
+                        Some(hw) => {
+                            let y =
+                                g.op("DepthToSpace", &[&cat], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                            Self::crop_hw(&mut g, &y, *hw, &dst);
+                        }
+                    }
                     names.insert(*out, dst);
                 }
                 Node::Pose { x, .. } => {
@@ -404,13 +434,18 @@ impl Ir {
                     let y = g.op("QuantizeLinear", &[&r, &osc, &ozp], &[]);
                     q.insert(*out, (y, oq));
                 }
-                Node::Upsample { x, phases, out } => {
+                Node::Upsample { x, phases, crop, out } => {
                     let (xin, xq) = q[x].clone();
                     let oq = ranges.params(*out);
                     let outs: Vec<String> = phases.iter().map(|c| qconv(&mut g, &xin, xq, c, oq)).collect();
                     let refs: Vec<&str> = outs.iter().map(|s| s.as_str()).collect();
                     let cat = g.op("Concat", &refs, &[Attr::Int("axis", 1)]);
-                    let y = g.op("DepthToSpace", &[&cat], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                    let mut y = g.op("DepthToSpace", &[&cat], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
+                    if let Some(hw) = crop {
+                        let full = y;
+                        y = g.fresh("crop");
+                        Self::crop_hw(&mut g, &full, *hw, &y);
+                    }
                     q.insert(*out, (y, oq));
                 }
                 Node::Pose { x, .. } => {

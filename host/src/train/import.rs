@@ -509,7 +509,7 @@ fn record_det(net: &DetNet, x: Tensor<4>, m: &mut Moments) {
     let pre = net.up.interleaved(s16);
     m.add(k, &pre);
     k += 1;
-    let u = relu(net.up.bn.forward(pre));
+    let u = crate::detect::net::crop_to(relu(net.up.bn.forward(pre)), &s8);
     let _ = record_conv_bn(&net.fuse, relu(u + s8), m, &mut k);
 }
 
@@ -637,41 +637,53 @@ mod tests {
     fn a_detector_export_reads_back_into_the_same_detector() {
         use crate::detect::net::{DetConfig, DetNet};
         let device = Device::flex();
-        let cfg = DetConfig::tiny();
-        device.seed(5);
-        let (w, h) = (cfg.input_w, cfg.input_h);
-        let mut rng = crate::rng::Rng::new(8);
-        let images: Vec<Vec<f32>> =
-            (0..6).map(|_| (0..3 * w * h).map(|_| rng.range(-1.5, 1.5) as f32).collect()).collect();
-        let flat: Vec<f32> = images.iter().flatten().copied().collect();
-        let ad = device.clone().autodiff();
-        let trained = DetNet::new(&cfg, &device).to_device(&ad);
-        for _ in 0..3 {
-            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
-            let _ = trained.forward(x);
-        }
-        let net = trained.valid();
-        let bytes = net.ir(&cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export");
         let dir = tempfile::tempdir().expect("tempdir");
-        let path = dir.path().join("d-f32.onnx");
-        std::fs::write(&path, &bytes).expect("write");
-        let back = det_net_from_onnx(&path, &cfg, &images, &device).expect("import");
-        let out = |n: &DetNet| {
-            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &device);
-            n.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
-        };
-        let (o0, o1) = (out(&net), out(&back));
-        assert_eq!(o0.len(), 6 * 6 * (h / 8) * (w / 8));
-        assert!(max_diff(&o0, &o1) < 1e-4, "outputs differ by {}", max_diff(&o0, &o1));
-        // Training-mode batch norm on the calibration batch stays close to inference.
-        let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
-        let train_mode = back.to_device(&ad).forward(x).into_data().try_to_vec::<f32>().unwrap_or_default();
-        let scale = o1.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-3);
-        assert!(
-            max_diff(&train_mode, &o1) < 0.05 * scale,
-            "training mode moves outputs by {}",
-            max_diff(&train_mode, &o1)
-        );
+        // The tiny graph as the shipped det-s lays it out, and on 40 rows, where the upsampled
+        // stride-16 map (6 rows) is cropped to the grid's 5, as det-s120's 16 to 15.
+        let odd = DetConfig { name: "det-tiny-40".into(), input_h: 40, ..DetConfig::tiny() };
+        assert_eq!((DetConfig::tiny().crop(), odd.crop()), (None, Some([5, 8])));
+        assert_eq!((DetConfig::small().crop(), DetConfig::small_120().crop()), (None, Some([15, 20])));
+        for cfg in [DetConfig::tiny(), odd] {
+            device.seed(5);
+            let (w, h) = (cfg.input_w, cfg.input_h);
+            let mut rng = crate::rng::Rng::new(8);
+            let images: Vec<Vec<f32>> =
+                (0..6).map(|_| (0..3 * w * h).map(|_| rng.range(-1.5, 1.5) as f32).collect()).collect();
+            let flat: Vec<f32> = images.iter().flatten().copied().collect();
+            let ad = device.clone().autodiff();
+            let trained = DetNet::new(&cfg, &device).to_device(&ad);
+            for _ in 0..3 {
+                let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
+                let _ = trained.forward(x);
+            }
+            let net = trained.valid();
+            let bytes = net.ir(&cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export");
+            let path = dir.path().join(format!("{}-f32.onnx", cfg.name));
+            std::fs::write(&path, &bytes).expect("write");
+            let back = det_net_from_onnx(&path, &cfg, &images, &device).expect("import");
+            let out = |n: &DetNet| {
+                let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &device);
+                n.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
+            };
+            let (o0, o1) = (out(&net), out(&back));
+            assert_eq!(o0.len(), 6 * 6 * (h / 8) * (w / 8));
+            assert!(max_diff(&o0, &o1) < 1e-4, "{}: outputs differ by {}", cfg.name, max_diff(&o0, &o1));
+            // tract runs the exported graph (its Slice included) as burn runs the network.
+            let tract = crate::train::export::run_tract_hw(&bytes, &images, [h, w]).expect("tract");
+            let tract: Vec<f32> = tract.iter().flat_map(|outs| outs[0].clone()).collect();
+            assert_eq!(tract.len(), o0.len(), "{}", cfg.name);
+            assert!(max_diff(&tract, &o0) < 1e-4, "{}: tract against burn {}", cfg.name, max_diff(&tract, &o0));
+            // Training-mode batch norm on the calibration batch stays close to inference.
+            let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
+            let train_mode = back.to_device(&ad).forward(x).into_data().try_to_vec::<f32>().unwrap_or_default();
+            let scale = o1.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-3);
+            assert!(
+                max_diff(&train_mode, &o1) < 0.05 * scale,
+                "training mode moves outputs by {}",
+                max_diff(&train_mode, &o1)
+            );
+        }
+        let cfg = DetConfig::tiny();
         // A keypoint export is not a detector: refused naming the layer.
         let kp = HandNet::new(&NetConfig::tiny(), &device);
         let kp_path = dir.path().join("kp.onnx");
