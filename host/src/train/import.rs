@@ -673,6 +673,16 @@ mod tests {
             let tract: Vec<f32> = tract.iter().flat_map(|outs| outs[0].clone()).collect();
             assert_eq!(tract.len(), o0.len(), "{}", cfg.name);
             assert!(max_diff(&tract, &o0) < 1e-4, "{}: tract against burn {}", cfg.name, max_diff(&tract, &o0));
+            // The int8 graph (its Slice passes the u8 codes through) stays near the f32 one.
+            let ir = net.ir(&cfg).expect("ir");
+            let (minmax, _) = crate::train::export::calibrate_quantiles(&ir, &images, &[]).expect("calibrate");
+            let int8 =
+                crate::train::export::run_tract_hw(&ir.to_int8_onnx("q", &minmax), &images, [h, w]).expect("int8");
+            let int8: Vec<f32> = int8.iter().flat_map(|outs| outs[0].clone()).collect();
+            let range = o0.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+            let mean = int8.iter().zip(&o0).map(|(a, b)| (a - b).abs()).sum::<f32>() / o0.len() as f32;
+            assert_eq!(int8.len(), o0.len(), "{}", cfg.name);
+            assert!(mean < 0.05 * range, "{}: int8 against f32, mean {mean}, range {range}", cfg.name);
             // Training-mode batch norm on the calibration batch stays close to inference.
             let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &ad);
             let train_mode = back.to_device(&ad).forward(x).into_data().try_to_vec::<f32>().unwrap_or_default();

@@ -88,3 +88,44 @@ fn the_detector_finds_the_hand_of_a_realistic_clip_and_nothing_while_it_is_away(
     assert!(held_found >= 16, "found the held hand on {held_found} of 20 frames");
     assert_eq!(away_found, 0, "a hand on {away_found} of 20 frames without one");
 }
+
+#[test]
+fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_upsampling() {
+    use egograsp_host::detect::DetTrainConfig;
+    use egograsp_host::detect::net::DetConfig;
+    let dir = tempfile::tempdir().unwrap();
+    // 40 rows: the upsampled stride-16 map has 6 rows and is cropped to the grid's 5, as
+    // det-s120's 16 to 15.
+    let net = DetConfig { name: "det-tiny-40".into(), input_h: 40, ..DetConfig::tiny() };
+    assert_eq!(net.crop(), Some([5, 8]));
+    let cfg = DetTrainConfig {
+        net,
+        seed: 3,
+        frames: 12,
+        steps: 4,
+        batch: 4,
+        learning_rate: 1e-3,
+        weight_decay: 1e-4,
+        val_frames: 4,
+        val_every: 2,
+        backgrounds: None,
+        init_from: None,
+        classic_share: 0.0,
+        table: 0.0,
+    };
+    let run = dir.path().join("run");
+    let mut lines = 0;
+    detect::train(&run, &cfg, 2, |_| lines += 1).unwrap();
+    assert!(lines >= 6, "{lines} log lines for 4 steps and 2 validations");
+    let r = detect::export(&run, &dir.path().join("m/det"), 4, 6, 2, "test").unwrap();
+    assert!(r.max_abs_diff_f32_vs_burn < 1e-4, "{r:?}");
+    assert!(r.int8_mean_abs_logit_diff.is_finite(), "{r:?}");
+    let frame = vec![90u8; 320 * 240 * 3];
+    for path in [&r.f32_model, &r.int8_model] {
+        let mut d = egograsp::detector::HandDetector::load(path, 0.5).unwrap();
+        assert_eq!(d.input_size(), (64, 40), "{}", path.display());
+        assert_eq!(d.card().outputs[0].shape, vec![1, 6, 5, 8], "{}", path.display());
+        let mut dets = heapless::Vec::new();
+        d.detect(egograsp::preprocess::RgbView { data: &frame, width: 320, height: 240 }, &mut dets).unwrap();
+    }
+}
