@@ -203,8 +203,8 @@ fn columns_pass<T: Copy + Into<u32>>(
 /// one row of per-channel sums (a loop over contiguous bytes the compiler vectorises, 16 bits
 /// wide where that cannot overflow), then each input pixel adds its columns' sums and scales
 /// them by the footprint's reciprocal count. Columns of one whole-number width (640 frame
-/// pixels into 160) take a loop unrolled for that width. 0.57 ms became 0.25-0.29 ms in
-/// session 21, and 0.24 ms became 0.13 ms in session 32 (docs/speed.md). The sums are exact
+/// pixels into 160) take a loop unrolled for that width. That halved the time of session
+/// 21's form (`cargo bench -p egograsp --bench fill`, docs/speed.md). The sums are exact
 /// integers; the mean is within one rounding of a division by the count (exactly it where the
 /// count is a power of two, as for 640x480 into 160x128 with 4x4 footprints).
 pub fn fill_input_with(
