@@ -203,7 +203,7 @@ fn columns_pass<T: Copy + Into<u32>>(
 /// one row of per-channel sums (a loop over contiguous bytes the compiler vectorises, 16 bits
 /// wide where that cannot overflow), then each input pixel adds its columns' sums and scales
 /// them by the footprint's reciprocal count. Columns of one whole-number width (640 frame
-/// pixels into 160) take a loop unrolled for that width. That halved the time of session
+/// pixels into 160) take a loop unrolled for that width. That about halved the time of session
 /// 21's form (`cargo bench -p egograsp --bench fill`, docs/speed.md). The sums are exact
 /// integers; the mean is within one rounding of a division by the count (exactly it where the
 /// count is a power of two, as for 640x480 into 160x128 with 4x4 footprints).
@@ -250,27 +250,29 @@ pub fn fill_input_with(
         let row_out = RowOut { r: &mut r_plane[at.clone()], g: &mut g_plane[at.clone()], b: &mut b_plane[at] };
         let rows = &frame.data[y0 * stride..y1 * stride];
         if y1 - y0 <= 257 {
-            scratch.sums16.resize(stride, 0);
-            let sums = &mut scratch.sums16[..stride];
-            sums.fill(0);
-            for row in rows.chunks_exact(stride) {
-                for (s, &p) in sums.iter_mut().zip(row) {
-                    *s += u16::from(p);
-                }
-            }
-            columns_pass(sums, columns, run, scale, row_out);
+            columns_pass(sum_rows(rows, stride, &mut scratch.sums16), columns, run, scale, row_out);
         } else {
-            scratch.sums32.resize(stride, 0);
-            let sums = &mut scratch.sums32[..stride];
-            sums.fill(0);
-            for row in rows.chunks_exact(stride) {
-                for (s, &p) in sums.iter_mut().zip(row) {
-                    *s += u32::from(p);
-                }
-            }
-            columns_pass(sums, columns, run, scale, row_out);
+            columns_pass(sum_rows(rows, stride, &mut scratch.sums32), columns, run, scale, row_out);
         }
     }
+}
+
+/// The per-channel sums of `rows` (each `stride` bytes), column by column, in `sums` (grown to
+/// `stride` on the first frame): a loop over contiguous bytes the compiler vectorises.
+fn sum_rows<'a, T: Copy + Default + From<u8> + std::ops::AddAssign>(
+    rows: &[u8],
+    stride: usize,
+    sums: &'a mut Vec<T>,
+) -> &'a [T] {
+    sums.resize(stride, T::default());
+    let sums = &mut sums[..stride];
+    sums.fill(T::default());
+    for row in rows.chunks_exact(stride) {
+        for (s, &p) in sums.iter_mut().zip(row) {
+            *s += T::from(p);
+        }
+    }
+    sums
 }
 
 fn sigmoid(x: f32) -> f32 {
