@@ -540,9 +540,9 @@ mod tests {
             let mut want = vec![f32::NAN; 3 * iw * ih];
             fill_input_with(frame, &lb, iw, ih, &norm, &mut fast, &mut scratch);
             fill_reference(frame, &lb, iw, ih, &mut want);
-            // Power-of-two footprints (the board's 640x480) give the division's very bits;
-            // others are within one rounding of it.
-            let exact = (w, h) == (640, 480);
+            // Footprints of a power-of-two count (4x4 from 640x480, 8x8 from 1280x720, 2x2,
+            // 1x1) give the division's very bits; others are within one rounding of it.
+            let exact = matches!((w, h), (640, 480) | (1280, 720) | (320, 240) | (160, 120));
             for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
                 if exact {
                     assert_eq!(a.to_bits(), b.to_bits(), "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}");

@@ -657,7 +657,8 @@ mod tests {
                 let _ = trained.forward(x);
             }
             let net = trained.valid();
-            let bytes = net.ir(&cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export");
+            let ir = net.ir(&cfg).expect("ir");
+            let bytes = ir.to_f32_onnx("d", false);
             let path = dir.path().join(format!("{}-f32.onnx", cfg.name));
             std::fs::write(&path, &bytes).expect("write");
             let back = det_net_from_onnx(&path, &cfg, &images, &device).expect("import");
@@ -674,7 +675,6 @@ mod tests {
             assert_eq!(tract.len(), o0.len(), "{}", cfg.name);
             assert!(max_diff(&tract, &o0) < 1e-4, "{}: tract against burn {}", cfg.name, max_diff(&tract, &o0));
             // The int8 graph (its Slice passes the u8 codes through) stays near the f32 one.
-            let ir = net.ir(&cfg).expect("ir");
             let (minmax, _) = crate::train::export::calibrate_quantiles(&ir, &images, &[]).expect("calibrate");
             let int8 =
                 crate::train::export::run_tract_hw(&ir.to_int8_onnx("q", &minmax), &images, [h, w]).expect("int8");
@@ -693,7 +693,6 @@ mod tests {
                 max_diff(&train_mode, &o1)
             );
         }
-        let cfg = DetConfig::tiny();
         // A keypoint export is not a detector: refused naming the layer.
         let kp = HandNet::new(&NetConfig::tiny(), &device);
         let kp_path = dir.path().join("kp.onnx");
@@ -702,7 +701,10 @@ mod tests {
             Ir::from_net(&kp, &NetConfig::tiny()).map(|ir| ir.to_f32_onnx("k", false)).expect("export"),
         )
         .expect("write");
-        let e = det_net_from_onnx(&kp_path, &cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = det_net_from_onnx(&kp_path, &DetConfig::tiny(), &[], &device)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("kp.onnx") && e.contains("weighted layer 1 (the first convolution)"), "{e}");
     }
 }
