@@ -134,7 +134,7 @@ enum Command {
     },
     /// Train the keypoint network on synthetic pairs (resumes from OUT's checkpoint).
     Train {
-        /// Network configuration: paper, edge or tiny.
+        /// Network configuration: paper, edge, edge96, edge96s (edge96 with skip connections), tiny or tiny-skips.
         #[arg(long, default_value = "edge")]
         config: String,
         #[arg(long, value_enum, default_value = "pairs")]

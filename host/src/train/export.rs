@@ -195,8 +195,10 @@ impl Ir {
         ir.nodes.push(Node::Conv { x: 0, conv: fold_cb("stem", &net.stem)?, relu: true, out: stem });
         let mut y = ir.fresh();
         ir.nodes.push(Node::MaxPool { x: stem, out: y });
+        let mut features = Vec::with_capacity(net.stages.len());
         for (s, stage) in net.stages.iter().enumerate() {
             y = ir.push_blocks(stage, &format!("stages.{s}"), y)?;
+            features.push(y);
         }
         let enc = y;
         let cin = *cfg.stage_channels.last().unwrap_or(&0);
@@ -224,6 +226,15 @@ impl Ir {
                 out: o,
             });
             y = o;
+            if let (Some(l), Some(&f)) = (net.laterals.get(i), super::model::lateral_input(&features, i)) {
+                let mut conv = fold_cb(&format!("laterals.{i}"), l)?;
+                conv.weight.iter_mut().chain(conv.bias.iter_mut()).for_each(|v| *v *= super::model::LATERAL_GAIN);
+                let t = ir.fresh();
+                ir.nodes.push(Node::Conv { x: f, conv, relu: false, out: t });
+                let sum = ir.fresh();
+                ir.nodes.push(Node::AddRelu { a: o, b: t, out: sum });
+                y = sum;
+            }
         }
         let hm = ir.fresh();
         ir.nodes.push(Node::Conv { x: y, conv: fold("head", &net.head, None)?, relu: false, out: hm });

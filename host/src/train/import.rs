@@ -22,7 +22,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use prost::Message;
 
-use super::model::{Block, ConvBn, HandNet, NetConfig, Upsample};
+use super::model::{Block, ConvBn, HandNet, LATERAL_GAIN, NetConfig, Upsample, lateral_input};
 use crate::detect::net::{DetConfig, DetNet};
 use egograsp::detector::DET_CHANNELS;
 use egograsp::skeleton::NUM_JOINTS;
@@ -181,6 +181,11 @@ impl Reader<'_> {
         Ok(layer)
     }
 
+    /// Whether the next layer is `op` of shape `dims` (an optional layer's test).
+    fn next_is(&self, op: &str, dims: &[usize]) -> bool {
+        self.layers.as_slice().first().is_some_and(|l| l.op == op && l.dims == dims)
+    }
+
     /// Every weighted layer of the file was taken: it is the configuration's network.
     fn finish(&self, config_name: &str) -> Result<(), ImportError> {
         let left = self.layers.len();
@@ -277,14 +282,34 @@ pub fn net_from_onnx_soup(
     let p2 = r.next("Gemm", &[cfg.pose_hidden, 3 * NUM_JOINTS], "the pose MLP's second layer")?;
     net.pose2.weight = param(p2.weight, [cfg.pose_hidden, 3 * NUM_JOINTS], device);
     net.pose2.bias = Some(param(p2.bias, [3 * NUM_JOINTS], device));
+    // A file without laterals (an export of the same network without skips) leaves them at
+    // zero: the skip network then computes what the file computes.
+    let mut fresh = vec![false; net.laterals.len()];
     for (i, up) in net.decoder.iter_mut().enumerate() {
         load_upsample(&mut r, path, up, &format!("decoder stage {i}"), device)?;
+        if let Some(l) = net.laterals.get_mut(i) {
+            if r.next_is("Conv", &conv_dims(&l.conv)) {
+                let mut layer = r.next("Conv", &conv_dims(&l.conv), &format!("decoder stage {i} lateral"))?;
+                layer.weight.iter_mut().chain(layer.bias.iter_mut()).for_each(|v| *v /= LATERAL_GAIN);
+                set_conv(&mut l.conv, layer.weight, device);
+                set_bn(&mut l.bn, layer.bias, device);
+            } else {
+                fresh[i] = true;
+            }
+        }
     }
     let head = r.next("Conv", &conv_dims(&net.head), "the heatmap head")?;
     set_conv(&mut net.head, head.weight, device);
     net.head.bias = Some(param(head.bias, [NUM_JOINTS], device));
     r.finish(&cfg.name)?;
     reinflate(&mut net, cfg, calibration, device);
+    // Re-inflation gave every batch norm the file's inference; a lateral the file lacked must
+    // stay zero, with its γ at 0 so that it grows from nothing.
+    for (l, _) in net.laterals.iter_mut().zip(&fresh).filter(|(_, f)| **f) {
+        let n = l.bn.beta.val().dims()[0];
+        l.bn.gamma = param(vec![0.0; n], [n], device);
+        l.bn.beta = param(vec![0.0; n], [n], device);
+    }
     Ok(net)
 }
 
@@ -336,16 +361,22 @@ impl Moments {
 fn record(net: &HandNet, x: Tensor<4>, m: &mut Moments) {
     let mut k = 0usize;
     let mut y = net.pool.forward(relu(record_conv_bn(&net.stem, x, m, &mut k)));
+    let mut features = Vec::new();
     for stage in &net.stages {
         for block in stage {
             y = record_block(block, y, m, &mut k);
         }
+        features.push(y.clone());
     }
-    for up in &net.decoder {
+    for (i, up) in net.decoder.iter().enumerate() {
         let pre = up.interleaved(y);
         m.add(k, &pre);
         k += 1;
         y = relu(up.bn.forward(pre));
+        if let (Some(l), Some(f)) = (net.laterals.get(i), lateral_input(&features, i)) {
+            let lat = record_conv_bn(l, f.clone(), m, &mut k);
+            y = relu(y + lat.mul_scalar(LATERAL_GAIN));
+        }
     }
 }
 
@@ -396,8 +427,12 @@ fn bn_list(net: &mut HandNet) -> Vec<&mut BatchNorm> {
     for block in net.stages.iter_mut().flatten() {
         block_bns(block, &mut out);
     }
+    let mut laterals = net.laterals.iter_mut();
     for up in net.decoder.iter_mut() {
         out.push(&mut up.bn);
+        if let Some(l) = laterals.next() {
+            out.push(&mut l.bn);
+        }
     }
     out
 }
@@ -561,6 +596,87 @@ mod tests {
             "training mode moves heatmaps by {}",
             max_diff(&train_mode, &h1)
         );
+    }
+
+    #[test]
+    fn a_skip_network_starts_as_the_file_it_grows_from_and_its_export_reads_back() {
+        let device = Device::flex();
+        let (plain, skips) = (NetConfig::tiny(), NetConfig::tiny_skips());
+        assert!(skips.macs() > plain.macs() && skips.macs() < plain.macs() * 11 / 10, "{}", skips.macs());
+        let images = synthetic_images(6, 8, 64);
+        let flat: Vec<f32> = images.iter().flatten().copied().collect();
+        let ad = device.clone().autodiff();
+        let dir = tempfile::tempdir().expect("tempdir");
+        let trained = |cfg: &NetConfig, seed: u64| {
+            device.seed(seed);
+            let mut net = HandNet::new(cfg, &device);
+            // Laterals that have learnt something: γ away from its zero start.
+            for (k, l) in net.laterals.iter_mut().enumerate() {
+                let n = l.bn.gamma.val().dims()[0];
+                l.bn.gamma = param((0..n).map(|c| 0.05 + 0.01 * ((c + k) % 7) as f32).collect(), [n], &device);
+            }
+            let t = net.to_device(&ad);
+            for _ in 0..3 {
+                let _ = t.forward(Tensor::<4>::from_data(TensorData::new(flat.clone(), [8, 3, 64, 64]), &ad));
+            }
+            t.valid()
+        };
+        let write = |net: &HandNet, cfg: &NetConfig, name: &str| {
+            let bytes = Ir::from_net(net, cfg).map(|ir| ir.to_f32_onnx("t", false)).expect("export");
+            let path = dir.path().join(name);
+            std::fs::write(&path, &bytes).expect("write");
+            (path, bytes)
+        };
+        // 1. A file without laterals read into the skip network: the same outputs, and the
+        //    laterals at zero, ready to grow.
+        let parent = trained(&plain, 3);
+        let (parent_path, _) = write(&parent, &plain, "plain-f32.onnx");
+        let grown = net_from_onnx(&parent_path, &skips, &images, &device).expect("import into skips");
+        assert_eq!(grown.laterals.len(), 3);
+        for l in &grown.laterals {
+            let g = l.bn.gamma.val().into_data().try_to_vec::<f32>().unwrap_or_default();
+            assert!(g.iter().all(|v| *v == 0.0), "a fresh lateral's γ is {g:?}");
+        }
+        let (h0, p0) = predict(&parent, &flat, 8, &device);
+        let (h1, p1) = predict(&grown, &flat, 8, &device);
+        assert!(max_diff(&h0, &h1) < 1e-4 && max_diff(&p0, &p1) < 1e-4, "{}", max_diff(&h0, &h1));
+        // In training mode too (batch statistics), the zero laterals add nothing.
+        let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [8, 3, 64, 64]), &ad);
+        let t = grown.clone().to_device(&ad).forward(x).heatmaps.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let scale = h1.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-3);
+        assert!(max_diff(&t, &h1) < 0.05 * scale, "training mode moves heatmaps by {}", max_diff(&t, &h1));
+        // 2. A skip network whose laterals carry signal: its export runs in tract as in burn,
+        //    its int8 graph stays near, and it reads back into the same network.
+        let net = trained(&skips, 4);
+        let (path, bytes) = write(&net, &skips, "skips-f32.onnx");
+        let (h, p) = predict(&net, &flat, 8, &device);
+        let without: Vec<f32> = {
+            let mut n = net.clone();
+            for l in &mut n.laterals {
+                let c = l.bn.gamma.val().dims()[0];
+                l.bn.gamma = param(vec![0.0; c], [c], &device);
+                l.bn.beta = param(vec![0.0; c], [c], &device);
+            }
+            predict(&n, &flat, 8, &device).0
+        };
+        assert!(max_diff(&h, &without) > 1e-2, "the laterals change nothing ({})", max_diff(&h, &without));
+        let tract = crate::train::export::run_tract(&bytes, &images, 64).expect("tract");
+        let th: Vec<f32> = tract.iter().flat_map(|outs| outs[0].clone()).collect();
+        assert_eq!(th.len(), h.len());
+        assert!(max_diff(&th, &h) < 1e-4, "tract against burn {}", max_diff(&th, &h));
+        let ir = Ir::from_net(&net, &skips).expect("ir");
+        let (minmax, _) = crate::train::export::calibrate_quantiles(&ir, &images, &[]).expect("calibrate");
+        let int8 = crate::train::export::run_tract(&ir.to_int8_onnx("q", &minmax), &images, 64).expect("int8");
+        let qh: Vec<f32> = int8.iter().flat_map(|outs| outs[0].clone()).collect();
+        let range = h.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+        let mean = qh.iter().zip(&h).map(|(a, b)| (a - b).abs()).sum::<f32>() / h.len() as f32;
+        assert!(mean < 0.05 * range, "int8 against f32: mean {mean}, range {range}");
+        let back = net_from_onnx(&path, &skips, &images, &device).expect("read back");
+        let (hb, pb) = predict(&back, &flat, 8, &device);
+        assert!(max_diff(&h, &hb) < 1e-4 && max_diff(&p, &pb) < 1e-4, "{}", max_diff(&h, &hb));
+        // 3. A skip file is not the plain network: refused, naming the layer it stops at.
+        let e = net_from_onnx(&path, &plain, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("skips-f32.onnx") && e.contains("decoder stage 1 phase 0"), "{e}");
     }
 
     #[test]

@@ -29,6 +29,10 @@ pub struct NetConfig {
     /// Hidden width of the 3-D pose MLP.
     pub pose_hidden: usize,
     pub input_size: usize,
+    /// Skip connections: each decoder stage's output plus a 1x1 convolution of the encoder
+    /// stage of the same resolution (a U-Net / FPN lateral). Absent in older run folders.
+    #[serde(default)]
+    pub skips: bool,
 }
 
 impl NetConfig {
@@ -42,6 +46,7 @@ impl NetConfig {
             decoder_channels: [256, 256, 256],
             pose_hidden: 512,
             input_size: 128,
+            skips: false,
         }
     }
 
@@ -55,12 +60,25 @@ impl NetConfig {
             decoder_channels: [128, 128, 64],
             pose_hidden: 256,
             input_size: 128,
+            skips: false,
         }
     }
 
     /// `edge` on 96x96 crops (24x24 heatmaps): the same weights fit, at 56 % of the MACs.
     pub fn edge96() -> Self {
         NetConfig { name: "edge96".into(), input_size: 96, ..Self::edge() }
+    }
+
+    /// `edge96` with skip connections (`skips`): the 3x3 bottleneck of a 96-px crop no longer
+    /// carries every position alone. 2.3 % more MACs; `edge96`'s weights fit it as they are
+    /// (the laterals start at zero, so the network starts as the file it was read from).
+    pub fn edge96s() -> Self {
+        NetConfig { name: "edge96s".into(), skips: true, ..Self::edge96() }
+    }
+
+    /// `tiny` with skip connections, for tests.
+    pub fn tiny_skips() -> Self {
+        NetConfig { name: "tiny-skips".into(), skips: true, ..Self::tiny() }
     }
 
     /// For tests and smoke training: a quarter-width ResNet-10 on 64x64 crops.
@@ -73,6 +91,7 @@ impl NetConfig {
             decoder_channels: [32, 32, 32],
             pose_hidden: 64,
             input_size: 64,
+            skips: false,
         }
     }
 
@@ -81,12 +100,20 @@ impl NetConfig {
             "paper" => Some(Self::paper()),
             "edge" => Some(Self::edge()),
             "edge96" => Some(Self::edge96()),
+            "edge96s" => Some(Self::edge96s()),
             "tiny" => Some(Self::tiny()),
+            "tiny-skips" => Some(Self::tiny_skips()),
             _ => None,
         }
     }
 
-    pub const NAMES: [&'static str; 4] = ["paper", "edge", "edge96", "tiny"];
+    pub const NAMES: [&'static str; 6] = ["paper", "edge", "edge96", "edge96s", "tiny", "tiny-skips"];
+
+    /// The encoder stage whose output has the resolution of decoder stage `i`'s output (the
+    /// decoder doubles the bottleneck's side three times; each earlier stage halves it once).
+    pub fn lateral_stage(&self, i: usize) -> Option<usize> {
+        (self.stage_channels.len()).checked_sub(2 + i)
+    }
 
     /// Heatmap side: the input downsampled 32x by the encoder and upsampled 8x.
     pub fn heatmap_size(&self) -> usize {
@@ -115,11 +142,14 @@ impl NetConfig {
                 cin = c;
             }
         }
-        for &c in &self.decoder_channels {
+        for (i, &c) in self.decoder_channels.iter().enumerate() {
             // Four 2x2 phase convolutions at the input side.
             macs += 4 * conv(side, cin, c, 2);
             side *= 2;
             cin = c;
+            if let Some(s) = self.lateral_stage(i).filter(|_| self.skips) {
+                macs += conv(side, self.stage_channels[s], c, 1);
+            }
         }
         macs += conv(side, cin, NUM_JOINTS, 1);
         let enc = *self.stage_channels.last().unwrap_or(&0);
@@ -247,9 +277,25 @@ pub struct HandNet {
     pub pool: MaxPool2d,
     pub stages: Vec<Vec<Block>>,
     pub decoder: Vec<Upsample>,
+    /// One per decoder stage with `NetConfig::skips`, else none.
+    pub laterals: Vec<ConvBn>,
     pub head: Conv2d,
     pub pose1: Linear,
     pub pose2: Linear,
+}
+
+/// A lateral's output is multiplied by this in the forward pass (and folded into the export),
+/// so that its batch norm's γ, which starts at 0, moves this much faster under Adam than a
+/// parameter of scale 1 would: a new path in a fine-tune of a few hundred steps has to grow
+/// from nothing while everything else only adjusts.
+pub const LATERAL_GAIN: f32 = 8.0;
+
+/// A lateral whose output is zero until it learns: γ = β = 0 behind random 1x1 weights.
+pub(crate) fn zero_lateral(cin: usize, cout: usize, device: &Device) -> ConvBn {
+    let mut l = ConvBn::new(cin, cout, 1, 1, PaddingConfig2d::Valid, device);
+    l.bn.gamma = burn::module::Param::from_tensor(Tensor::zeros([cout], device));
+    l.bn.beta = burn::module::Param::from_tensor(Tensor::zeros([cout], device));
+    l
 }
 
 impl HandNet {
@@ -272,8 +318,12 @@ impl HandNet {
         }
         let enc = cin;
         let mut decoder = Vec::new();
-        for &c in &cfg.decoder_channels {
+        let mut laterals = Vec::new();
+        for (i, &c) in cfg.decoder_channels.iter().enumerate() {
             decoder.push(Upsample::new(cin, c, device));
+            if let Some(s) = cfg.lateral_stage(i).filter(|_| cfg.skips) {
+                laterals.push(zero_lateral(cfg.stage_channels[s], c, device));
+            }
             cin = c;
         }
         HandNet {
@@ -281,6 +331,7 @@ impl HandNet {
             pool,
             stages,
             decoder,
+            laterals,
             head: Conv2dConfig::new([cin, NUM_JOINTS], [1, 1]).init(device),
             pose1: LinearConfig::new(enc, cfg.pose_hidden).init(device),
             pose2: LinearConfig::new(cfg.pose_hidden, 3 * NUM_JOINTS).init(device),
@@ -290,19 +341,31 @@ impl HandNet {
     /// `x`: [N, 3, S, S] normalised images.
     pub fn forward(&self, x: Tensor<4>) -> NetOutput {
         let mut y = self.pool.forward(relu(self.stem.forward(x)));
+        let mut features = Vec::with_capacity(self.stages.len());
         for stage in &self.stages {
             for block in stage {
                 y = block.forward(y);
+            }
+            if !self.laterals.is_empty() {
+                features.push(y.clone());
             }
         }
         let [n, c, _, _] = y.dims();
         let pooled = y.clone().mean_dims(&[2, 3]).reshape([n, c]);
         let pose = self.pose2.forward(relu(self.pose1.forward(pooled)));
-        for up in &self.decoder {
+        for (i, up) in self.decoder.iter().enumerate() {
             y = up.forward(y);
+            if let (Some(l), Some(f)) = (self.laterals.get(i), lateral_input(&features, i)) {
+                y = relu(y + l.forward(f.clone()).mul_scalar(LATERAL_GAIN));
+            }
         }
         NetOutput { heatmaps: self.head.forward(y), pose }
     }
+}
+
+/// The encoder output that decoder stage `i`'s lateral reads (`NetConfig::lateral_stage`).
+pub(crate) fn lateral_input<T>(features: &[T], i: usize) -> Option<&T> {
+    features.len().checked_sub(2 + i).and_then(|s| features.get(s))
 }
 
 #[cfg(test)]

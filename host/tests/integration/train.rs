@@ -66,6 +66,37 @@ fn smoke_training_learns_and_exports_to_matching_onnx() {
 }
 
 #[test]
+fn a_skip_network_grown_from_a_plain_export_learns_its_laterals_and_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    let device = burn::tensor::Device::flex();
+    // The parent: a plain tiny network's f32 export, as `train --init FILE.onnx` reads one.
+    device.seed(7);
+    let parent = egograsp_host::train::model::HandNet::new(&NetConfig::tiny(), &device);
+    let calib = synthetic_images(99, 16, 64);
+    let check = synthetic_images(98, 6, 64);
+    let (bytes, _, _) = export_net(&parent, &NetConfig::tiny(), &calib, &check).unwrap();
+    let parent_path = dir.path().join("parent-f32.onnx");
+    std::fs::write(&parent_path, bytes).unwrap();
+    let mut cfg = tiny(60);
+    cfg.net = NetConfig::tiny_skips();
+    cfg.init_from = Some(parent_path);
+    let run = dir.path().join("run");
+    let aug = train::augment_for(&cfg, Arc::new(Vec::new()));
+    train::train(&run, &cfg, &aug, None, |_, _| {}).unwrap();
+    let net = train::load_net(&run, &cfg.net, &device).unwrap();
+    assert_eq!(net.laterals.len(), 3);
+    // Each lateral's γ starts at 0; 60 Adam steps at 3e-3 move it by up to 0.18.
+    for (i, l) in net.laterals.iter().enumerate() {
+        let g = l.bn.gamma.val().into_data().to_vec::<f32>().unwrap();
+        let moved = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(moved > 0.01, "lateral {i}: γ moved only {moved}");
+    }
+    let (_, _, report) = export_net(&net, &cfg.net, &calib, &check).unwrap();
+    assert!(report.max_abs_diff_f32 <= 1e-4, "{report:?}");
+    assert!(report.int8_mean_abs_heatmap_diff < 0.05, "{report:?}");
+}
+
+#[test]
 fn an_interrupted_training_resumes_from_its_last_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = tiny(40);
