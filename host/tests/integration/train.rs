@@ -87,7 +87,7 @@ fn a_skip_network_grown_from_a_plain_export_learns_its_laterals_and_exports() {
     assert_eq!(net.laterals.len(), 3);
     // Each lateral's γ starts at 0; 60 Adam steps at 3e-3 move it by up to 0.18.
     for (i, l) in net.laterals.iter().enumerate() {
-        let g = l.bn.gamma.val().into_data().to_vec::<f32>().unwrap();
+        let g = l.bn.gamma.val().into_data().try_to_vec::<f32>().unwrap();
         let moved = g.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         assert!(moved > 0.01, "lateral {i}: γ moved only {moved}");
     }
