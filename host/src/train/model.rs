@@ -109,10 +109,9 @@ impl NetConfig {
 
     pub const NAMES: [&'static str; 6] = ["paper", "edge", "edge96", "edge96s", "tiny", "tiny-skips"];
 
-    /// The encoder stage whose output has the resolution of decoder stage `i`'s output (the
-    /// decoder doubles the bottleneck's side three times; each earlier stage halves it once).
+    /// The encoder stage that decoder stage `i`'s lateral reads, with `skips`; else none.
     pub fn lateral_stage(&self, i: usize) -> Option<usize> {
-        (self.stage_channels.len()).checked_sub(2 + i)
+        lateral_stage_of(self.stage_channels.len(), i).filter(|_| self.skips)
     }
 
     /// Heatmap side: the input downsampled 32x by the encoder and upsampled 8x.
@@ -147,7 +146,7 @@ impl NetConfig {
             macs += 4 * conv(side, cin, c, 2);
             side *= 2;
             cin = c;
-            if let Some(s) = self.lateral_stage(i).filter(|_| self.skips) {
+            if let Some(s) = self.lateral_stage(i) {
                 macs += conv(side, self.stage_channels[s], c, 1);
             }
         }
@@ -321,7 +320,7 @@ impl HandNet {
         let mut laterals = Vec::new();
         for (i, &c) in cfg.decoder_channels.iter().enumerate() {
             decoder.push(Upsample::new(cin, c, device));
-            if let Some(s) = cfg.lateral_stage(i).filter(|_| cfg.skips) {
+            if let Some(s) = cfg.lateral_stage(i) {
                 laterals.push(zero_lateral(cfg.stage_channels[s], c, device));
             }
             cin = c;
@@ -363,9 +362,16 @@ impl HandNet {
     }
 }
 
-/// The encoder output that decoder stage `i`'s lateral reads (`NetConfig::lateral_stage`).
+/// Of `stages` encoder stages, the one whose output has the resolution of decoder stage `i`'s
+/// output: the decoder doubles the bottleneck's side at each stage, and each earlier encoder
+/// stage is twice the side of the next.
+fn lateral_stage_of(stages: usize, i: usize) -> Option<usize> {
+    stages.checked_sub(2 + i)
+}
+
+/// The encoder output (one per stage) that decoder stage `i`'s lateral reads.
 pub(crate) fn lateral_input<T>(features: &[T], i: usize) -> Option<&T> {
-    features.len().checked_sub(2 + i).and_then(|s| features.get(s))
+    lateral_stage_of(features.len(), i).and_then(|s| features.get(s))
 }
 
 #[cfg(test)]
