@@ -328,11 +328,6 @@ enum Command {
         #[command(subcommand)]
         command: GraspCommand,
     },
-    /// The 2-D → 3-D pose lifter: train on the kinematic hand's projections.
-    Lift {
-        #[command(subcommand)]
-        command: LiftCommand,
-    },
     /// A contact sheet of augmented training samples.
     AugmentPreview {
         #[arg(long, default_value_t = 1)]
@@ -446,46 +441,6 @@ enum GraspCommand {
     },
 }
 
-#[derive(Subcommand)]
-enum LiftCommand {
-    /// Train the lifter on the training pairs' poses (no rendering); with --eval-model, also
-    /// score it beside that keypoint model's own pose head on --eval-dataset.
-    Train {
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value_t = 200_000)]
-        samples: usize,
-        #[arg(long, default_value_t = 6000)]
-        steps: usize,
-        #[arg(long, default_value_t = 256)]
-        batch: usize,
-        #[arg(long, default_value_t = 512)]
-        hidden: usize,
-        #[arg(long, default_value_t = 1e-3)]
-        lr: f64,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// The poses' style (the realistic style's wider views), as for `train`.
-        #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Realistic)]
-        style: egograsp_host::train::sample::Style,
-        /// Share of poses varied beyond the rig's 33 grasps, as for `train`.
-        #[arg(long, default_value_t = 0.5, value_parser = parse_share)]
-        posture: f64,
-        /// Largest per-sample Gaussian σ of the keypoints, in units of the hand's 2-D spread.
-        #[arg(long, default_value_t = 0.15)]
-        noise: f32,
-        /// Share of keypoints moved much further (σ --outlier-sigma).
-        #[arg(long, default_value_t = 0.05, value_parser = parse_share_f32)]
-        outliers: f32,
-        #[arg(long, default_value_t = 0.5)]
-        outlier_sigma: f32,
-        #[arg(long)]
-        eval_model: Option<PathBuf>,
-        #[arg(long, value_delimiter = ',')]
-        eval_dataset: Vec<String>,
-    },
-}
-
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum TaxonomyArg {
     Feix33,
@@ -579,10 +534,6 @@ fn backgrounds_and_assets_omitting(
 fn parse_share(text: &str) -> std::result::Result<f64, String> {
     let v: f64 = text.parse().map_err(|_| format!("`{text}` is not a number"))?;
     if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("{v} is not between 0 and 1")) }
-}
-
-fn parse_share_f32(text: &str) -> std::result::Result<f32, String> {
-    parse_share(text).map(|v| v as f32)
 }
 
 fn parse_omit(list: &str) -> std::result::Result<egograsp_host::synth::look::LookOmit, String> {
@@ -1164,60 +1115,6 @@ fn run(cli: Cli) -> Result<()> {
                     r.accuracy_33.map(|a| format!("{a:.3}")).unwrap_or("-".into()),
                     r.accuracy_17
                 );
-            }
-        }
-        Command::Lift {
-            command:
-                LiftCommand::Train {
-                    out,
-                    samples,
-                    steps,
-                    batch,
-                    hidden,
-                    lr,
-                    seed,
-                    style,
-                    posture,
-                    noise,
-                    outliers,
-                    outlier_sigma,
-                    eval_model,
-                    eval_dataset,
-                },
-        } => {
-            use egograsp_host::train::lift;
-            if hidden == 0 || batch == 0 || samples == 0 {
-                anyhow::bail!("--hidden, --batch and --samples must be at least 1");
-            }
-            let cfg = lift::LiftTrainConfig {
-                samples,
-                steps,
-                batch,
-                hidden,
-                learning_rate: lr,
-                noise: lift::LiftNoise { max_sigma: noise, outlier_share: outliers, outlier_sigma },
-                max_rotation_rad: 0.6,
-                style,
-                posture,
-                seed,
-            };
-            let t0 = std::time::Instant::now();
-            let (net, rep) = lift::train_lifter(&cfg, &|step, loss_mm| {
-                eprintln!("step {step}: loss {loss_mm:.1} mm ({:.0} s)", t0.elapsed().as_secs_f64())
-            });
-            println!("{}", serde_json::to_string(&rep)?);
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            if let Some(m) = &eval_model {
-                for d in &eval_dataset {
-                    let (spec, subset) = match d.rsplit_once('@') {
-                        Some((s, "withObject")) => (s, Some(egograsp_host::eval::Subset::WithObject)),
-                        Some((s, "noObject")) => (s, Some(egograsp_host::eval::Subset::NoObject)),
-                        _ => (d.as_str(), None),
-                    };
-                    let source = egograsp_host::eval::Source::parse(spec).map_err(anyhow::Error::msg)?;
-                    let r = lift::lift_evaluate(m, &source, subset, &mut lift::burn_lifter(&net))?;
-                    println!("{}", serde_json::to_string(&r)?);
-                }
             }
         }
         Command::AugmentPreview {

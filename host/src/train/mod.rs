@@ -6,7 +6,6 @@ pub mod data;
 pub mod export;
 pub mod grasp;
 pub mod import;
-pub mod lift;
 pub mod model;
 pub mod plot;
 pub mod sample;

@@ -143,24 +143,6 @@ fn pair_setup(seed: u64, index: u64, size: u32, style: Style, assets: &Assets) -
     PairSetup { moment, renderer, noise, blur, rng }
 }
 
-/// The labels of pair `index` of a run with `seed` in `style`, without rendering it: the
-/// joints' projections into the `size`-px crop camera (lens included) and their positions in
-/// that camera's frame (mm). The 2-D → 3-D lifter learns from these: the same poses, views and
-/// cameras that `synthetic_pair_styled` draws, at no rendering cost.
-pub fn pair_joints(
-    seed: u64,
-    index: u64,
-    size: u32,
-    style: Style,
-    assets: &Assets,
-) -> ([[f32; 2]; NUM_JOINTS], [[f32; 3]; NUM_JOINTS]) {
-    let setup = pair_setup(seed, index, size, style, assets);
-    let camera = setup.renderer.camera;
-    let joints_3d = setup.moment.joints_mm.map(|j| camera.to_camera(j));
-    let joints_2d = joints_3d.map(|p| camera.project_camera(p).map_or([f32::NAN; 2], |q| [q.x as f32, q.y as f32]));
-    (joints_2d, joints_3d.map(|p| [p.x as f32, p.y as f32, p.z as f32]))
-}
-
 fn degrade(img: &mut RgbImage, setup: &PairSetup, rng: &mut Rng) {
     match &setup.moment.realism {
         Some(r) => look::develop(img, &r.camera, rng),
