@@ -164,6 +164,11 @@ enum Command {
         /// domain-generalisation augmentation; docs/models.md); needs augmentation on.
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         randconv: f64,
+        /// Share of crops (0 to 1) with one rectangle randomly erased (random erasing, filled
+        /// with noise or a patch of a --backgrounds photograph; docs/models.md); needs
+        /// augmentation on.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        erase: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
@@ -357,6 +362,11 @@ enum Command {
         /// Share of crops passed through a random convolution, as for `train`.
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         randconv: f64,
+        /// Share of crops (0 to 1) with one rectangle randomly erased (random erasing, filled
+        /// with noise or a patch of a --backgrounds photograph; docs/models.md); needs
+        /// augmentation on.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        erase: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -716,6 +726,7 @@ fn run(cli: Cli) -> Result<()> {
             augment,
             no_augment,
             randconv,
+            erase,
             style,
             style_omit,
             hand_texture,
@@ -752,6 +763,10 @@ fn run(cli: Cli) -> Result<()> {
                 anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
             }
             cfg.randconv = randconv;
+            if erase > 0.0 && cfg.augment == egograsp_host::train::sample::AugmentLevel::None {
+                anyhow::bail!("--erase is an augmentation: it needs --augment light or standard");
+            }
+            cfg.erase = erase;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
@@ -1127,6 +1142,7 @@ fn run(cli: Cli) -> Result<()> {
             posture,
             augment,
             randconv,
+            erase,
             out,
         } => {
             use egograsp_host::train::sample::{Augment, AugmentLevel, augment_preview};
@@ -1135,7 +1151,10 @@ fn run(cli: Cli) -> Result<()> {
             }
             let (bgs, assets) =
                 backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
-            let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv);
+            if erase > 0.0 && augment == AugmentLevel::None {
+                anyhow::bail!("--erase is an augmentation: it needs --augment light or standard");
+            }
+            let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv).with_erase(erase);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());
         }

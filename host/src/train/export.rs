@@ -659,8 +659,11 @@ fn style_note(cfg: &super::TrainConfig) -> String {
             omitted.push_str(&format!(" with {sigma} rad of jitter"));
         }
     }
-    let randconv =
+    let mut randconv =
         if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
+    if cfg.erase > 0.0 {
+        randconv.push_str(&format!(", random erasing on {} of crops", cfg.erase));
+    }
     match cfg.style {
         super::sample::Style::Classic => randconv,
         other => format!(", style {} (photographs and textures from --backgrounds{omitted}){randconv}", other.name()),

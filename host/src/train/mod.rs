@@ -70,6 +70,10 @@ pub struct TrainConfig {
     /// `train --randconv`); 0 in checkpoints from before it existed.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub randconv: f64,
+    /// Share of crops with a rectangle randomly erased (`sample::random_erase`, `train
+    /// --erase`); 0 in checkpoints from before it existed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub erase: f64,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -140,6 +144,7 @@ impl TrainConfig {
             train_pairs: 0,
             augment: sample::AugmentLevel::Standard,
             randconv: 0.0,
+            erase: 0.0,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -870,7 +875,7 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
-    Augment::at(cfg.augment, backgrounds).with_randconv(cfg.randconv)
+    Augment::at(cfg.augment, backgrounds).with_randconv(cfg.randconv).with_erase(cfg.erase)
 }
 
 // Without the gpu feature only: with it, asking for the GPU is not an error.

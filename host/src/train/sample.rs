@@ -274,6 +274,9 @@ pub struct Augment {
     /// 0 in every level, set by `train --randconv`. At 0 no random number is drawn for it, so
     /// runs without it see the same samples as before it existed.
     pub randconv_probability: f64,
+    /// Probability that a rectangle of the crop is erased (`random_erase`); 0 in every level,
+    /// set by `train --erase`. At 0 no random number is drawn for it.
+    pub erase_probability: f64,
 }
 
 impl Augment {
@@ -291,6 +294,7 @@ impl Augment {
             contrast_range: (1.0, 1.0),
             brightness_range: (0.0, 0.0),
             randconv_probability: 0.0,
+            erase_probability: 0.0,
         }
     }
 
@@ -308,6 +312,7 @@ impl Augment {
             contrast_range: (0.7, 1.3),
             brightness_range: (-30.0, 30.0),
             randconv_probability: 0.0,
+            erase_probability: 0.0,
         }
     }
 
@@ -328,6 +333,7 @@ impl Augment {
             contrast_range: (0.85, 1.15),
             brightness_range: (-15.0, 15.0),
             randconv_probability: 0.0,
+            erase_probability: 0.0,
         }
     }
 
@@ -335,6 +341,14 @@ impl Augment {
     pub fn with_randconv(mut self, p: f64) -> Self {
         if self.enabled {
             self.randconv_probability = p;
+        }
+        self
+    }
+
+    /// Random erasing on a share `p` of the crops; a disabled augmentation stays off.
+    pub fn with_erase(mut self, p: f64) -> Self {
+        if self.enabled {
+            self.erase_probability = p;
         }
         self
     }
@@ -643,8 +657,50 @@ pub fn make_sample(a: &Annotated, aug: &Augment, input_size: u32, rng: &mut Rng)
     if aug.enabled && aug.randconv_probability > 0.0 && rng.f64() < aug.randconv_probability {
         random_convolution(&mut crop, rng);
     }
+    if aug.enabled && aug.erase_probability > 0.0 && rng.f64() < aug.erase_probability {
+        random_erase(&mut crop, aug, rng);
+    }
     let joints_px = a.joints_2d_px.map(|p| m.apply(p));
     encode(&crop, &joints_px, &a.in_view, a.joints_3d_mm.as_ref(), angle, a.feix)
+}
+
+/// Random erasing (Zhong, Zheng, Kang, Li, Yang, "Random Erasing Data Augmentation", AAAI
+/// 2020): one rectangle of 2–30 % of the crop's area, aspect ratio 0.3–3.3 (log-uniform),
+/// anywhere inside the crop, filled with per-pixel random values (the paper's form) or, half
+/// the time when there are photographs, with a patch of one of them: an occluder whose edges
+/// and texture are a real image's, where the rig's own occluders are flat-coloured lines and
+/// discs. The targets stay: the network learns to place the joints it cannot see from the
+/// hand around them, as the object in a grasp makes it do.
+pub fn random_erase(crop: &mut RgbImage, aug: &Augment, rng: &mut Rng) {
+    let (w, h) = crop.dimensions();
+    if w < 2 || h < 2 {
+        return;
+    }
+    let area = rng.range(0.02, 0.3) * f64::from(w * h);
+    let aspect = (rng.range(0.3f64.ln(), 3.3f64.ln())).exp();
+    let ew = ((area * aspect).sqrt().round() as u32).clamp(1, w);
+    let eh = ((area / aspect).sqrt().round() as u32).clamp(1, h);
+    let x0 = rng.below((w - ew + 1) as usize) as u32;
+    let y0 = rng.below((h - eh + 1) as usize) as u32;
+    let photo = !aug.backgrounds.is_empty() && rng.f64() < 0.5;
+    if photo {
+        let patch = background_patch(aug, ew, eh, rng);
+        for y in 0..eh {
+            for x in 0..ew {
+                crop.put_pixel(x0 + x, y0 + y, *patch.get_pixel(x, y));
+            }
+        }
+    } else {
+        for y in 0..eh {
+            for x in 0..ew {
+                crop.put_pixel(
+                    x0 + x,
+                    y0 + y,
+                    image::Rgb([rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8]),
+                );
+            }
+        }
+    }
 }
 
 /// Random convolution (RandConv: Xu, Liu, Yang, Niethammer, "Robust and Generalizable Visual
@@ -863,6 +919,55 @@ mod tests {
         let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
         assert_eq!(a.image, b.image);
         assert_eq!(r1.next_u64(), r2.next_u64());
+    }
+
+    #[test]
+    fn random_erasing_replaces_one_rectangle_keeps_the_labels_and_is_off_at_zero() {
+        let (with, _) = synthetic_pair(5, 2, 128);
+        let photo =
+            Arc::new(vec![RgbImage::from_fn(300, 200, |x, y| image::Rgb([(x % 256) as u8, (y % 256) as u8, 77]))]);
+        let size = 64usize;
+        let mut filled = [0usize; 2];
+        for (k, backgrounds) in [Arc::new(Vec::new()), photo].into_iter().enumerate() {
+            let mut aug = Augment::light(backgrounds);
+            for seed in 0..16u64 {
+                aug.erase_probability = 0.0;
+                let off = make_sample(&with, &aug, size as u32, &mut Rng::new(seed));
+                aug.erase_probability = 1.0;
+                let on = make_sample(&with, &aug, size as u32, &mut Rng::new(seed));
+                assert_eq!(on.joints_px, off.joints_px, "the warp must be the same");
+                assert_eq!(on.heatmaps, off.heatmaps);
+                assert_eq!(on.pose, off.pose);
+                // The changed pixels lie in one rectangle of 2-30 % of the crop's area, and most
+                // pixels of that rectangle changed.
+                let n = size * size;
+                let changed: Vec<(usize, usize)> = (0..n)
+                    .filter(|&i| (0..3).any(|c| on.image[c * n + i] != off.image[c * n + i]))
+                    .map(|i| (i % size, i / size))
+                    .collect();
+                let (x0, x1) = (changed.iter().map(|p| p.0).min().unwrap(), changed.iter().map(|p| p.0).max().unwrap());
+                let (y0, y1) = (changed.iter().map(|p| p.1).min().unwrap(), changed.iter().map(|p| p.1).max().unwrap());
+                let area = ((x1 - x0 + 1) * (y1 - y0 + 1)) as f64 / n as f64;
+                assert!((0.015..=0.32).contains(&area), "seed {seed}: rectangle of {area} of the crop");
+                assert!(changed.len() as f64 >= 0.8 * area * n as f64, "seed {seed}: {} pixels changed", changed.len());
+                // A photograph's patch has its third channel at 77 everywhere.
+                let blue = (y0..=y1)
+                    .all(|y| (x0..=x1).all(|x| on.image[2 * n + y * size + x] == on.image[2 * n + y0 * size + x0]));
+                filled[k] += usize::from(blue);
+            }
+        }
+        // Without photographs every fill is noise; with one, about half are its patches.
+        assert_eq!(filled[0], 0);
+        assert!((3..=13).contains(&filled[1]), "{} of 16 rectangles from the photograph", filled[1]);
+        // With probability 0 (every level's default) no draw is made.
+        let aug = Augment::light(Arc::new(Vec::new())).with_erase(0.0);
+        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
+        let a = make_sample(&with, &aug, 64, &mut r1);
+        let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
+        assert_eq!(a.image, b.image);
+        assert_eq!(r1.next_u64(), r2.next_u64());
+        // A disabled augmentation stays off.
+        assert_eq!(Augment::none().with_erase(1.0).erase_probability, 0.0);
     }
 
     #[test]
