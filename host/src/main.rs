@@ -546,6 +546,15 @@ fn parse_share(text: &str) -> std::result::Result<f64, String> {
     if (0.0..=1.0).contains(&v) { Ok(v) } else { Err(format!("{v} is not between 0 and 1")) }
 }
 
+/// The share of crops an augmentation option (`--randconv`, `--erase`) asks for, refused when
+/// augmentation is off: it would silently do nothing.
+fn augmentation_share(flag: &str, share: f64, level: egograsp_host::train::sample::AugmentLevel) -> Result<f64> {
+    if share > 0.0 && level == egograsp_host::train::sample::AugmentLevel::None {
+        anyhow::bail!("{flag} is an augmentation: it needs --augment light or standard");
+    }
+    Ok(share)
+}
+
 fn parse_omit(list: &str) -> std::result::Result<egograsp_host::synth::look::LookOmit, String> {
     egograsp_host::synth::look::LookOmit::parse(list)
 }
@@ -759,14 +768,8 @@ fn run(cli: Cli) -> Result<()> {
             cfg.learning_rate = lr;
             cfg.train_pairs = train_pairs;
             cfg.augment = if no_augment { egograsp_host::train::sample::AugmentLevel::None } else { augment };
-            if randconv > 0.0 && cfg.augment == egograsp_host::train::sample::AugmentLevel::None {
-                anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
-            }
-            cfg.randconv = randconv;
-            if erase > 0.0 && cfg.augment == egograsp_host::train::sample::AugmentLevel::None {
-                anyhow::bail!("--erase is an augmentation: it needs --augment light or standard");
-            }
-            cfg.erase = erase;
+            cfg.randconv = augmentation_share("--randconv", randconv, cfg.augment)?;
+            cfg.erase = augmentation_share("--erase", erase, cfg.augment)?;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
@@ -1145,15 +1148,11 @@ fn run(cli: Cli) -> Result<()> {
             erase,
             out,
         } => {
-            use egograsp_host::train::sample::{Augment, AugmentLevel, augment_preview};
-            if randconv > 0.0 && augment == AugmentLevel::None {
-                anyhow::bail!("--randconv is an augmentation: it needs --augment light or standard");
-            }
+            use egograsp_host::train::sample::{Augment, augment_preview};
+            let randconv = augmentation_share("--randconv", randconv, augment)?;
+            let erase = augmentation_share("--erase", erase, augment)?;
             let (bgs, assets) =
                 backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
-            if erase > 0.0 && augment == AugmentLevel::None {
-                anyhow::bail!("--erase is an augmentation: it needs --augment light or standard");
-            }
             let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv).with_erase(erase);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());

@@ -659,14 +659,18 @@ fn style_note(cfg: &super::TrainConfig) -> String {
             omitted.push_str(&format!(" with {sigma} rad of jitter"));
         }
     }
-    let mut randconv =
-        if cfg.randconv > 0.0 { format!(", random convolutions on {} of crops", cfg.randconv) } else { String::new() };
+    let mut crop_augments = String::new();
+    if cfg.randconv > 0.0 {
+        crop_augments.push_str(&format!(", random convolutions on {} of crops", cfg.randconv));
+    }
     if cfg.erase > 0.0 {
-        randconv.push_str(&format!(", random erasing on {} of crops", cfg.erase));
+        crop_augments.push_str(&format!(", random erasing on {} of crops", cfg.erase));
     }
     match cfg.style {
-        super::sample::Style::Classic => randconv,
-        other => format!(", style {} (photographs and textures from --backgrounds{omitted}){randconv}", other.name()),
+        super::sample::Style::Classic => crop_augments,
+        other => {
+            format!(", style {} (photographs and textures from --backgrounds{omitted}){crop_augments}", other.name())
+        }
     }
 }
 
