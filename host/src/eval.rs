@@ -185,10 +185,22 @@ pub fn estimate_frame(
     scratch: &mut HandEstimate,
     out: &mut HandEstimate,
 ) -> Result<(), ModelError> {
+    estimate_frame_framed(est, a, 1.0, scratch, out)
+}
+
+/// `estimate_frame` with the labels' square scaled by `crop_scale` about its centre (1 is the
+/// training framing; `eval --crop-scale`).
+pub fn estimate_frame_framed(
+    est: &mut KeypointEstimator,
+    a: &Annotated,
+    crop_scale: f32,
+    scratch: &mut HandEstimate,
+    out: &mut HandEstimate,
+) -> Result<(), ModelError> {
     let (w, h) = a.rgb.dimensions();
     let view = RgbView { data: a.rgb.as_raw(), width: w as usize, height: h as usize };
     if has_label_crop(a) {
-        est.estimate(view, &gt_crop(a, est.input_size()), out)
+        est.estimate(view, &gt_crop_scaled(a, est.input_size(), crop_scale), out)
     } else {
         egograsp::pipeline::detect_still(est, view, a.left_hand, scratch, out).map(|_| ())
     }
@@ -248,6 +260,14 @@ pub struct EvalReport {
     pub auc_3d: Option<f32>,
     pub mean_3d_mm: Option<f32>,
     pub per_joint_3d_mm: Vec<Option<f32>>,
+    /// The labels' square was scaled by this about its centre (`eval --crop-scale`); absent
+    /// at 1, the training framing.
+    #[serde(skip_serializing_if = "is_one")]
+    pub crop_scale: f32,
+}
+
+fn is_one(v: &f32) -> bool {
+    *v == 1.0
 }
 
 /// One evaluated frame, for looking at where a model fails (`eval --frames-out`): in the
@@ -276,6 +296,23 @@ pub fn evaluate_frames(
     source: &Source,
     subset: Option<Subset>,
 ) -> Result<(EvalReport, Vec<FrameRecord>), EvalError> {
+    evaluate_frames_framed(model, source, subset, 1.0)
+}
+
+/// `evaluate_frames` with every labels' square scaled by `crop_scale` (`eval --crop-scale`):
+/// how much the model depends on the framing it was trained with. Frames cropped by the
+/// device's search (no labels) are searched as always.
+pub fn evaluate_frames_framed(
+    model: &Path,
+    source: &Source,
+    subset: Option<Subset>,
+    crop_scale: f32,
+) -> Result<(EvalReport, Vec<FrameRecord>), EvalError> {
+    if !(crop_scale.is_finite() && crop_scale > 0.0) {
+        return Err(EvalError::Usage(format!(
+            "--crop-scale {crop_scale}: give a positive number (1 is the training framing)"
+        )));
+    }
     let mut records = Vec::new();
     let mut est = KeypointEstimator::new(LoadedModel::load(model)?)?;
     let mut e2 = ErrorSet::new();
@@ -287,7 +324,7 @@ pub fn evaluate_frames(
         if !a.in_view.iter().any(|&v| v) {
             return Ok(());
         }
-        estimate_frame(est, a, &mut scratch, &mut out)?;
+        estimate_frame_framed(est, a, crop_scale, &mut scratch, &mut out)?;
         let errs: [f32; NUM_JOINTS] = std::array::from_fn(|j| {
             let (p, g) = (out.keypoints[j].xy_px, a.joints_2d_px[j]);
             ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt()
@@ -331,6 +368,7 @@ pub fn evaluate_frames(
         auc_3d: c3.as_ref().map(|c| c.auc),
         mean_3d_mm: e3.mean(),
         per_joint_3d_mm: e3.per_joint_mean(),
+        crop_scale,
     };
     Ok((report, records))
 }
@@ -439,8 +477,13 @@ pub fn source_name(source: &Source) -> String {
 /// The crop the evaluation feeds the model: the ground-truth joints' square with the
 /// training margin, mirrored for a left hand.
 pub fn gt_crop(a: &Annotated, input_size: usize) -> CropTransform {
+    gt_crop_scaled(a, input_size, 1.0)
+}
+
+/// `gt_crop` with the square's side multiplied by `scale` about the same centre.
+pub fn gt_crop_scaled(a: &Annotated, input_size: usize, scale: f32) -> CropTransform {
     let (centre, side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
-    egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side }.crop(input_size, a.left_hand)
+    egograsp::pipeline::Square { cx: centre[0], cy: centre[1], side: side * scale }.crop(input_size, a.left_hand)
 }
 
 /// Where `grasp eval` takes the 3-D pose it classifies from.

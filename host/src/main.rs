@@ -169,6 +169,11 @@ enum Command {
         /// augmentation on.
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         erase: f64,
+        /// Share of crops (0 to 1) whose image is made to end near the hand (black beyond a
+        /// square 1.2-1.6x the hand's extent), as in GANerated-style crops and at the frame's
+        /// border; needs augmentation on.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        image_edge: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
@@ -327,6 +332,10 @@ enum Command {
         /// so on (SUBSET: with_object, no_object or all), keeping the rest of the card.
         #[arg(long, value_name = "NAME")]
         record_card: Option<String>,
+        /// Scale the labels' crop square by this about its centre (1: the training framing):
+        /// how much the model depends on framing; not with --record-card.
+        #[arg(long, default_value_t = 1.0)]
+        crop_scale: f32,
     },
     /// Grasp classifier: train on synthetic grasps, or evaluate with a keypoint model.
     Grasp {
@@ -367,6 +376,11 @@ enum Command {
         /// augmentation on.
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         erase: f64,
+        /// Share of crops (0 to 1) whose image is made to end near the hand (black beyond a
+        /// square 1.2-1.6x the hand's extent), as in GANerated-style crops and at the frame's
+        /// border; needs augmentation on.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        image_edge: f64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -736,6 +750,7 @@ fn run(cli: Cli) -> Result<()> {
             no_augment,
             randconv,
             erase,
+            image_edge,
             style,
             style_omit,
             hand_texture,
@@ -770,6 +785,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.augment = if no_augment { egograsp_host::train::sample::AugmentLevel::None } else { augment };
             cfg.randconv = augmentation_share("--randconv", randconv, cfg.augment)?;
             cfg.erase = augmentation_share("--erase", erase, cfg.augment)?;
+            cfg.image_edge = augmentation_share("--image-edge", image_edge, cfg.augment)?;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;
@@ -962,12 +978,15 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
-        Command::Eval { model, dataset, subset, json, plot, frames_out, record_card } => {
+        Command::Eval { model, dataset, subset, json, plot, frames_out, record_card, crop_scale } => {
             let source = egograsp_host::eval::Source::parse(&dataset).map_err(anyhow::Error::msg)?;
             if let Some(name) = &record_card {
                 egograsp_host::eval::check_record_name(name)?;
+                if crop_scale != 1.0 {
+                    anyhow::bail!("--record-card records the training framing: leave --crop-scale at 1");
+                }
             }
-            let (r, records) = egograsp_host::eval::evaluate_frames(&model, &source, subset)?;
+            let (r, records) = egograsp_host::eval::evaluate_frames_framed(&model, &source, subset, crop_scale)?;
             if let Some(name) = &record_card {
                 let card =
                     egograsp_host::eval::record_in_card(&model, &egograsp_host::eval::keypoint_metrics(name, &r))?;
@@ -1146,14 +1165,20 @@ fn run(cli: Cli) -> Result<()> {
             augment,
             randconv,
             erase,
+            image_edge,
             out,
         } => {
             use egograsp_host::train::sample::{Augment, augment_preview};
             let randconv = augmentation_share("--randconv", randconv, augment)?;
             let erase = augmentation_share("--erase", erase, augment)?;
+            let image_edge = augmentation_share("--image-edge", image_edge, augment)?;
             let (bgs, assets) =
                 backgrounds_and_assets_omitting(backgrounds.as_deref(), style_omit, hand_texture, table, posture)?;
-            let aug = Augment::at(augment, bgs).with_assets(assets).with_randconv(randconv).with_erase(erase);
+            let aug = Augment::at(augment, bgs)
+                .with_assets(assets)
+                .with_randconv(randconv)
+                .with_erase(erase)
+                .with_image_edge(image_edge);
             augment_preview(&out, seed, &aug, style)?;
             println!("wrote {}", out.display());
         }

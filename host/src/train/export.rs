@@ -666,6 +666,9 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     if cfg.erase > 0.0 {
         crop_augments.push_str(&format!(", random erasing on {} of crops", cfg.erase));
     }
+    if cfg.image_edge > 0.0 {
+        crop_augments.push_str(&format!(", the image ending near the hand on {} of crops", cfg.image_edge));
+    }
     match cfg.style {
         super::sample::Style::Classic => crop_augments,
         other => {

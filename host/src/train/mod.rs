@@ -74,6 +74,10 @@ pub struct TrainConfig {
     /// --erase`); 0 in checkpoints from before it existed.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub erase: f64,
+    /// Share of crops whose image ends near the hand (`sample::end_image_near_hand`, `train
+    /// --image-edge`); 0 in checkpoints from before it existed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub image_edge: f64,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -145,6 +149,7 @@ impl TrainConfig {
             augment: sample::AugmentLevel::Standard,
             randconv: 0.0,
             erase: 0.0,
+            image_edge: 0.0,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -875,7 +880,10 @@ pub fn read_log(path: &Path) -> Vec<LogLine> {
 
 /// Convenience for callers that already hold a shared background list.
 pub fn augment_for(cfg: &TrainConfig, backgrounds: Arc<Vec<image::RgbImage>>) -> Augment {
-    Augment::at(cfg.augment, backgrounds).with_randconv(cfg.randconv).with_erase(cfg.erase)
+    Augment::at(cfg.augment, backgrounds)
+        .with_randconv(cfg.randconv)
+        .with_erase(cfg.erase)
+        .with_image_edge(cfg.image_edge)
 }
 
 // Without the gpu feature only: with it, asking for the GPU is not an error.

@@ -277,6 +277,9 @@ pub struct Augment {
     /// Probability that a rectangle of the crop is erased (`random_erase`); 0 in every level,
     /// set by `train --erase`. At 0 no random number is drawn for it.
     pub erase_probability: f64,
+    /// Probability that the image is made to end near the hand (`end_image_near_hand`); 0 in
+    /// every level, set by `train --image-edge`. At 0 no random number is drawn for it.
+    pub image_edge_probability: f64,
 }
 
 impl Augment {
@@ -295,6 +298,7 @@ impl Augment {
             brightness_range: (0.0, 0.0),
             randconv_probability: 0.0,
             erase_probability: 0.0,
+            image_edge_probability: 0.0,
         }
     }
 
@@ -313,6 +317,7 @@ impl Augment {
             brightness_range: (-30.0, 30.0),
             randconv_probability: 0.0,
             erase_probability: 0.0,
+            image_edge_probability: 0.0,
         }
     }
 
@@ -334,6 +339,7 @@ impl Augment {
             brightness_range: (-15.0, 15.0),
             randconv_probability: 0.0,
             erase_probability: 0.0,
+            image_edge_probability: 0.0,
         }
     }
 
@@ -349,6 +355,15 @@ impl Augment {
     pub fn with_erase(mut self, p: f64) -> Self {
         if self.enabled {
             self.erase_probability = p;
+        }
+        self
+    }
+
+    /// The image ending near the hand on a share `p` of the crops; a disabled augmentation
+    /// stays off.
+    pub fn with_image_edge(mut self, p: f64) -> Self {
+        if self.enabled {
+            self.image_edge_probability = p;
         }
         self
     }
@@ -642,6 +657,9 @@ pub fn make_sample(a: &Annotated, aug: &Augment, input_size: u32, rng: &mut Rng)
     let mut a = a.clone();
     if aug.enabled {
         augment_appearance(&mut a, aug, rng);
+        if aug.image_edge_probability > 0.0 && rng.f64() < aug.image_edge_probability {
+            end_image_near_hand(&mut a, rng);
+        }
     }
     let (mut centre, mut side) = hand_square(&a.joints_2d_px, &a.in_view, CROP_MARGIN);
     let mut angle = 0.0;
@@ -662,6 +680,54 @@ pub fn make_sample(a: &Annotated, aug: &Augment, input_size: u32, rng: &mut Rng)
     }
     let joints_px = a.joints_2d_px.map(|p| m.apply(p));
     encode(&crop, &joints_px, &a.in_view, a.joints_3d_mm.as_ref(), angle, a.feix)
+}
+
+/// Smallest and largest side of the square kept by `end_image_near_hand`, in units of the
+/// labelled joints' extent (the realistic set's 256-px images span 1.27-1.52x, tenth to
+/// ninetieth percentile). Half the smallest side (0.6) exceeds the joints' half extent plus
+/// the largest offset of the square's centre (0.5 + 0.08), so every joint stays inside.
+pub const IMAGE_EDGE_SIDE: (f64, f64) = (1.2, 1.6);
+
+/// Blacks out the image outside a square around the hand, so that the crop, whose side is
+/// 1.5x the joints' extent, reaches past the image's end and reads black there. Our renders
+/// leave room around the hand, so training crops never did; but in GANerated-style crops the
+/// hand fills a 256-px image (on the realistic set 16.5 % of the 1.5x square lies outside it,
+/// on our own renders none; docs/models.md, "Where the realistic set differs, tested at
+/// evaluation"), and on the board a hand at the frame's border does the same. The square's
+/// side is 1.2–1.6x the joints' extent, its centre moved by up to 0.08 of it on each axis;
+/// every joint stays inside, so the labels are unchanged.
+/// Returns the kept square as its left, top and side in pixels (`None` without joints).
+pub fn end_image_near_hand(a: &mut Annotated, rng: &mut Rng) -> Option<[f64; 3]> {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for (j, p) in a.joints_2d_px.iter().enumerate() {
+        if a.in_view[j] && p[0].is_finite() && p[1].is_finite() {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    let extent = f64::from((hi[0] - lo[0]).max(hi[1] - lo[1]));
+    let side = rng.range(IMAGE_EDGE_SIDE.0, IMAGE_EDGE_SIDE.1) * extent;
+    let centre: [f64; 2] = std::array::from_fn(|k| 0.5 * f64::from(lo[k] + hi[k]) + rng.range(-0.08, 0.08) * extent);
+    if !(extent > 0.0 && side.is_finite()) {
+        return None;
+    }
+    let (x0, x1) = (centre[0] - 0.5 * side, centre[0] + 0.5 * side);
+    let (y0, y1) = (centre[1] - 0.5 * side, centre[1] + 0.5 * side);
+    let (w, h) = a.rgb.dimensions();
+    for y in 0..h {
+        // Pixel centres inside the square are kept, as the crop reads a pixel by its centre.
+        let cy = f64::from(y) + 0.5;
+        let row_inside = cy >= y0 && cy < y1;
+        for x in 0..w {
+            let cx = f64::from(x) + 0.5;
+            if !(row_inside && cx >= x0 && cx < x1) {
+                a.rgb.put_pixel(x, y, image::Rgb([0, 0, 0]));
+            }
+        }
+    }
+    Some([x0, y0, side])
 }
 
 /// Random erasing (Zhong, Zheng, Kang, Li, Yang, "Random Erasing Data Augmentation", AAAI
@@ -968,6 +1034,78 @@ mod tests {
         assert_eq!(r1.next_u64(), r2.next_u64());
         // A disabled augmentation stays off.
         assert_eq!(Augment::none().with_erase(1.0).erase_probability, 0.0);
+    }
+
+    #[test]
+    fn the_image_ends_near_the_hand_on_a_square_that_keeps_every_joint_and_is_off_at_zero() {
+        for seed in 0..16u64 {
+            let (with, _) = synthetic_pair(7, seed, 160);
+            let mut a = with.clone();
+            let [x0, y0, side] = end_image_near_hand(&mut a, &mut Rng::new(seed)).unwrap();
+            let (lo, hi) = (0..2).fold(([f32::MAX; 2], [f32::MIN; 2]), |(mut lo, mut hi), k| {
+                for (j, p) in with.joints_2d_px.iter().enumerate().filter(|(j, _)| with.in_view[*j]) {
+                    let _ = j;
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+                (lo, hi)
+            });
+            let extent = f64::from((hi[0] - lo[0]).max(hi[1] - lo[1]));
+            let ratio = side / extent;
+            assert!(
+                (IMAGE_EDGE_SIDE.0..=IMAGE_EDGE_SIDE.1).contains(&ratio),
+                "seed {seed}: side {ratio} of the extent"
+            );
+            let (w, h) = a.rgb.dimensions();
+            let (mut kept, mut blacked) = (0usize, 0usize);
+            for y in 0..h {
+                for x in 0..w {
+                    let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+                    let inside = cx >= x0 && cx < x0 + side && cy >= y0 && cy < y0 + side;
+                    if inside {
+                        assert_eq!(a.rgb.get_pixel(x, y), with.rgb.get_pixel(x, y), "seed {seed}: ({x}, {y}) changed");
+                        kept += 1;
+                    } else {
+                        assert_eq!(a.rgb.get_pixel(x, y).0, [0, 0, 0], "seed {seed}: ({x}, {y}) not black");
+                        blacked += usize::from(with.rgb.get_pixel(x, y).0 != [0, 0, 0]);
+                    }
+                }
+            }
+            // Every labelled joint, and one pixel around it, lies in the kept square.
+            for (j, p) in with.joints_2d_px.iter().enumerate().filter(|(j, _)| with.in_view[*j]) {
+                let (px, py) = (f64::from(p[0]), f64::from(p[1]));
+                assert!(px - 1.0 >= x0 && px + 1.0 < x0 + side, "seed {seed}: joint {j} at x {px}");
+                assert!(py - 1.0 >= y0 && py + 1.0 < y0 + side, "seed {seed}: joint {j} at y {py}");
+            }
+            assert_eq!(a.joints_2d_px, with.joints_2d_px);
+            assert!(kept > 0 && blacked > 0, "seed {seed}: {kept} kept, {blacked} blacked");
+        }
+        // Through the crop: with the option on every sample's crop reads black beyond the
+        // image's end somewhere (a 1.5x crop around a square of at most 1.6x the extent, with
+        // light jitter); without it, our renders leave room around the hand.
+        let black = |s: &Sample, n: usize| -> f64 {
+            (0..n).filter(|&i| (0..3).all(|c| s.image[c * n + i] == s.image[c * n])).count() as f64 / n as f64
+        };
+        let (mut on_black, mut off_black) = (0usize, 0usize);
+        for seed in 0..16u64 {
+            let (with, _) = synthetic_pair(7, seed, 160);
+            let aug = Augment::light(Arc::new(Vec::new()));
+            let on = make_sample(&with, &aug.clone().with_image_edge(1.0), 64, &mut Rng::new(seed));
+            let off = make_sample(&with, &aug, 64, &mut Rng::new(seed));
+            on_black += usize::from(black(&on, 64 * 64) > 0.02);
+            off_black += usize::from(black(&off, 64 * 64) > 0.02);
+        }
+        assert!(on_black >= 12, "{on_black} of 16 crops reach past the image's end");
+        assert!(off_black <= 2, "{off_black} of 16 crops without the option");
+        // With probability 0 (every level's default) no draw is made.
+        let aug = Augment::light(Arc::new(Vec::new())).with_image_edge(0.0);
+        let (with, _) = synthetic_pair(7, 1, 128);
+        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
+        let a = make_sample(&with, &aug, 64, &mut r1);
+        let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
+        assert_eq!(a.image, b.image);
+        assert_eq!(r1.next_u64(), r2.next_u64());
+        assert_eq!(Augment::none().with_image_edge(1.0).image_edge_probability, 0.0);
     }
 
     #[test]

@@ -523,3 +523,36 @@ fn evaluations_record_their_figures_in_the_card_and_keep_the_rest() {
     assert!(e.contains("grasp-feix33.json"), "{e}");
     assert!(!tmp.path().join("grasp-feix33.json").exists());
 }
+
+#[test]
+fn eval_crop_scale_widens_the_labels_square_about_its_centre_and_costs_accuracy() {
+    // The crop: the same centre, a side 1.6x as long.
+    let (with, _) = synthetic_pair(SEED, 0, 256);
+    let (base, wide) = (eval::gt_crop(&with, 96), eval::gt_crop_scaled(&with, 96, 1.6));
+    assert!((wide.linear[0][0] / base.linear[0][0] - 1.6).abs() < 1e-5, "{wide:?} against {base:?}");
+    let centre = |t: &egograsp::heatmap::CropTransform| {
+        let c = 47.5;
+        [
+            t.linear[0][0] * c + t.linear[0][1] * c + t.translation[0],
+            t.linear[1][0] * c + t.linear[1][1] * c + t.translation[1],
+        ]
+    };
+    let (cb, cw) = (centre(&base), centre(&wide));
+    assert!((cb[0] - cw[0]).abs() < 1e-3 && (cb[1] - cw[1]).abs() < 1e-3, "{cb:?} against {cw:?}");
+
+    // Scale 1 is the plain evaluation; a wider square puts the hand smaller in the input.
+    let src = Source::Synthetic { seed: SEED, count: 4, size: 256 };
+    let (plain, _) = eval::evaluate_frames(&model(), &src, None).unwrap();
+    let (one, _) = eval::evaluate_frames_framed(&model(), &src, None, 1.0).unwrap();
+    assert_eq!((one.auc_2d, one.mean_2d_px), (plain.auc_2d, plain.mean_2d_px));
+    let (wider, _) = eval::evaluate_frames_framed(&model(), &src, None, 1.6).unwrap();
+    eprintln!("crop scale 1: {:.2} px, 1.6: {:.2} px", plain.mean_2d_px, wider.mean_2d_px);
+    assert!(wider.mean_2d_px > plain.mean_2d_px + 1.0, "{} against {}", wider.mean_2d_px, plain.mean_2d_px);
+    // The report says so, and only when it is not the training framing.
+    assert!(serde_json::to_value(&plain).unwrap().get("crop_scale").is_none());
+    assert_eq!(serde_json::to_value(&wider).unwrap()["crop_scale"], serde_json::json!(1.6f32));
+    for bad in [0.0, -1.0, f32::NAN] {
+        let e = eval::evaluate_frames_framed(&model(), &src, None, bad).unwrap_err();
+        assert!(e.to_string().contains("--crop-scale"), "{e}");
+    }
+}
