@@ -36,7 +36,7 @@ fn missing_model_is_a_clear_error_with_exit_code_4() {
     let out = egograsp(&[], dir.path());
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("models/edge96-posture-int8.onnx: not found"), "{stderr}");
+    assert!(stderr.contains("models/edge96-border-int8.onnx: not found"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
@@ -45,12 +45,12 @@ fn malformed_model_card_names_the_card() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     std::fs::create_dir(&models).unwrap();
-    std::fs::write(models.join("edge96-posture-int8.onnx"), b"x").unwrap();
-    std::fs::write(models.join("edge96-posture-int8.json"), br#"{"format_version": 1, "name": 3}"#).unwrap();
+    std::fs::write(models.join("edge96-border-int8.onnx"), b"x").unwrap();
+    std::fs::write(models.join("edge96-border-int8.json"), br#"{"format_version": 1, "name": 3}"#).unwrap();
     let out = egograsp(&[], dir.path());
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("model card ") && stderr.contains("models/edge96-posture-int8.json"), "{stderr}");
+    assert!(stderr.contains("model card ") && stderr.contains("models/edge96-border-int8.json"), "{stderr}");
     assert!(stderr.contains("not a valid model card"), "{stderr}");
 }
 
@@ -187,7 +187,7 @@ fn precision_takes_each_models_sibling_and_refuses_a_card_that_disagrees() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     std::fs::create_dir(&models).unwrap();
-    for f in ["edge96-posture-int8", "detector-int8", "grasp-feix33-posture"] {
+    for f in ["edge96-border-int8", "detector-int8", "grasp-feix33-posture"] {
         for ext in ["onnx", "json"] {
             std::fs::copy(repo.join(format!("models/{f}.{ext}")), models.join(format!("{f}.{ext}"))).unwrap();
         }
@@ -196,11 +196,11 @@ fn precision_takes_each_models_sibling_and_refuses_a_card_that_disagrees() {
     let out = egograsp(&["run", "--replay", "nowhere", "--precision", "f32"], dir.path());
     let (_, stderr) = text(&out);
     assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("models/edge96-posture-f32.onnx: not found"), "{stderr}");
+    assert!(stderr.contains("models/edge96-border-f32.onnx: not found"), "{stderr}");
     // A file without the -int8 / -f32 suffix is kept, and its card's precision is checked.
-    std::fs::copy(models.join("edge96-posture-int8.onnx"), models.join("mine.onnx")).unwrap();
-    let card = std::fs::read_to_string(models.join("edge96-posture-int8.json")).unwrap();
-    std::fs::write(models.join("mine.json"), card.replace("\"edge96-posture-int8.onnx\"", "\"mine.onnx\"")).unwrap();
+    std::fs::copy(models.join("edge96-border-int8.onnx"), models.join("mine.onnx")).unwrap();
+    let card = std::fs::read_to_string(models.join("edge96-border-int8.json")).unwrap();
+    std::fs::write(models.join("mine.json"), card.replace("\"edge96-border-int8.onnx\"", "\"mine.onnx\"")).unwrap();
     let out =
         egograsp(&["run", "--replay", "nowhere", "--model", "models/mine.onnx", "--precision", "f32"], dir.path());
     let (_, stderr) = text(&out);
