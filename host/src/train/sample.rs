@@ -698,19 +698,12 @@ pub const IMAGE_EDGE_SIDE: (f64, f64) = (1.2, 1.6);
 /// every joint stays inside, so the labels are unchanged.
 /// Returns the kept square as its left, top and side in pixels (`None` without joints).
 pub fn end_image_near_hand(a: &mut Annotated, rng: &mut Rng) -> Option<[f64; 3]> {
-    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
-    for (j, p) in a.joints_2d_px.iter().enumerate() {
-        if a.in_view[j] && p[0].is_finite() && p[1].is_finite() {
-            for k in 0..2 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-    }
-    let extent = f64::from((hi[0] - lo[0]).max(hi[1] - lo[1]));
+    // The joints' bounding square at margin 1: its centre and the joints' extent.
+    let (hand_centre, extent) = hand_square(&a.joints_2d_px, &a.in_view, 1.0);
+    let extent = f64::from(extent);
     let side = rng.range(IMAGE_EDGE_SIDE.0, IMAGE_EDGE_SIDE.1) * extent;
-    let centre: [f64; 2] = std::array::from_fn(|k| 0.5 * f64::from(lo[k] + hi[k]) + rng.range(-0.08, 0.08) * extent);
-    if !(extent > 0.0 && side.is_finite()) {
+    let centre: [f64; 2] = std::array::from_fn(|k| f64::from(hand_centre[k]) + rng.range(-0.08, 0.08) * extent);
+    if !a.in_view.iter().zip(&a.joints_2d_px).any(|(&v, p)| v && p[0].is_finite() && p[1].is_finite()) {
         return None;
     }
     let (x0, x1) = (centre[0] - 0.5 * side, centre[0] + 0.5 * side);
@@ -987,6 +980,16 @@ mod tests {
         assert_eq!(r1.next_u64(), r2.next_u64());
     }
 
+    /// An option at probability 0 (every level's default) draws no random number: the sample
+    /// and the stream after it are those of the light level without it.
+    fn assert_no_draw_at_zero(a: &Annotated, aug: Augment) {
+        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
+        let with_option = make_sample(a, &aug, 64, &mut r1);
+        let without = make_sample(a, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
+        assert_eq!(with_option.image, without.image);
+        assert_eq!(r1.next_u64(), r2.next_u64());
+    }
+
     #[test]
     fn random_erasing_replaces_one_rectangle_keeps_the_labels_and_is_off_at_zero() {
         let (with, _) = synthetic_pair(5, 2, 128);
@@ -1025,13 +1028,7 @@ mod tests {
         // Without photographs every fill is noise; with one, about half are its patches.
         assert_eq!(filled[0], 0);
         assert!((3..=13).contains(&filled[1]), "{} of 16 rectangles from the photograph", filled[1]);
-        // With probability 0 (every level's default) no draw is made.
-        let aug = Augment::light(Arc::new(Vec::new())).with_erase(0.0);
-        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
-        let a = make_sample(&with, &aug, 64, &mut r1);
-        let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
-        assert_eq!(a.image, b.image);
-        assert_eq!(r1.next_u64(), r2.next_u64());
+        assert_no_draw_at_zero(&with, Augment::light(Arc::new(Vec::new())).with_erase(0.0));
         // A disabled augmentation stays off.
         assert_eq!(Augment::none().with_erase(1.0).erase_probability, 0.0);
     }
@@ -1042,15 +1039,8 @@ mod tests {
             let (with, _) = synthetic_pair(7, seed, 160);
             let mut a = with.clone();
             let [x0, y0, side] = end_image_near_hand(&mut a, &mut Rng::new(seed)).unwrap();
-            let (lo, hi) = (0..2).fold(([f32::MAX; 2], [f32::MIN; 2]), |(mut lo, mut hi), k| {
-                for (j, p) in with.joints_2d_px.iter().enumerate().filter(|(j, _)| with.in_view[*j]) {
-                    let _ = j;
-                    lo[k] = lo[k].min(p[k]);
-                    hi[k] = hi[k].max(p[k]);
-                }
-                (lo, hi)
-            });
-            let extent = f64::from((hi[0] - lo[0]).max(hi[1] - lo[1]));
+            let (_, extent) = hand_square(&with.joints_2d_px, &with.in_view, 1.0);
+            let extent = f64::from(extent);
             let ratio = side / extent;
             assert!(
                 (IMAGE_EDGE_SIDE.0..=IMAGE_EDGE_SIDE.1).contains(&ratio),
@@ -1097,14 +1087,7 @@ mod tests {
         }
         assert!(on_black >= 12, "{on_black} of 16 crops reach past the image's end");
         assert!(off_black <= 2, "{off_black} of 16 crops without the option");
-        // With probability 0 (every level's default) no draw is made.
-        let aug = Augment::light(Arc::new(Vec::new())).with_image_edge(0.0);
-        let (with, _) = synthetic_pair(7, 1, 128);
-        let (mut r1, mut r2) = (Rng::new(9), Rng::new(9));
-        let a = make_sample(&with, &aug, 64, &mut r1);
-        let b = make_sample(&with, &Augment::light(Arc::new(Vec::new())), 64, &mut r2);
-        assert_eq!(a.image, b.image);
-        assert_eq!(r1.next_u64(), r2.next_u64());
+        assert_no_draw_at_zero(&synthetic_pair(7, 1, 128).0, Augment::light(Arc::new(Vec::new())).with_image_edge(0.0));
         assert_eq!(Augment::none().with_image_edge(1.0).image_edge_probability, 0.0);
     }
 
