@@ -54,8 +54,8 @@ pub enum DetectorCommand {
     Train {
         #[arg(long)]
         out: PathBuf,
-        /// det-s (160x128 input, shipped), det-s120 (the same network on 160x120: a 4:3 frame without letterbox rows) or det-tiny (tests).
-        #[arg(long, default_value = "det-s")]
+        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init runs in the layout it was trained in: the shipped one needs det-s120.
+        #[arg(long, default_value = "det-s120")]
         net: String,
         #[arg(long, default_value_t = 1)]
         seed: u64,
