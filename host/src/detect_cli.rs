@@ -54,7 +54,7 @@ pub enum DetectorCommand {
     Train {
         #[arg(long)]
         out: PathBuf,
-        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init runs in the layout it was trained in: the shipped one needs det-s120.
+        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init must be of the same layout (refused otherwise): the shipped one is det-s120.
         #[arg(long, default_value = "det-s120")]
         net: String,
         #[arg(long, default_value_t = 1)]

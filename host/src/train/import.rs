@@ -56,11 +56,30 @@ fn tensor_values(t: &tract_onnx::pb::TensorProto) -> Option<Vec<f32>> {
     Some(t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
 }
 
-fn read_layers(path: &Path) -> Result<Vec<Layer>, ImportError> {
+fn read_graph(path: &Path) -> Result<tract_onnx::pb::GraphProto, ImportError> {
     let bytes = std::fs::read(path).map_err(|source| ImportError::Io { path: path.into(), source })?;
     let model = tract_onnx::pb::ModelProto::decode(bytes.as_slice())
         .map_err(|e| ImportError::Decode { path: path.into(), message: e.to_string() })?;
-    let graph = model.graph.ok_or_else(|| ImportError::Graph { path: path.into(), message: "no graph".into() })?;
+    model.graph.ok_or_else(|| ImportError::Graph { path: path.into(), message: "no graph".into() })
+}
+
+/// The first graph input's fixed dimensions (`None` for a symbolic or missing one).
+fn input_dims(graph: &tract_onnx::pb::GraphProto) -> Option<Vec<usize>> {
+    use tract_onnx::pb::{tensor_shape_proto::dimension::Value, type_proto::Value as Type};
+    let Type::TensorType(t) = graph.input.first()?.r#type.as_ref()?.value.as_ref()?;
+    t.shape
+        .as_ref()?
+        .dim
+        .iter()
+        .map(|d| match d.value {
+            Some(Value::DimValue(v)) if v > 0 => Some(v as usize),
+            _ => None,
+        })
+        .collect()
+}
+
+fn read_layers(path: &Path) -> Result<Vec<Layer>, ImportError> {
+    let graph = read_graph(path)?;
     if graph.node.iter().any(|n| n.op_type == "QLinearConv") {
         return Err(ImportError::Graph {
             path: path.into(),
@@ -487,6 +506,23 @@ pub fn det_net_from_onnx(
     set_conv(&mut net.head, head.weight, device);
     net.head.bias = Some(param(head.bias, [DET_CHANNELS], device));
     r.finish(&cfg.name)?;
+    // The weights of `det-s` and `det-s120` have the same shapes (a keypoint file is refused
+    // above by its layers), but each file's grid sits on its own layout: run at the other, the
+    // shipped weights lose 8 points of recall (docs/detector.md, "A detector without letterbox
+    // rows"), so a mismatch is refused.
+    let want = vec![1, 3, cfg.input_h, cfg.input_w];
+    let dims = input_dims(&read_graph(path)?);
+    if dims.as_ref() != Some(&want) {
+        let shown = dims.map_or_else(|| "no fixed shape".to_string(), |d| format!("{d:?}"));
+        return Err(ImportError::Graph {
+            path: path.into(),
+            message: format!(
+                "takes input {shown}, but --net {} takes {want:?}; pick the net the file was trained as \
+                 (det-s: 160x128, det-s120: 160x120)",
+                cfg.name
+            ),
+        });
+    }
     if !calibration.is_empty() {
         let m = measure(calibration, [cfg.input_h, cfg.input_w], device, |x, m| record_det(&net, x, m));
         let mut bns = vec![&mut net.c1.bn, &mut net.c2.bn];
@@ -759,6 +795,7 @@ mod tests {
         let odd = DetConfig { name: "det-tiny-40".into(), input_h: 40, ..DetConfig::tiny() };
         assert_eq!((DetConfig::tiny().crop(), odd.crop()), (None, Some([5, 8])));
         assert_eq!((DetConfig::small().crop(), DetConfig::small_120().crop()), (None, Some([15, 20])));
+        let odd_cfg = odd.clone();
         for cfg in [DetConfig::tiny(), odd] {
             device.seed(5);
             let (w, h) = (cfg.input_w, cfg.input_h);
@@ -809,6 +846,10 @@ mod tests {
                 max_diff(&train_mode, &o1)
             );
         }
+        // A file of the other layout is refused, naming both (the weights alone would load).
+        let tiny48 = dir.path().join("det-tiny-f32.onnx");
+        let e = det_net_from_onnx(&tiny48, &odd_cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("det-tiny-f32.onnx") && e.contains("[1, 3, 48, 64]") && e.contains("[1, 3, 40, 64]"), "{e}");
         // A keypoint export is not a detector: refused naming the layer.
         let kp = HandNet::new(&NetConfig::tiny(), &device);
         let kp_path = dir.path().join("kp.onnx");
