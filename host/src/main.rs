@@ -211,6 +211,11 @@ enum Command {
         /// `export`, the soup itself is the model.
         #[arg(long, value_delimiter = ',')]
         soup: Vec<PathBuf>,
+        /// With --soup: how many files --init counts as in the average (default 1). A soup
+        /// that `export` wrote, given as --init with the number of its ingredients, gives with
+        /// new runs the uniform soup of all of them without the ingredients' files.
+        #[arg(long)]
+        init_weight: Option<f64>,
         /// cpu (Flex backend) or gpu (CUDA GPU 0; needs a build with `--features gpu`).
         #[arg(long, value_enum, default_value = "cpu")]
         device: egograsp_host::train::Compute,
@@ -762,6 +767,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             init,
             soup,
+            init_weight,
             device,
             data,
             synthetic_share,
@@ -792,6 +798,15 @@ fn run(cli: Cli) -> Result<()> {
             cfg.workers = workers;
             if !soup.is_empty() && init.is_none() {
                 anyhow::bail!("--soup averages with --init's weights: pass --init FILE-f32.onnx");
+            }
+            if let Some(w) = init_weight {
+                if soup.is_empty() {
+                    anyhow::bail!("--init-weight weighs --init in a soup: pass --soup FILE[,FILE...] too");
+                }
+                if !(w.is_finite() && w > 0.0) {
+                    anyhow::bail!("--init-weight {w}: must be a positive number of files");
+                }
+                cfg.init_weight = w;
             }
             cfg.init_from = init;
             cfg.soup = soup;

@@ -707,12 +707,22 @@ fn lineage(cfg: &super::TrainConfig) -> String {
                 None => format!("{} (whose card could not be read)", p.display()),
             })
             .collect();
-        out.push_str(&format!(
-            ", its weights averaged (a uniform model soup of {} f32 files) with {}; and {}",
-            1 + cfg.soup.len(),
-            parts.join(", "),
-            init.display()
-        ));
+        if cfg.init_weight == 1.0 {
+            out.push_str(&format!(
+                ", its weights averaged (a uniform model soup of {} f32 files) with {}; and {}",
+                1 + cfg.soup.len(),
+                parts.join(", "),
+                init.display()
+            ));
+        } else {
+            out.push_str(&format!(
+                ", its weights counted as {} files and averaged (a model soup of {} f32 files' worth) with {}; and {}",
+                cfg.init_weight,
+                cfg.init_weight + cfg.soup.len() as f64,
+                parts.join(", "),
+                init.display()
+            ));
+        }
     }
     // A chain longer than this is a loop of configs naming each other.
     for _ in 0..16 {

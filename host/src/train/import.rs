@@ -131,8 +131,16 @@ fn read_layers(path: &Path) -> Result<Vec<Layer>, ImportError> {
 /// the same network, fine-tuned from one parent): a uniform model soup (Wortsman et al.,
 /// "Model soups", ICML 2022). Averaging the folded weights is averaging the networks'
 /// inference-time parameters; the batch norms are then re-inflated on the average.
-fn soup_layers(path: &Path, soup: &[PathBuf]) -> Result<Vec<Layer>, ImportError> {
+/// `path` counts as `init_weight` files: a soup given as `path` stands for its ingredients, so
+/// that adding runs to it gives the uniform soup of them all without their files.
+fn soup_layers(path: &Path, soup: &[PathBuf], init_weight: f32) -> Result<Vec<Layer>, ImportError> {
     let mut layers = read_layers(path)?;
+    if !soup.is_empty() {
+        // `path` may itself be a soup of `init_weight` files: it counts as that many.
+        for l in &mut layers {
+            l.weight.iter_mut().chain(l.bias.iter_mut()).for_each(|v| *v *= init_weight);
+        }
+    }
     for other in soup {
         let more = read_layers(other)?;
         if more.len() != layers.len() {
@@ -166,7 +174,7 @@ fn soup_layers(path: &Path, soup: &[PathBuf]) -> Result<Vec<Layer>, ImportError>
         }
     }
     if !soup.is_empty() {
-        let k = 1.0 / (1 + soup.len()) as f32;
+        let k = 1.0 / (init_weight + soup.len() as f32);
         for l in &mut layers {
             l.weight.iter_mut().chain(l.bias.iter_mut()).for_each(|v| *v *= k);
         }
@@ -275,18 +283,20 @@ pub fn net_from_onnx(
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<HandNet, ImportError> {
-    net_from_onnx_soup(path, &[], cfg, calibration, device)
+    net_from_onnx_soup(path, &[], 1.0, cfg, calibration, device)
 }
 
-/// `net_from_onnx` of the uniform average of `path` and the files of `soup` (`soup_layers`).
+/// `net_from_onnx` of the average of `path` (counted `init_weight` times) and the files of
+/// `soup` (`soup_layers`).
 pub fn net_from_onnx_soup(
     path: &Path,
     soup: &[PathBuf],
+    init_weight: f32,
     cfg: &NetConfig,
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<HandNet, ImportError> {
-    let mut r = Reader { path, layers: soup_layers(path, soup)?.into_iter(), index: 0 };
+    let mut r = Reader { path, layers: soup_layers(path, soup, init_weight)?.into_iter(), index: 0 };
     let mut net = HandNet::new(cfg, device);
     load_conv_bn(&mut r, &mut net.stem, "the stem", device)?;
     for (s, stage) in net.stages.iter_mut().enumerate() {
@@ -730,7 +740,7 @@ mod tests {
         };
         let (a, b) = (write(3, "a-f32.onnx"), write(4, "b-f32.onnx"));
         let (la, lb) = (read_layers(&a).expect("a"), read_layers(&b).expect("b"));
-        let mean = soup_layers(&a, std::slice::from_ref(&b)).expect("soup");
+        let mean = soup_layers(&a, std::slice::from_ref(&b), 1.0).expect("soup");
         assert_eq!(mean.len(), la.len());
         let mut moved = 0.0f32;
         for ((m, x), y) in mean.iter().zip(&la).zip(&lb) {
@@ -748,14 +758,23 @@ mod tests {
         // The two seeds' weights differ, so the mean is neither file.
         assert!(moved > 1e-3, "the soup equals its first file");
         // A soup of a file with itself is that file, and reads back into the same network.
-        let same = soup_layers(&a, &[a.clone(), a.clone()]).expect("soup");
+        let same = soup_layers(&a, &[a.clone(), a.clone()], 1.0).expect("soup");
         for (m, x) in same.iter().zip(&la) {
             assert!(max_diff(&m.weight, &x.weight) < 1e-6 && max_diff(&m.bias, &x.bias) < 1e-6);
+        }
+        // --init counting as 3 files: the soup of a, a, a and b, weights 3/4 and 1/4.
+        let weighted = soup_layers(&a, std::slice::from_ref(&b), 3.0).expect("weighted soup");
+        let spelt_out = soup_layers(&a, &[a.clone(), a.clone(), b.clone()], 1.0).expect("soup of four");
+        for ((w, s), (x, y)) in weighted.iter().zip(&spelt_out).zip(la.iter().zip(&lb)) {
+            assert!(max_diff(&w.weight, &s.weight) < 1e-5 && max_diff(&w.bias, &s.bias) < 1e-5);
+            for ((v, p), q) in w.weight.iter().zip(&x.weight).zip(&y.weight) {
+                assert!((v - (0.75 * p + 0.25 * q)).abs() <= 1e-5 * (1.0 + p.abs() + q.abs()), "{v} from {p} and {q}");
+            }
         }
         let images = synthetic_images(5, 4, cfg.input_size);
         let flat: Vec<f32> = images.iter().flatten().copied().collect();
         let one = net_from_onnx(&a, &cfg, &images, &device).expect("import");
-        let three = net_from_onnx_soup(&a, &[a.clone(), a.clone()], &cfg, &images, &device).expect("import soup");
+        let three = net_from_onnx_soup(&a, &[a.clone(), a.clone()], 1.0, &cfg, &images, &device).expect("import soup");
         let (h1, _) = predict(&one, &flat, 4, &device);
         let (h3, _) = predict(&three, &flat, 4, &device);
         assert!(max_diff(&h1, &h3) < 1e-4, "heatmaps differ by {}", max_diff(&h1, &h3));
@@ -765,7 +784,7 @@ mod tests {
         let det_path = dir.path().join("det-f32.onnx");
         std::fs::write(&det_path, det.ir(&det_cfg).map(|ir| ir.to_f32_onnx("d", false)).expect("export"))
             .expect("write");
-        let e = soup_layers(&a, &[b.clone(), det_path]).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = soup_layers(&a, &[b.clone(), det_path], 1.0).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("det-f32.onnx") && e.contains("a soup needs one network"), "{e}");
     }
 

@@ -92,6 +92,10 @@ pub struct TrainConfig {
     /// the starting weights: a uniform model soup (`train --soup`); empty by default.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub soup: Vec<PathBuf>,
+    /// How many files of the soup `init_from` counts as (`train --init-weight`): a soup file
+    /// as `--init` stands for its ingredients. 1 by default and in runs from before.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub init_weight: f64,
     /// The synthetic images' look; checkpoints from before the styles are classic.
     #[serde(default, skip_serializing_if = "is_classic")]
     pub style: sample::Style,
@@ -129,6 +133,14 @@ pub(crate) fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
 fn is_classic(s: &sample::Style) -> bool {
     *s == sample::Style::Classic
 }
@@ -157,6 +169,7 @@ impl TrainConfig {
             workers: 1,
             init_from: None,
             soup: Vec::new(),
+            init_weight: 1.0,
             style: sample::Style::Classic,
             style_omit: crate::synth::look::LookOmit::default(),
             hand_texture: 0.0,
@@ -654,8 +667,15 @@ pub fn is_onnx_init(init: &Path) -> bool {
 
 /// The starting weights of a fine-tuning run: a checkpoint folder, or an f32 ONNX file that
 /// `export` wrote (batch norm re-inflated on 64 synthetic crops, `import`).
-/// With `soup`, the uniform average of `init` and those files (all f32 exports of one network).
-pub fn init_net(init: &Path, soup: &[PathBuf], net_cfg: &NetConfig, device: &Device) -> Result<HandNet, TrainError> {
+/// With `soup`, the average of `init` and those files (all f32 exports of one network), `init`
+/// counting as `init_weight` files.
+pub fn init_net(
+    init: &Path,
+    soup: &[PathBuf],
+    init_weight: f64,
+    net_cfg: &NetConfig,
+    device: &Device,
+) -> Result<HandNet, TrainError> {
     if !soup.is_empty()
         && let Some(bad) = std::iter::once(init).chain(soup.iter().map(PathBuf::as_path)).find(|p| !is_onnx_init(p))
     {
@@ -669,7 +689,7 @@ pub fn init_net(init: &Path, soup: &[PathBuf], net_cfg: &NetConfig, device: &Dev
     if is_onnx_init(init) {
         let flex = Device::flex();
         let calib = export::synthetic_images(IMPORT_CALIBRATION_SEED, 64, net_cfg.input_size);
-        let net = import::net_from_onnx_soup(init, soup, net_cfg, &calib, &flex)?;
+        let net = import::net_from_onnx_soup(init, soup, init_weight as f32, net_cfg, &calib, &flex)?;
         // Through a record into a network made on the training device, so that its parameters
         // are the tracked leaves a backward pass needs.
         Ok(HandNet::new(net_cfg, device).load_record(net.into_record()))
@@ -755,7 +775,7 @@ pub fn train_with(
                 for other in &cfg.soup {
                     log::info!("averaged with {} (soup)", other.display());
                 }
-                init_net(init, &cfg.soup, &cfg.net, &device)?
+                init_net(init, &cfg.soup, cfg.init_weight, &cfg.net, &device)?
             }
             None => HandNet::new(&cfg.net, &device),
         };

@@ -144,7 +144,8 @@ fn a_checkpoint_of_another_configuration_is_a_clear_error() {
     assert!(msg.contains("model.bpk") && msg.contains("`tiny`") && msg.contains("`edge`"), "{msg}");
     // A soup averages ONNX exports: a checkpoint folder as --init is refused, naming it.
     let soup = [dir.path().join("other-f32.onnx")];
-    let err = train::init_net(dir.path(), &soup, &cfg.net, &device).err().map(|e| e.to_string()).unwrap_or_default();
+    let err =
+        train::init_net(dir.path(), &soup, 1.0, &cfg.net, &device).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(err.contains(&dir.path().display().to_string()) && err.contains("a soup averages"), "{err}");
     let mut other = cfg.clone();
     other.learning_rate = 1e-2;
