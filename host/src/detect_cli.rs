@@ -89,6 +89,11 @@ pub enum DetectorCommand {
         /// realistic style's `--table`); validation and test frames keep none.
         #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
         table: f64,
+        /// Share of the training frames (0 to 1) without a hand: clutter, objects and
+        /// skin-coloured things only, the negatives that teach the score what is not a hand;
+        /// validation and test frames keep the default.
+        #[arg(long, default_value_t = detect::frames::FrameMix::HAND_FREE_SHARE, value_parser = crate::parse_share)]
+        hand_free_share: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -141,7 +146,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             let assets = if held_out { held } else { train };
             let assets = std::sync::Arc::new(egograsp_host::synth::look::Assets { table, ..(*assets).clone() });
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), 0.0);
+            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), Default::default());
             let mut labels = Vec::new();
             for (i, f) in frames.iter().enumerate() {
                 let name = format!("{i:06}.jpg");
@@ -177,6 +182,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             workers: w,
             classic_share,
             table,
+            hand_free_share,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-tiny");
@@ -198,6 +204,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 init_from: init,
                 classic_share,
                 table,
+                hand_free_share,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

@@ -132,25 +132,49 @@ fn joints_px(camera: &Camera, joints_mm: &[DVec3; NUM_JOINTS]) -> Vec<[f32; 2]> 
 /// Detector frame `index` of a run with `seed`, `w x h`, in the realistic style drawing from
 /// `assets`. About a quarter of the frames hold no hand, a sixth of the rest a second one.
 pub fn render_frame(seed: u64, index: u64, assets: &Assets, w: u32, h: u32) -> DetFrame {
-    render_frame_styled(seed, index, assets, w, h, 0.0)
+    render_frame_styled(seed, index, assets, w, h, FrameMix::default())
+}
+
+/// How a run's frames are drawn: the share in the classic look and the share without a hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameMix {
+    pub classic_share: f64,
+    pub hand_free_share: f64,
+}
+
+impl FrameMix {
+    /// Every run before session 37, and every validation, calibration and test frame.
+    pub const HAND_FREE_SHARE: f64 = 0.25;
+    /// Of the frames with hands, this share holds a second one, at any hand-free share.
+    const SECOND_HAND_SHARE: f64 = 0.13 / 0.75;
+}
+
+impl Default for FrameMix {
+    fn default() -> Self {
+        FrameMix { classic_share: 0.0, hand_free_share: Self::HAND_FREE_SHARE }
+    }
 }
 
 /// Which frames of a run are drawn in the classic look: a stream of its own, so that a share
 /// of 0 leaves every frame as `render_frame` draws it.
 const CLASSIC_STREAM: u64 = 0xC1A5_51C0;
 
-/// `render_frame`, with a share `classic_share` of the frames in the classic look (flat skin,
-/// procedural backdrop, no lens or camera faults: the bundled clip's look) instead of the
-/// realistic one. The frame's hands are the same count either way: the roll that decides them
-/// comes first.
-pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u32, classic_share: f64) -> DetFrame {
-    let classic = classic_share > 0.0 && Rng::derive(seed ^ CLASSIC_STREAM, index).f64() < classic_share;
+/// `render_frame`, with a share `mix.classic_share` of the frames in the classic look (flat
+/// skin, procedural backdrop, no lens or camera faults: the bundled clip's look) instead of the
+/// realistic one, and `mix.hand_free_share` of them without a hand. The frame's hands are the
+/// same count in either look: the roll that decides them comes first.
+pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u32, mix: FrameMix) -> DetFrame {
+    let classic = mix.classic_share > 0.0 && Rng::derive(seed ^ CLASSIC_STREAM, index).f64() < mix.classic_share;
     let mut rng = Rng::derive(seed ^ DETECT_STREAM, index);
     let geometry = HandGeometry::default();
     let roll = rng.f64();
-    let hands = if roll < 0.25 {
+    let free = mix.hand_free_share;
+    // At the default share the thresholds are the literal ones of older runs, so those repeat.
+    let two_from =
+        if free == FrameMix::HAND_FREE_SHARE { 0.87 } else { 1.0 - (1.0 - free) * FrameMix::SECOND_HAND_SHARE };
+    let hands = if roll < free {
         0
-    } else if roll < 0.87 {
+    } else if roll < two_from {
         1
     } else {
         2
@@ -356,15 +380,15 @@ pub fn write_hand_free_clip(
     Ok(info)
 }
 
-/// Frames `start..start + count` of `seed`, rendered on `workers` threads, in order; a share
-/// `classic_share` of them in the classic look (`render_frame_styled`).
+/// Frames `start..start + count` of `seed`, rendered on `workers` threads, in order, drawn as
+/// `mix` says (`render_frame_styled`).
 pub fn render_frames(
     seed: u64,
     start: u64,
     count: usize,
     assets: &Arc<Assets>,
     workers: usize,
-    classic_share: f64,
+    mix: FrameMix,
 ) -> Vec<DetFrame> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let slots: Vec<std::sync::Mutex<Option<DetFrame>>> = (0..count).map(|_| std::sync::Mutex::new(None)).collect();
@@ -376,7 +400,7 @@ pub fn render_frames(
                     if i >= count {
                         break;
                     }
-                    let f = render_frame_styled(seed, start + i as u64, assets, FRAME_W, FRAME_H, classic_share);
+                    let f = render_frame_styled(seed, start + i as u64, assets, FRAME_W, FRAME_H, mix);
                     if let Ok(mut slot) = slots[i].lock() {
                         *slot = Some(f);
                     }
@@ -424,15 +448,16 @@ mod tests {
         for i in 0..16u64 {
             let realistic = render_frame(9, i, &assets, 64, 48);
             // Share 0 is `render_frame`, bit for bit.
-            let same = render_frame_styled(9, i, &assets, 64, 48, 0.0);
+            let same = render_frame_styled(9, i, &assets, 64, 48, FrameMix::default());
             assert_eq!(same.rgb.as_raw(), realistic.rgb.as_raw(), "frame {i}");
             // Share 1: every frame classic, with as many hands as the realistic frame.
-            let c = render_frame_styled(9, i, &assets, 64, 48, 1.0);
+            let c = render_frame_styled(9, i, &assets, 64, 48, FrameMix { classic_share: 1.0, ..FrameMix::default() });
             assert_eq!(c.hands.len(), realistic.hands.len(), "frame {i}");
             assert_ne!(c.rgb.as_raw(), realistic.rgb.as_raw(), "frame {i}");
             hands_seen += c.hands.len();
             // Share 0.5: each frame is one of the two, about half of them classic.
-            let half = render_frame_styled(9, i, &assets, 64, 48, 0.5);
+            let half =
+                render_frame_styled(9, i, &assets, 64, 48, FrameMix { classic_share: 0.5, ..FrameMix::default() });
             if half.rgb.as_raw() == c.rgb.as_raw() {
                 classic += 1;
             } else {
@@ -441,5 +466,33 @@ mod tests {
         }
         assert!(hands_seen > 0);
         assert!((4..=12).contains(&classic), "{classic} of 16 classic at share 0.5");
+    }
+
+    #[test]
+    fn a_hand_free_share_draws_that_share_without_hands_and_keeps_the_rest() {
+        let assets = Assets::default();
+        let at = |share: f64| FrameMix { hand_free_share: share, ..FrameMix::default() };
+        let (mut free_default, mut free_half, mut second_half) = (0, 0, 0);
+        for i in 0..48u64 {
+            let default = render_frame(11, i, &assets, 32, 24);
+            // The default share is `render_frame`'s draw, bit for bit.
+            let same = render_frame_styled(11, i, &assets, 32, 24, at(FrameMix::HAND_FREE_SHARE));
+            assert_eq!((same.rgb.as_raw(), &same.hands), (default.rgb.as_raw(), &default.hands), "frame {i}");
+            let half = render_frame_styled(11, i, &assets, 32, 24, at(0.5));
+            // One roll decides the hands: a frame hand-free at 0.25 is hand-free at 0.5 too.
+            if default.hands.is_empty() {
+                free_default += 1;
+                assert!(half.hands.is_empty(), "frame {i}");
+            }
+            free_half += usize::from(half.hands.is_empty());
+            second_half += usize::from(half.hands.len() == 2);
+            // Share 1: no hand at all.
+            assert!(render_frame_styled(11, i, &assets, 32, 24, at(1.0)).hands.is_empty(), "frame {i}");
+        }
+        // A box can be clipped away, so a frame meant to hold a hand may show none: counts
+        // are at least the share's, within sampling noise of 48 frames.
+        assert!((6..=22).contains(&free_default), "{free_default} of 48 hand-free at 0.25");
+        assert!((18..=36).contains(&free_half) && free_half > free_default, "{free_half} of 48 hand-free at 0.5");
+        assert!(second_half <= 12, "{second_half} of 48 with two hands at 0.5");
     }
 }

@@ -98,6 +98,18 @@ pub struct DetTrainConfig {
     /// validation, calibration and test frames have none. 0 in runs from before.
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub table: f64,
+    /// Share of the training frames without a hand (`frames::FrameMix`); validation,
+    /// calibration and test frames keep the default quarter, as do runs from before.
+    #[serde(default = "default_hand_free", skip_serializing_if = "is_default_hand_free")]
+    pub hand_free_share: f64,
+}
+
+fn default_hand_free() -> f64 {
+    frames::FrameMix::HAND_FREE_SHARE
+}
+
+fn is_default_hand_free(v: &f64) -> bool {
+    *v == frames::FrameMix::HAND_FREE_SHARE
 }
 
 /// Loads the backgrounds folder split into (training, held-out) assets.
@@ -359,7 +371,7 @@ fn lr_at(cfg: &DetTrainConfig, step: usize) -> f64 {
 
 /// Held-out frames as validation and tests see them: every second one mirrored (left hands).
 fn held_out_frames(seed: u64, count: usize, assets: &Arc<Assets>, workers: usize) -> Vec<DetFrame> {
-    let mut frames = frames::render_frames(seed, 0, count, assets, workers, 0.0);
+    let mut frames = frames::render_frames(seed, 0, count, assets, workers, frames::FrameMix::default());
     for f in frames.iter_mut().skip(1).step_by(2) {
         image::imageops::flip_horizontal_in_place(&mut f.rgb);
         f.hands = f.hands.iter().map(|b| b.mirrored(FRAME_W)).collect();
@@ -433,7 +445,8 @@ pub fn train(
     // Only the training frames get tables: held-out figures stay comparable with earlier runs.
     let train_assets = Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() });
     let t0 = Instant::now();
-    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, cfg.classic_share);
+    let mix = frames::FrameMix { classic_share: cfg.classic_share, hand_free_share: cfg.hand_free_share };
+    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, mix);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
     if step == 0
         && let Some(init) = cfg.init_from.as_ref().filter(|p| crate::train::is_onnx_init(p))
@@ -632,7 +645,7 @@ pub fn export(
             provenance: Provenance {
                 command: command.into(),
                 data: format!(
-                    "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames{} (egograsp-host detector train: about 25 % hand-free, 13 % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
+                    "{} rendered {FRAME_W}x{FRAME_H} realistic-style egocentric frames{} (egograsp-host detector train: about {} % hand-free, {} % with a second, mirrored hand; the training four fifths of {}), seed {}, {step} steps x {} images, peak lr {}, zoom / mirror / colour augmentation{}; calibration: {} held-out frames, seed {CALIBRATION_SEED:#x}, {calibration}",
                     cfg.frames,
                     {
                         let mut s = String::new();
@@ -650,6 +663,9 @@ pub fn export(
                         }
                         s
                     },
+                    (cfg.hand_free_share * 100.0).round(),
+                    // Of the frames with hands, 0.13 / 0.75 hold a second (`frames::FrameMix`).
+                    ((1.0 - cfg.hand_free_share) * 13.0 / 0.75).round(),
                     cfg.backgrounds
                         .as_ref()
                         .map_or("procedural backdrops".to_string(), |p| format!("--backgrounds {}", p.display())),

@@ -112,6 +112,8 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         init_from: None,
         classic_share: 0.0,
         table: 0.0,
+        // Not the default quarter: the card must say the run's own share.
+        hand_free_share: 0.4,
     };
     let run = dir.path().join("run");
     let mut lines = 0;
@@ -120,6 +122,8 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     let r = detect::export(&run, &dir.path().join("m/det"), 4, 6, 2, "test").unwrap();
     assert!(r.max_abs_diff_f32_vs_burn < 1e-4, "{r:?}");
     assert!(r.int8_mean_abs_logit_diff.is_finite(), "{r:?}");
+    let card = std::fs::read_to_string(egograsp::model::card_path(&r.f32_model)).unwrap();
+    assert!(card.contains("about 40 % hand-free, 10 % with a second"), "{card}");
     let frame = vec![90u8; 320 * 240 * 3];
     for path in [&r.f32_model, &r.int8_model] {
         let mut d = egograsp::detector::HandDetector::load(path, 0.5).unwrap();
