@@ -146,7 +146,7 @@ impl FrameMix {
     /// Every run before session 37, and every validation, calibration and test frame.
     pub const HAND_FREE_SHARE: f64 = 0.25;
     /// Of the frames with hands, this share holds a second one, at any hand-free share.
-    const SECOND_HAND_SHARE: f64 = 0.13 / 0.75;
+    pub const SECOND_HAND_SHARE: f64 = 0.13 / 0.75;
 }
 
 impl Default for FrameMix {

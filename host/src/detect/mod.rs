@@ -664,8 +664,7 @@ pub fn export(
                         s
                     },
                     (cfg.hand_free_share * 100.0).round(),
-                    // Of the frames with hands, 0.13 / 0.75 hold a second (`frames::FrameMix`).
-                    ((1.0 - cfg.hand_free_share) * 13.0 / 0.75).round(),
+                    ((1.0 - cfg.hand_free_share) * frames::FrameMix::SECOND_HAND_SHARE * 100.0).round(),
                     cfg.backgrounds
                         .as_ref()
                         .map_or("procedural backdrops".to_string(), |p| format!("--backgrounds {}", p.display())),
