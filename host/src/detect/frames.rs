@@ -147,6 +147,19 @@ impl FrameMix {
     pub const HAND_FREE_SHARE: f64 = 0.25;
     /// Of the frames with hands, this share holds a second one, at any hand-free share.
     pub const SECOND_HAND_SHARE: f64 = 0.13 / 0.75;
+
+    /// How many hands a frame whose roll (uniform in 0..1) is `roll` holds. At the default
+    /// share the bounds are 0.25 and 0.87, those of every run before the option.
+    fn hands(&self, roll: f64) -> usize {
+        let free = self.hand_free_share;
+        if roll < free {
+            0
+        } else if roll < 1.0 - (1.0 - free) * Self::SECOND_HAND_SHARE {
+            1
+        } else {
+            2
+        }
+    }
 }
 
 impl Default for FrameMix {
@@ -167,18 +180,7 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
     let classic = mix.classic_share > 0.0 && Rng::derive(seed ^ CLASSIC_STREAM, index).f64() < mix.classic_share;
     let mut rng = Rng::derive(seed ^ DETECT_STREAM, index);
     let geometry = HandGeometry::default();
-    let roll = rng.f64();
-    let free = mix.hand_free_share;
-    // At the default share the thresholds are the literal ones of older runs, so those repeat.
-    let two_from =
-        if free == FrameMix::HAND_FREE_SHARE { 0.87 } else { 1.0 - (1.0 - free) * FrameMix::SECOND_HAND_SHARE };
-    let hands = if roll < free {
-        0
-    } else if roll < two_from {
-        1
-    } else {
-        2
-    };
+    let hands = mix.hands(rng.f64());
     let mut moment = sample_moment(&geometry, None, &mut rng);
     if !classic {
         look::realize(&mut moment, &geometry, assets, w.max(h), &mut rng);
@@ -473,11 +475,20 @@ mod tests {
         let assets = Assets::default();
         let at = |share: f64| FrameMix { hand_free_share: share, ..FrameMix::default() };
         let (mut free_default, mut free_half, mut second_half) = (0, 0, 0);
+        // The default share draws as every run before the option did, so those runs repeat.
+        for k in 0..=10_000 {
+            let roll = f64::from(k) / 10_000.0;
+            let before = if roll < 0.25 {
+                0
+            } else if roll < 0.87 {
+                1
+            } else {
+                2
+            };
+            assert_eq!(FrameMix::default().hands(roll), before, "roll {roll}");
+        }
         for i in 0..48u64 {
             let default = render_frame(11, i, &assets, 32, 24);
-            // The default share is `render_frame`'s draw, bit for bit.
-            let same = render_frame_styled(11, i, &assets, 32, 24, at(FrameMix::HAND_FREE_SHARE));
-            assert_eq!((same.rgb.as_raw(), &same.hands), (default.rgb.as_raw(), &default.hands), "frame {i}");
             let half = render_frame_styled(11, i, &assets, 32, 24, at(0.5));
             // One roll decides the hands: a frame hand-free at 0.25 is hand-free at 0.5 too.
             if default.hands.is_empty() {
