@@ -28,6 +28,10 @@ pub enum DetectorCommand {
         /// Share of the frames (0 to 1) with a table top under the hands.
         #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
         table: f64,
+        /// Share of the one-hand frames (0 to 1) with the hand beyond the frame's edge, as
+        /// `detector train --off-frame-share` draws them (to look at what training sees).
+        #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
+        off_frame_share: f64,
     },
     /// A hand-free replay clip (640x480 JPEG frames + clip.json): realistic-style scenes
     /// without a hand under a slowly panning head camera, for `egograsp run --replay` (no
@@ -94,6 +98,12 @@ pub enum DetectorCommand {
         /// validation and test frames keep the default.
         #[arg(long, default_value_t = detect::frames::FrameMix::HAND_FREE_SHARE, value_parser = crate::parse_share)]
         hand_free_share: f64,
+        /// Of the training frames with one hand, the share (0 to 1) whose hand is aimed just
+        /// beyond the frame's left, right or top edge: the forearm, bare, sleeved or with a
+        /// watch, enters the view without its hand, a negative for arms and arm-like clutter;
+        /// validation and test frames keep none.
+        #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
+        off_frame_share: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -141,12 +151,13 @@ fn workers(w: Option<usize>) -> usize {
 
 pub fn detector(cmd: DetectorCommand) -> Result<()> {
     match cmd {
-        DetectorCommand::Render { out, count, seed, backgrounds, held_out, table } => {
+        DetectorCommand::Render { out, count, seed, backgrounds, held_out, table, off_frame_share } => {
             let (train, held) = detect::load_assets(backgrounds.as_deref())?;
             let assets = if held_out { held } else { train };
             let assets = std::sync::Arc::new(egograsp_host::synth::look::Assets { table, ..(*assets).clone() });
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), Default::default());
+            let mix = detect::frames::FrameMix { off_frame_share, ..Default::default() };
+            let frames = detect::frames::render_frames(seed, 0, count, &assets, workers(None), mix);
             let mut labels = Vec::new();
             for (i, f) in frames.iter().enumerate() {
                 let name = format!("{i:06}.jpg");
@@ -183,6 +194,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             classic_share,
             table,
             hand_free_share,
+            off_frame_share,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-tiny");
@@ -205,6 +217,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 classic_share,
                 table,
                 hand_free_share,
+                off_frame_share,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

@@ -140,6 +140,11 @@ pub fn render_frame(seed: u64, index: u64, assets: &Assets, w: u32, h: u32) -> D
 pub struct FrameMix {
     pub classic_share: f64,
     pub hand_free_share: f64,
+    /// Of the frames with one hand, the share whose hand is aimed just beyond the frame's
+    /// edge: the forearm (bare, sleeved or with a watch) enters the view without its hand,
+    /// as a head-worn camera sees an arm reaching out of view. Its box, mostly or wholly
+    /// outside, is ignored or absent, so the frame teaches that an arm is not a hand.
+    pub off_frame_share: f64,
 }
 
 impl FrameMix {
@@ -164,13 +169,29 @@ impl FrameMix {
 
 impl Default for FrameMix {
     fn default() -> Self {
-        FrameMix { classic_share: 0.0, hand_free_share: Self::HAND_FREE_SHARE }
+        FrameMix { classic_share: 0.0, hand_free_share: Self::HAND_FREE_SHARE, off_frame_share: 0.0 }
     }
 }
 
 /// Which frames of a run are drawn in the classic look: a stream of its own, so that a share
 /// of 0 leaves every frame as `render_frame` draws it.
 const CLASSIC_STREAM: u64 = 0xC1A5_51C0;
+
+/// Which one-hand frames put their hand beyond the frame's edge, and where: a stream of its
+/// own for the same reason.
+const OFF_FRAME_STREAM: u64 = 0x0FF_F2A3E;
+
+/// Where an off-frame hand's centre goes, in fractions of the frame: beyond the left, right
+/// or top edge by 0.1 to 0.45 of the frame (the elbow is below the camera, so the forearm
+/// then crosses the frame from its lower part), anywhere along that edge.
+fn off_frame_aim(rng: &mut Rng) -> [f64; 2] {
+    let (out, along) = (rng.range(0.1, 0.45), rng.range(0.1, 0.9));
+    match rng.below(3) {
+        0 => [-out, along],
+        1 => [1.0 + out, along],
+        _ => [along, -out],
+    }
+}
 
 /// `render_frame`, with a share `mix.classic_share` of the frames in the classic look (flat
 /// skin, procedural backdrop, no lens or camera faults: the bundled clip's look) instead of the
@@ -189,7 +210,13 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
     // Head-worn cameras: 52° to 92° horizontally.
     let fov = rng.range(0.9, 1.6);
     let centre = moment.joints_mm.iter().copied().sum::<DVec3>() / NUM_JOINTS as f64;
-    let (u, v) = (rng.range(0.08, 0.92), rng.range(0.12, 1.0));
+    let (mut u, mut v) = (rng.range(0.08, 0.92), rng.range(0.12, 1.0));
+    if hands == 1 && mix.off_frame_share > 0.0 {
+        let mut off = Rng::derive(seed ^ OFF_FRAME_STREAM, index);
+        if off.f64() < mix.off_frame_share {
+            [u, v] = off_frame_aim(&mut off);
+        }
+    }
     let k1 = moment.realism.as_ref().map_or(0.0, |r| 0.5 * r.k1);
     let camera = aimed_camera(w, h, fov, k1, centre, [u, v], rng.range(-0.35, 0.35));
     let renderer = Renderer::new(camera);
@@ -505,5 +532,38 @@ mod tests {
         assert!((6..=22).contains(&free_default), "{free_default} of 48 hand-free at 0.25");
         assert!((18..=36).contains(&free_half) && free_half > free_default, "{free_half} of 48 hand-free at 0.5");
         assert!(second_half <= 12, "{second_half} of 48 with two hands at 0.5");
+    }
+
+    #[test]
+    fn an_off_frame_share_moves_one_hand_frames_hands_beyond_the_edge_and_leaves_the_rest() {
+        let assets = Assets::default();
+        let at = |share: f64| FrameMix { off_frame_share: share, ..FrameMix::default() };
+        let (mut one_hand, mut moved, mut still_found) = (0, 0, 0);
+        for i in 0..40u64 {
+            let default = render_frame(13, i, &assets, 64, 48);
+            // Share 0 is `render_frame`, bit for bit.
+            let zero = render_frame_styled(13, i, &assets, 64, 48, at(0.0));
+            assert_eq!(zero.rgb.as_raw(), default.rgb.as_raw(), "frame {i}");
+            let all = render_frame_styled(13, i, &assets, 64, 48, at(1.0));
+            if default.hands.len() == 1 && !default.hands[0].ignore {
+                one_hand += 1;
+                // The hand is beyond the edge: its box is gone or mostly outside (ignored).
+                match all.hands.as_slice() {
+                    [] => moved += 1,
+                    [b] if b.ignore => moved += 1,
+                    _ => still_found += 1,
+                }
+                assert_ne!(all.rgb.as_raw(), default.rgb.as_raw(), "frame {i}");
+            } else if default.hands.is_empty() || default.hands.len() == 2 {
+                // Hand-free and two-hand frames are not touched.
+                assert_eq!(all.rgb.as_raw(), default.rgb.as_raw(), "frame {i}");
+                assert_eq!(all.hands, default.hands, "frame {i}");
+            }
+            // Share 0.5: each frame is one of the two.
+            let half = render_frame_styled(13, i, &assets, 64, 48, at(0.5));
+            assert!(half.rgb.as_raw() == all.rgb.as_raw() || half.rgb.as_raw() == default.rgb.as_raw(), "frame {i}");
+        }
+        assert!(one_hand >= 15, "{one_hand} of 40 frames with one hand");
+        assert!(moved >= one_hand - 1, "{moved} of {one_hand} one-hand frames lost their hand, {still_found} kept it");
     }
 }

@@ -102,6 +102,11 @@ pub struct DetTrainConfig {
     /// calibration and test frames keep the default quarter, as do runs from before.
     #[serde(default = "default_hand_free", skip_serializing_if = "is_default_hand_free")]
     pub hand_free_share: f64,
+    /// Of the training frames with one hand, the share whose hand is aimed beyond the frame's
+    /// edge so that only its forearm is in view (`frames::FrameMix::off_frame_share`); 0 in
+    /// validation, calibration and test frames and in runs from before.
+    #[serde(default, skip_serializing_if = "crate::train::is_zero")]
+    pub off_frame_share: f64,
 }
 
 fn default_hand_free() -> f64 {
@@ -445,7 +450,11 @@ pub fn train(
     // Only the training frames get tables: held-out figures stay comparable with earlier runs.
     let train_assets = Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() });
     let t0 = Instant::now();
-    let mix = frames::FrameMix { classic_share: cfg.classic_share, hand_free_share: cfg.hand_free_share };
+    let mix = frames::FrameMix {
+        classic_share: cfg.classic_share,
+        hand_free_share: cfg.hand_free_share,
+        off_frame_share: cfg.off_frame_share,
+    };
     let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, mix);
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
     if step == 0
@@ -659,6 +668,12 @@ pub fn export(
                             s.push_str(&format!(
                                 ", {} % with a table top under the hands",
                                 (cfg.table * 100.0).round()
+                            ));
+                        }
+                        if cfg.off_frame_share > 0.0 {
+                            s.push_str(&format!(
+                                ", {} % of the one-hand frames with the hand beyond the frame's edge and only its forearm in view",
+                                (cfg.off_frame_share * 100.0).round()
                             ));
                         }
                         s

@@ -114,6 +114,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         table: 0.0,
         // Not the default quarter: the card must say the run's own share.
         hand_free_share: 0.4,
+        off_frame_share: 0.3,
     };
     let run = dir.path().join("run");
     let mut lines = 0;
@@ -124,6 +125,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     assert!(r.int8_mean_abs_logit_diff.is_finite(), "{r:?}");
     let card = std::fs::read_to_string(egograsp::model::card_path(&r.f32_model)).unwrap();
     assert!(card.contains("about 40 % hand-free, 10 % with a second"), "{card}");
+    assert!(card.contains("30 % of the one-hand frames with the hand beyond the frame's edge"), "{card}");
     let frame = vec![90u8; 320 * 240 * 3];
     for path in [&r.f32_model, &r.int8_model] {
         let mut d = egograsp::detector::HandDetector::load(path, 0.5).unwrap();
