@@ -174,6 +174,12 @@ enum Command {
         /// border; needs augmentation on.
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         image_edge: f64,
+        /// Probability (0 to 1), per step and per each of the first two encoder stages, of
+        /// MixStyle there: each image's per-channel feature statistics mixed with another
+        /// image's of the batch (a domain-generalisation method; training only, the exported
+        /// graph is unchanged; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        mixstyle: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
@@ -756,6 +762,7 @@ fn run(cli: Cli) -> Result<()> {
             randconv,
             erase,
             image_edge,
+            mixstyle,
             style,
             style_omit,
             hand_texture,
@@ -792,6 +799,7 @@ fn run(cli: Cli) -> Result<()> {
             cfg.randconv = augmentation_share("--randconv", randconv, cfg.augment)?;
             cfg.erase = augmentation_share("--erase", erase, cfg.augment)?;
             cfg.image_edge = augmentation_share("--image-edge", image_edge, cfg.augment)?;
+            cfg.mixstyle = mixstyle;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;

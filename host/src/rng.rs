@@ -46,11 +46,56 @@ impl Rng {
         let u2 = self.f64();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
+
+    /// Gamma(shape, 1) (Marsaglia & Tsang 2000; a shape under 1 through Gamma(shape + 1)
+    /// times U^(1/shape)).
+    pub fn gamma(&mut self, shape: f64) -> f64 {
+        if shape < 1.0 {
+            let u = self.f64().max(1e-300);
+            return self.gamma(shape + 1.0) * u.powf(1.0 / shape);
+        }
+        let d = shape - 1.0 / 3.0;
+        let c = 1.0 / (9.0 * d).sqrt();
+        loop {
+            let x = self.normal();
+            let v = (1.0 + c * x).powi(3);
+            if v <= 0.0 {
+                continue;
+            }
+            let u = self.f64().max(1e-300);
+            if u.ln() < 0.5 * x * x + d - d * v + d * v.ln() {
+                return d * v;
+            }
+        }
+    }
+
+    /// Beta(a, b), from two gamma draws.
+    pub fn beta(&mut self, a: f64, b: f64) -> f64 {
+        let x = self.gamma(a);
+        let y = self.gamma(b);
+        if x + y > 0.0 { x / (x + y) } else { 0.5 }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::Rng;
+
+    #[test]
+    fn beta_draws_have_the_mean_and_the_u_shape_of_their_parameters() {
+        let mut r = Rng::new(7);
+        let draws: Vec<f64> = (0..20_000).map(|_| r.beta(0.1, 0.1)).collect();
+        assert!(draws.iter().all(|x| (0.0..=1.0).contains(x)));
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean - 0.5).abs() < 0.02, "mean {mean}");
+        // Beta(0.1, 0.1) puts most of its mass near 0 and 1: P(0.1 < x < 0.9) is about 0.2.
+        let middle = draws.iter().filter(|x| (0.1..0.9).contains(*x)).count() as f64 / draws.len() as f64;
+        assert!((0.15..0.27).contains(&middle), "middle share {middle}");
+        let mut r = Rng::new(8);
+        let b: Vec<f64> = (0..20_000).map(|_| r.beta(2.0, 5.0)).collect();
+        let mean = b.iter().sum::<f64>() / b.len() as f64;
+        assert!((mean - 2.0 / 7.0).abs() < 0.01, "mean {mean}");
+    }
 
     #[test]
     fn known_values_and_moments() {

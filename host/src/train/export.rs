@@ -669,6 +669,12 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     if cfg.image_edge > 0.0 {
         crop_augments.push_str(&format!(", the image ending near the hand on {} of crops", cfg.image_edge));
     }
+    if cfg.mixstyle > 0.0 {
+        crop_augments.push_str(&format!(
+            ", MixStyle after the first two encoder stages with probability {} each per step",
+            cfg.mixstyle
+        ));
+    }
     match cfg.style {
         super::sample::Style::Classic => crop_augments,
         other => {

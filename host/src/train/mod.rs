@@ -78,6 +78,10 @@ pub struct TrainConfig {
     /// --image-edge`); 0 in checkpoints from before it existed.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub image_edge: f64,
+    /// Probability, per training step and per each of the first two encoder stages, of
+    /// MixStyle there (`model::StyleMix`, `train --mixstyle`); 0 in checkpoints from before.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub mixstyle: f64,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -162,6 +166,7 @@ impl TrainConfig {
             randconv: 0.0,
             erase: 0.0,
             image_edge: 0.0,
+            mixstyle: 0.0,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -282,6 +287,9 @@ impl Batch {
         b
     }
 }
+
+/// The stream of MixStyle's draws (`TrainConfig::mixstyle`).
+const MIXSTYLE_STREAM: u64 = 0x3157_5717;
 
 /// The images of training step `step`: a pure function of the configuration and the step,
 /// so a resumed run sees the very same data.
@@ -423,6 +431,17 @@ pub struct Losses {
 /// Visibility-weighted heatmap MSE (summed over pixels, averaged over joints and images)
 /// plus the weighted 3-D loss.
 pub fn losses(net: &HandNet, batch: &Batch, pose_weight: f32, device: &Device) -> Losses {
+    losses_mixed(net, batch, pose_weight, &[], device)
+}
+
+/// `losses` with MixStyle at the stages `mixes` names (`HandNet::forward_mixed`).
+pub fn losses_mixed(
+    net: &HandNet,
+    batch: &Batch,
+    pose_weight: f32,
+    mixes: &[Option<model::StyleMix>],
+    device: &Device,
+) -> Losses {
     let n = batch.n;
     let s = image_side(batch.images.len(), n);
     let hs = s / 4;
@@ -431,7 +450,7 @@ pub fn losses(net: &HandNet, batch: &Batch, pose_weight: f32, device: &Device) -
     let w = Tensor::<2>::from_data(TensorData::new(batch.weights.clone(), [n, NUM_JOINTS]), device);
     let p = Tensor::<2>::from_data(TensorData::new(batch.pose.clone(), [n, 3 * NUM_JOINTS]), device);
     let pw = Tensor::<2>::from_data(TensorData::new(batch.pose_weight.clone(), [n, 1]), device);
-    let out = net.forward(x);
+    let out = net.forward_mixed(x, mixes);
     let d = out.heatmaps - t;
     let per_joint = (d.clone() * d).sum_dim(3).sum_dim(2).reshape([n, NUM_JOINTS]);
     let hm = (per_joint * w).sum().div_scalar((n * NUM_JOINTS) as f32);
@@ -821,7 +840,18 @@ pub fn train_with(
     while state.step < cfg.steps {
         let batch = loader.next_batch()?;
         let lr = cfg.learning_rate_at(state.step);
-        let l = losses(&net, &batch, cfg.pose_weight, &device);
+        // MixStyle's draws: a stream of their own per step, so a resumed run mixes as the
+        // uninterrupted one would and a run without it draws nothing.
+        let mixes = if cfg.mixstyle > 0.0 {
+            model::StyleMix::for_step(
+                cfg.mixstyle,
+                batch.n,
+                &mut Rng::derive(cfg.seed ^ MIXSTYLE_STREAM, state.step as u64),
+            )
+        } else {
+            Vec::new()
+        };
+        let l = losses_mixed(&net, &batch, cfg.pose_weight, &mixes, &device);
         let loss_value = l.heatmap + cfg.pose_weight * l.pose;
         let grads = GradientsParams::from_grads(l.total.backward(), &net);
         net = optim.step(lr, net, grads);

@@ -8,7 +8,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use egograsp::skeleton::NUM_JOINTS;
@@ -339,11 +339,20 @@ impl HandNet {
 
     /// `x`: [N, 3, S, S] normalised images.
     pub fn forward(&self, x: Tensor<4>) -> NetOutput {
+        self.forward_mixed(x, &[])
+    }
+
+    /// `forward` in training with MixStyle: `mixes[s]`, where there is one, mixes the feature
+    /// statistics of the images after encoder stage `s`.
+    pub fn forward_mixed(&self, x: Tensor<4>, mixes: &[Option<StyleMix>]) -> NetOutput {
         let mut y = self.pool.forward(relu(self.stem.forward(x)));
         let mut features = Vec::with_capacity(self.stages.len());
-        for stage in &self.stages {
+        for (s, stage) in self.stages.iter().enumerate() {
             for block in stage {
                 y = block.forward(y);
+            }
+            if let Some(Some(m)) = mixes.get(s) {
+                y = m.apply(y);
             }
             if !self.laterals.is_empty() {
                 features.push(y.clone());
@@ -359,6 +368,67 @@ impl HandNet {
             }
         }
         NetOutput { heatmaps: self.head.forward(y), pose }
+    }
+}
+
+/// MixStyle (Zhou, Yang, Qiao & Xiang, ICLR 2021) at one encoder stage of one training step:
+/// each image's per-channel feature mean and deviation, the statistics that carry its style
+/// (colour, texture, contrast), are mixed with those of a partner image of the batch, weight
+/// `lambda` ~ Beta(0.1, 0.1), while its normalised content stays its own. Training only: the
+/// exported graph never sees it, so it costs nothing on the device.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StyleMix {
+    /// Image `i` takes the statistics of image `partner[i]` (a permutation of the batch).
+    pub partner: Vec<usize>,
+    /// Image `i` keeps `lambda[i]` of its own statistics.
+    pub lambda: Vec<f32>,
+}
+
+/// MixStyle's Beta parameter, the paper's 0.1: most draws are near 0 or 1, so most images
+/// take mostly one style, their own or their partner's.
+pub const MIXSTYLE_ALPHA: f64 = 0.1;
+
+/// The encoder stages after which MixStyle may mix: the first two, where features still
+/// carry style more than the hand's pose (the paper's res1 and res2).
+pub const MIXSTYLE_STAGES: usize = 2;
+
+impl StyleMix {
+    /// A random partner (a permutation of `n`) and weight for each of `n` images.
+    pub fn draw(n: usize, rng: &mut crate::rng::Rng) -> StyleMix {
+        let mut partner: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            partner.swap(i, rng.below(i + 1));
+        }
+        let lambda = (0..n).map(|_| rng.beta(MIXSTYLE_ALPHA, MIXSTYLE_ALPHA) as f32).collect();
+        StyleMix { partner, lambda }
+    }
+
+    /// The mixes of one training step: after each of the first `MIXSTYLE_STAGES` stages, one
+    /// with probability `p`.
+    pub fn for_step(p: f64, n: usize, rng: &mut crate::rng::Rng) -> Vec<Option<StyleMix>> {
+        (0..MIXSTYLE_STAGES).map(|_| (rng.f64() < p).then(|| StyleMix::draw(n, rng))).collect()
+    }
+
+    /// `y` [N, C, H, W] with each image's channel statistics mixed. The statistics are
+    /// detached, as in the paper: gradients flow through the normalised features only.
+    pub fn apply(&self, y: Tensor<4>) -> Tensor<4> {
+        let [n, _, _, _] = y.dims();
+        if n != self.partner.len() || n < 2 {
+            return y;
+        }
+        let device = y.device();
+        let mu = y.clone().mean_dims(&[2, 3]).detach();
+        let centred = y - mu.clone();
+        let var = (centred.clone() * centred.clone()).mean_dims(&[2, 3]).detach();
+        let sigma = var.add_scalar(1e-6).sqrt();
+        let normed = centred / sigma.clone();
+        let partner = self.partner.iter().map(|&i| i as i64).collect::<Vec<_>>();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(partner, [n]), &device);
+        let lam = Tensor::<4>::from_data(TensorData::new(self.lambda.clone(), [n, 1, 1, 1]), &device);
+        let rest = lam.clone().neg().add_scalar(1.0);
+        let mu_mix = mu.clone() * lam.clone() + mu.select(0, idx.clone()) * rest.clone();
+        let sigma_mix = sigma.clone() * lam + sigma.select(0, idx) * rest;
+        normed * sigma_mix + mu_mix
     }
 }
 
@@ -386,6 +456,51 @@ mod tests {
         // ResNet-34 at 128x128 is 1.2 G MACs; the 256-channel decoder adds about 0.35 G.
         let paper = NetConfig::paper().macs();
         assert!((1_400_000_000..1_700_000_000).contains(&paper), "paper {paper} MACs");
+    }
+
+    #[test]
+    fn mixstyle_swaps_channel_statistics_and_keeps_the_normalised_content() {
+        let device = Device::flex();
+        // Two images of 2 channels, 2x2: image 1 is image 0 scaled by 3 and shifted by 5.
+        let a = [1.0f32, 2.0, 3.0, 6.0, -1.0, 0.0, 1.0, 4.0];
+        let b: Vec<f32> = a.iter().map(|v| 3.0 * v + 5.0).collect();
+        let y = Tensor::<4>::from_data(TensorData::new([a.to_vec(), b.clone()].concat(), [2, 2, 2, 2]), &device);
+        let read = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
+        // lambda 0: each image takes its partner's statistics outright, so with partners
+        // swapped image 0 becomes image 1 and back.
+        let swap = StyleMix { partner: vec![1, 0], lambda: vec![0.0, 0.0] };
+        let out = read(swap.apply(y.clone()));
+        for (o, e) in out.iter().zip(b.iter().chain(a.iter())) {
+            assert!((o - e).abs() < 1e-3, "{out:?}");
+        }
+        // lambda 1, or itself as partner: unchanged.
+        let keep = StyleMix { partner: vec![1, 0], lambda: vec![1.0, 1.0] };
+        let same = StyleMix { partner: vec![0, 1], lambda: vec![0.3, 0.8] };
+        for m in [keep, same] {
+            for (o, e) in read(m.apply(y.clone())).iter().zip(a.iter().chain(b.iter())) {
+                assert!((o - e).abs() < 1e-3);
+            }
+        }
+        // lambda 0.5 between them: mean 0.5 * (m + 3m + 5), deviation 0.5 * (s + 3s) = 2s.
+        let half = StyleMix { partner: vec![1, 0], lambda: vec![0.5, 0.5] };
+        let out = read(half.apply(y));
+        let mean0 = (out[0] + out[1] + out[2] + out[3]) / 4.0;
+        assert!((mean0 - (0.5 * (3.0 + 3.0 * 3.0 + 5.0))).abs() < 1e-3, "{out:?}");
+        // A draw is a permutation, with weights in [0, 1]; a step at p = 0 mixes nothing.
+        let mut rng = crate::rng::Rng::new(3);
+        let m = StyleMix::draw(8, &mut rng);
+        let mut sorted = m.partner.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..8).collect::<Vec<_>>());
+        assert!(m.lambda.iter().all(|l| (0.0..=1.0).contains(l)));
+        assert!(StyleMix::for_step(0.0, 8, &mut rng).iter().all(Option::is_none));
+        assert!(StyleMix::for_step(1.0, 8, &mut rng).iter().all(Option::is_some));
+        // In the network: p = 0's forward is the plain one.
+        let net = HandNet::new(&NetConfig::tiny(), &device);
+        let x = Tensor::<4>::ones([2, 3, 64, 64], &device);
+        let plain = net.forward(x.clone()).heatmaps.into_data().try_to_vec::<f32>().unwrap();
+        let none = net.forward_mixed(x, &[None, None]).heatmaps.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(plain, none);
     }
 
     #[test]

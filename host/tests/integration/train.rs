@@ -131,6 +131,34 @@ fn an_interrupted_training_resumes_from_its_last_checkpoint() {
 }
 
 #[test]
+fn mixstyle_trains_with_finite_losses_and_changes_the_steps_it_mixes() {
+    let losses = |mixstyle: f64| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = tiny(3);
+        cfg.augment = AugmentLevel::None;
+        cfg.val_pairs = 2;
+        cfg.mixstyle = mixstyle;
+        let mut out = Vec::new();
+        train::train(dir.path(), &cfg, &Augment::none(), None, |_, line| {
+            if let LogLine::Train { loss, .. } = line {
+                out.push(*loss);
+            }
+        })
+        .unwrap();
+        let config = std::fs::read_to_string(dir.path().join("config.json")).unwrap();
+        (out, config.contains("mixstyle"))
+    };
+    let (plain, plain_named) = losses(0.0);
+    let (mixed, mixed_named) = losses(1.0);
+    assert_eq!(plain.len(), 3);
+    assert!(mixed.iter().all(|l| l.is_finite()), "{mixed:?}");
+    // The first step's loss is of the same weights on the same images: mixed features give
+    // another loss. (Checkpoints from before the option have no such field.)
+    assert!((plain[0] - mixed[0]).abs() > 1e-6, "{plain:?} vs {mixed:?}");
+    assert!(!plain_named && mixed_named);
+}
+
+#[test]
 fn a_checkpoint_of_another_configuration_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = tiny(2);
