@@ -180,6 +180,12 @@ enum Command {
         /// graph is unchanged; docs/models.md).
         #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
         mixstyle: f64,
+        /// Probability (0 to 1), per step and per each of the first two encoder stages where
+        /// MixStyle is not drawn, of DSU there: each image's per-channel feature mean and
+        /// deviation moved by Gaussian noise scaled by their spread over the batch, styles
+        /// beyond the batch's (training only; docs/models.md).
+        #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+        dsu: f64,
         /// The synthetic images' look: classic (the test split's), realistic (organic skin,
         /// photographs behind the hand from --backgrounds, rich light, camera faults) or mixed.
         #[arg(long, value_enum, default_value_t = egograsp_host::train::sample::Style::Classic)]
@@ -763,6 +769,7 @@ fn run(cli: Cli) -> Result<()> {
             erase,
             image_edge,
             mixstyle,
+            dsu,
             style,
             style_omit,
             hand_texture,
@@ -799,7 +806,11 @@ fn run(cli: Cli) -> Result<()> {
             cfg.randconv = augmentation_share("--randconv", randconv, cfg.augment)?;
             cfg.erase = augmentation_share("--erase", erase, cfg.augment)?;
             cfg.image_edge = augmentation_share("--image-edge", image_edge, cfg.augment)?;
+            if mixstyle + dsu > 1.0 {
+                anyhow::bail!("--mixstyle {mixstyle} and --dsu {dsu} share one draw per stage: together at most 1");
+            }
             cfg.mixstyle = mixstyle;
+            cfg.dsu = dsu;
             cfg.val_every = val_every;
             cfg.checkpoint_every = val_every;
             cfg.val_pairs = val_pairs;

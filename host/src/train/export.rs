@@ -675,6 +675,12 @@ fn style_note(cfg: &super::TrainConfig) -> String {
             cfg.mixstyle
         ));
     }
+    if cfg.dsu > 0.0 {
+        crop_augments.push_str(&format!(
+            ", DSU feature-statistics noise after the first two encoder stages with probability {} each per step",
+            cfg.dsu
+        ));
+    }
     match cfg.style {
         super::sample::Style::Classic => crop_augments,
         other => {

@@ -82,6 +82,10 @@ pub struct TrainConfig {
     /// MixStyle there (`model::StyleMix`, `train --mixstyle`); 0 in checkpoints from before.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub mixstyle: f64,
+    /// Probability, per step and stage as `mixstyle` (where MixStyle is not drawn), of DSU
+    /// there (`model::StyleNoise`, `train --dsu`); 0 in checkpoints from before.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dsu: f64,
     /// Render size of the synthetic crops before the warp to the input size.
     pub render_size: u32,
     pub val_pairs: usize,
@@ -167,6 +171,7 @@ impl TrainConfig {
             erase: 0.0,
             image_edge: 0.0,
             mixstyle: 0.0,
+            dsu: 0.0,
             render_size: 256,
             val_pairs: 64,
             val_every: 250,
@@ -439,7 +444,7 @@ pub fn losses_mixed(
     net: &HandNet,
     batch: &Batch,
     pose_weight: f32,
-    mixes: &[Option<model::StyleMix>],
+    mixes: &[Option<model::FeatureStyle>],
     device: &Device,
 ) -> Losses {
     let n = batch.n;
@@ -842,12 +847,9 @@ pub fn train_with(
         let lr = cfg.learning_rate_at(state.step);
         // MixStyle's draws: a stream of their own per step, so a resumed run mixes as the
         // uninterrupted one would and a run without it draws nothing.
-        let mixes = if cfg.mixstyle > 0.0 {
-            model::StyleMix::for_step(
-                cfg.mixstyle,
-                batch.n,
-                &mut Rng::derive(cfg.seed ^ MIXSTYLE_STREAM, state.step as u64),
-            )
+        let mixes = if cfg.mixstyle > 0.0 || cfg.dsu > 0.0 {
+            let mut rng = Rng::derive(cfg.seed ^ MIXSTYLE_STREAM, state.step as u64);
+            model::FeatureStyle::for_step(cfg.mixstyle, cfg.dsu, batch.n, &cfg.net.stage_channels, &mut rng)
         } else {
             Vec::new()
         };

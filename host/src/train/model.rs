@@ -342,9 +342,9 @@ impl HandNet {
         self.forward_mixed(x, &[])
     }
 
-    /// `forward` in training with MixStyle: `mixes[s]`, where there is one, mixes the feature
-    /// statistics of the images after encoder stage `s`.
-    pub fn forward_mixed(&self, x: Tensor<4>, mixes: &[Option<StyleMix>]) -> NetOutput {
+    /// `forward` in training with MixStyle or DSU: `mixes[s]`, where there is one, changes the
+    /// feature statistics of the images after encoder stage `s`.
+    pub fn forward_mixed(&self, x: Tensor<4>, mixes: &[Option<FeatureStyle>]) -> NetOutput {
         let mut y = self.pool.forward(relu(self.stem.forward(x)));
         let mut features = Vec::with_capacity(self.stages.len());
         for (s, stage) in self.stages.iter().enumerate() {
@@ -403,12 +403,6 @@ impl StyleMix {
         StyleMix { partner, lambda }
     }
 
-    /// The mixes of one training step: after each of the first `MIXSTYLE_STAGES` stages, one
-    /// with probability `p`.
-    pub fn for_step(p: f64, n: usize, rng: &mut crate::rng::Rng) -> Vec<Option<StyleMix>> {
-        (0..MIXSTYLE_STAGES).map(|_| (rng.f64() < p).then(|| StyleMix::draw(n, rng))).collect()
-    }
-
     /// `y` [N, C, H, W] with each image's channel statistics mixed. The statistics are
     /// detached, as in the paper: gradients flow through the normalised features only.
     pub fn apply(&self, y: Tensor<4>) -> Tensor<4> {
@@ -417,11 +411,7 @@ impl StyleMix {
             return y;
         }
         let device = y.device();
-        let mu = y.clone().mean_dims(&[2, 3]).detach();
-        let centred = y - mu.clone();
-        let var = (centred.clone() * centred.clone()).mean_dims(&[2, 3]).detach();
-        let sigma = var.add_scalar(1e-6).sqrt();
-        let normed = centred / sigma.clone();
+        let (normed, mu, sigma) = channel_statistics(y);
         let partner = self.partner.iter().map(|&i| i as i64).collect::<Vec<_>>();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(partner, [n]), &device);
         let lam = Tensor::<4>::from_data(TensorData::new(self.lambda.clone(), [n, 1, 1, 1]), &device);
@@ -429,6 +419,101 @@ impl StyleMix {
         let mu_mix = mu.clone() * lam.clone() + mu.select(0, idx.clone()) * rest.clone();
         let sigma_mix = sigma.clone() * lam + sigma.select(0, idx) * rest;
         normed * sigma_mix + mu_mix
+    }
+}
+
+/// Each image's per-channel mean and deviation over its positions (detached) and its features
+/// normalised by them: [N, C, H, W], [N, C, 1, 1], [N, C, 1, 1].
+fn channel_statistics(y: Tensor<4>) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
+    let mu = y.clone().mean_dims(&[2, 3]).detach();
+    let centred = y - mu.clone();
+    let var = (centred.clone() * centred.clone()).mean_dims(&[2, 3]).detach();
+    let sigma = var.add_scalar(1e-6).sqrt();
+    (centred / sigma.clone(), mu, sigma)
+}
+
+/// DSU, "uncertainty modelling of domain shifts" (Li et al., ICLR 2022), at one encoder
+/// stage of one step: each image's channel mean and deviation moved by Gaussian noise scaled
+/// by how much that statistic varies over the batch. Where MixStyle only recombines styles
+/// the batch holds, this draws styles beyond them. Training only.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StyleNoise {
+    /// Standard normal draws, [2, N, C]: for the means, then for the deviations.
+    pub eps: Vec<f32>,
+    pub n: usize,
+    pub c: usize,
+}
+
+impl StyleNoise {
+    pub fn draw(n: usize, c: usize, rng: &mut crate::rng::Rng) -> StyleNoise {
+        StyleNoise { eps: (0..2 * n * c).map(|_| rng.normal() as f32).collect(), n, c }
+    }
+
+    /// `y` [N, C, H, W] with each image's channel statistics moved by the noise.
+    pub fn apply(&self, y: Tensor<4>) -> Tensor<4> {
+        let [n, c, _, _] = y.dims();
+        if n != self.n || c != self.c || n < 2 {
+            return y;
+        }
+        let device = y.device();
+        let (normed, mu, sigma) = channel_statistics(y);
+        // The statistics' spread over the batch, per channel: [1, C, 1, 1].
+        let spread = |t: Tensor<4>| {
+            let m = t.clone().mean_dim(0);
+            let d = t - m;
+            (d.clone() * d).mean_dim(0).add_scalar(1e-6).sqrt()
+        };
+        let (s_mu, s_sigma) = (spread(mu.clone()), spread(sigma.clone()));
+        let eps = |k: usize| {
+            let part = self.eps[k * n * c..(k + 1) * n * c].to_vec();
+            Tensor::<4>::from_data(TensorData::new(part, [n, c, 1, 1]), &device)
+        };
+        let mu_new = mu + eps(0) * s_mu;
+        let sigma_new = sigma + eps(1) * s_sigma;
+        normed * sigma_new + mu_new
+    }
+}
+
+/// What changes the features' style after one encoder stage in a training step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeatureStyle {
+    Mix(StyleMix),
+    Noise(StyleNoise),
+}
+
+impl FeatureStyle {
+    pub fn apply(&self, y: Tensor<4>) -> Tensor<4> {
+        match self {
+            FeatureStyle::Mix(m) => m.apply(y),
+            FeatureStyle::Noise(d) => d.apply(y),
+        }
+    }
+
+    /// The style changes of one training step of `n` images: after each of the first
+    /// `MIXSTYLE_STAGES` stages (of `stage_channels`), MixStyle with probability `mix`, else
+    /// DSU with probability `noise`. One uniform draw per stage decides, so a run without DSU
+    /// draws as one from before it.
+    pub fn for_step(
+        mix: f64,
+        noise: f64,
+        n: usize,
+        stage_channels: &[usize],
+        rng: &mut crate::rng::Rng,
+    ) -> Vec<Option<FeatureStyle>> {
+        stage_channels
+            .iter()
+            .take(MIXSTYLE_STAGES)
+            .map(|&c| {
+                let r = rng.f64();
+                if r < mix {
+                    Some(FeatureStyle::Mix(StyleMix::draw(n, rng)))
+                } else if r < mix + noise {
+                    Some(FeatureStyle::Noise(StyleNoise::draw(n, c, rng)))
+                } else {
+                    None
+                }
+            })
+            .collect()
     }
 }
 
@@ -493,14 +578,44 @@ mod tests {
         sorted.sort_unstable();
         assert_eq!(sorted, (0..8).collect::<Vec<_>>());
         assert!(m.lambda.iter().all(|l| (0.0..=1.0).contains(l)));
-        assert!(StyleMix::for_step(0.0, 8, &mut rng).iter().all(Option::is_none));
-        assert!(StyleMix::for_step(1.0, 8, &mut rng).iter().all(Option::is_some));
+        let channels = [4, 8, 16];
+        assert!(FeatureStyle::for_step(0.0, 0.0, 8, &channels, &mut rng).iter().all(Option::is_none));
+        let all = FeatureStyle::for_step(1.0, 0.0, 8, &channels, &mut rng);
+        assert_eq!(all.len(), MIXSTYLE_STAGES);
+        assert!(all.iter().all(|m| matches!(m, Some(FeatureStyle::Mix(_)))));
+        let noise = FeatureStyle::for_step(0.0, 1.0, 8, &channels, &mut rng);
+        assert!(matches!(&noise[1], Some(FeatureStyle::Noise(d)) if d.c == 8 && d.eps.len() == 2 * 8 * 8));
+        // Without DSU the draws are MixStyle's alone: the same stream gives the same mixes.
+        let a = FeatureStyle::for_step(0.5, 0.0, 8, &channels, &mut crate::rng::Rng::new(5));
+        let b = FeatureStyle::for_step(0.5, 0.0, 8, &channels, &mut crate::rng::Rng::new(5));
+        assert_eq!(a, b);
         // In the network: p = 0's forward is the plain one.
         let net = HandNet::new(&NetConfig::tiny(), &device);
         let x = Tensor::<4>::ones([2, 3, 64, 64], &device);
         let plain = net.forward(x.clone()).heatmaps.into_data().try_to_vec::<f32>().unwrap();
         let none = net.forward_mixed(x, &[None, None]).heatmaps.into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(plain, none);
+    }
+
+    #[test]
+    fn dsu_moves_statistics_by_their_spread_over_the_batch_and_keeps_the_content() {
+        let device = Device::flex();
+        // Two images of 1 channel, 2 positions: means 1 and 3 (spread 1), deviations 1 and 1
+        // (spread 0).
+        let y = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 2.0, 2.0, 4.0], [2, 1, 1, 2]), &device);
+        let read = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
+        // Zero noise: unchanged.
+        let zero = StyleNoise { eps: vec![0.0; 4], n: 2, c: 1 };
+        for (o, e) in read(zero.apply(y.clone())).iter().zip([0.0, 2.0, 2.0, 4.0]) {
+            assert!((o - e).abs() < 1e-3);
+        }
+        // Mean noise +2 for image 0: its mean moves by 2 x spread 1; the deviation noise has
+        // nothing but the 1e-3 floor to scale (both deviations are 1).
+        let moved = StyleNoise { eps: vec![2.0, 0.0, 5.0, 5.0], n: 2, c: 1 };
+        let out = read(moved.apply(y));
+        for (o, e) in out.iter().zip([2.0, 4.0, 2.0, 4.0]) {
+            assert!((o - e).abs() < 1e-2, "{out:?}");
+        }
     }
 
     #[test]

@@ -131,13 +131,14 @@ fn an_interrupted_training_resumes_from_its_last_checkpoint() {
 }
 
 #[test]
-fn mixstyle_trains_with_finite_losses_and_changes_the_steps_it_mixes() {
-    let losses = |mixstyle: f64| {
+fn mixstyle_and_dsu_train_with_finite_losses_and_change_the_steps_they_touch() {
+    let losses = |mixstyle: f64, dsu: f64| {
         let dir = tempfile::tempdir().unwrap();
         let mut cfg = tiny(3);
         cfg.augment = AugmentLevel::None;
         cfg.val_pairs = 2;
         cfg.mixstyle = mixstyle;
+        cfg.dsu = dsu;
         let mut out = Vec::new();
         train::train(dir.path(), &cfg, &Augment::none(), None, |_, line| {
             if let LogLine::Train { loss, .. } = line {
@@ -146,16 +147,18 @@ fn mixstyle_trains_with_finite_losses_and_changes_the_steps_it_mixes() {
         })
         .unwrap();
         let config = std::fs::read_to_string(dir.path().join("config.json")).unwrap();
-        (out, config.contains("mixstyle"))
+        (out, config.contains("mixstyle"), config.contains("dsu"))
     };
-    let (plain, plain_named) = losses(0.0);
-    let (mixed, mixed_named) = losses(1.0);
+    let (plain, plain_mix, plain_dsu) = losses(0.0, 0.0);
+    let (mixed, mixed_named, _) = losses(1.0, 0.0);
+    let (noisy, _, noisy_named) = losses(0.0, 1.0);
     assert_eq!(plain.len(), 3);
-    assert!(mixed.iter().all(|l| l.is_finite()), "{mixed:?}");
-    // The first step's loss is of the same weights on the same images: mixed features give
-    // another loss. (Checkpoints from before the option have no such field.)
+    assert!(mixed.iter().chain(&noisy).all(|l| l.is_finite()), "{mixed:?} {noisy:?}");
+    // The first step's loss is of the same weights on the same images: changed feature
+    // statistics give another loss. (Checkpoints from before the options have no such field.)
     assert!((plain[0] - mixed[0]).abs() > 1e-6, "{plain:?} vs {mixed:?}");
-    assert!(!plain_named && mixed_named);
+    assert!((plain[0] - noisy[0]).abs() > 1e-6, "{plain:?} vs {noisy:?}");
+    assert!(!plain_mix && !plain_dsu && mixed_named && noisy_named);
 }
 
 #[test]
