@@ -142,6 +142,11 @@ pub enum DetectorCommand {
         overlays: Option<PathBuf>,
         #[arg(long)]
         workers: Option<usize>,
+        /// Record the figures in the model's card under this name (e.g. realval_gun71):
+        /// `NAME.frames`, and `NAME.min_score_S.recall_iou50` and `.false_detection_share`
+        /// for each score S.
+        #[arg(long)]
+        record_card: Option<String>,
     },
 }
 
@@ -251,7 +256,11 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             min_score,
             overlays,
             workers: w,
+            record_card,
         } => {
+            if let Some(name) = &record_card {
+                egograsp_host::eval::check_record_name(name)?;
+            }
             let source = match (synthetic, labelled, hand_free) {
                 (Some(count), None, None) => Source::Synthetic { seed, count, backgrounds },
                 (None, Some(d), None) => Source::Labelled(d),
@@ -266,6 +275,10 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 }
                 let dump = if out.is_empty() { overlays.as_deref() } else { None };
                 out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), dump)?);
+            }
+            if let Some(name) = &record_card {
+                let card = egograsp_host::eval::record_in_card(&model, &detect::score_metrics(name, &out))?;
+                eprintln!("recorded under `{name}` in {}", card.display());
             }
             println!("{}", serde_json::to_string_pretty(&out)?);
         }

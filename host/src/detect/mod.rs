@@ -831,6 +831,27 @@ fn outline(img: &mut RgbImage, d: &Detection, colour: [u8; 3]) {
     }
 }
 
+/// The figures of `detector eval` at several scores, under `NAME.` as the shipped cards name
+/// them: `NAME.frames`, `NAME.min_score_S.recall_iou50` and `NAME.min_score_S.false_detection_share`
+/// (and, on hand-free frames, `NAME.min_score_S.hand_free_frames_with_detection`).
+pub fn score_metrics(name: &str, scores: &[DetScores]) -> Vec<(String, f64)> {
+    let mut out = Vec::new();
+    if let Some(first) = scores.first() {
+        out.push((format!("{name}.frames"), first.frames as f64));
+    }
+    for s in scores {
+        let at = format!("{name}.min_score_{}", s.min_score);
+        if s.hands > 0 {
+            out.push((format!("{at}.recall_iou50"), s.recall_iou50));
+            out.push((format!("{at}.false_detection_share"), s.false_detection_share));
+        }
+        if s.hand_free_frames > 0 {
+            out.push((format!("{at}.hand_free_frames_with_detection"), s.hand_free_frames_with_detection as f64));
+        }
+    }
+    out
+}
+
 /// `evaluate`, also writing each frame with its labelled boxes (green; yellow where ignored)
 /// and detections (red: right hand, blue: left) into `overlays` when given.
 pub fn evaluate_with_overlays(
@@ -887,6 +908,39 @@ pub fn evaluate_with_overlays(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn recorded_scores_are_named_as_the_shipped_cards_name_them() {
+        let at = |min_score: f32, recall: f64| DetScores {
+            frames: 330,
+            hands: 330,
+            recall_iou50: recall,
+            false_detection_share: 0.16,
+            min_score,
+            ..DetScores::default()
+        };
+        let m = score_metrics("realval_gun71", &[at(0.5, 0.458), at(0.55, 0.364)]);
+        let get = |k: &str| m.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
+        assert_eq!(get("realval_gun71.frames"), Some(330.0));
+        assert_eq!(get("realval_gun71.min_score_0.5.recall_iou50"), Some(0.458));
+        assert_eq!(get("realval_gun71.min_score_0.55.recall_iou50"), Some(0.364));
+        assert_eq!(get("realval_gun71.min_score_0.5.false_detection_share"), Some(0.16));
+        // No hand-free frames: no hand-free figure.
+        assert!(m.iter().all(|(n, _)| !n.contains("hand_free")), "{m:?}");
+        let free = DetScores {
+            frames: 50,
+            hand_free_frames: 50,
+            hand_free_frames_with_detection: 2,
+            min_score: 0.5,
+            ..DetScores::default()
+        };
+        let m = score_metrics("free", &[free]);
+        assert_eq!(
+            m,
+            vec![("free.frames".into(), 50.0), ("free.min_score_0.5.hand_free_frames_with_detection".into(), 2.0)]
+        );
+    }
+
     use super::*;
 
     fn hb(x0: f32, y0: f32, x1: f32, y1: f32, left: bool) -> HandBox {
