@@ -493,7 +493,7 @@ pub fn run_rounds(o: &RoundsOptions) -> Result<Vec<RoundReport>> {
                 eprintln!("round {round}: fine-tuning {} for {} steps on {}", init.display(), o.steps, ds.display());
                 train::train_with(&ck, &cfg, &aug, Some(std::sync::Arc::new(data)), None, |_, _| {})?;
                 let command = std::env::args().collect::<Vec<_>>().join(" ");
-                train::export::export_checkpoint(&ck, &prefix, 64, 0, &command)?;
+                train::export::export_checkpoint(&ck, &prefix, 64, 0, &Default::default(), &command)?;
             }
             report.next_model = Some(int8.clone());
             model = with_precision(&int8, o.precision);

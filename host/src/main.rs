@@ -324,6 +324,12 @@ enum Command {
         /// Synthetic test frames (256x256 crops, another seed) whose metrics go into the cards.
         #[arg(long, default_value_t = 256)]
         test_frames: usize,
+        /// Nodes of the export IR to leave in f32 in the int8 graph (mixed precision), e.g.
+        /// 0,2: layers where tract's int8 convolution is slower than its f32 one on the
+        /// target CPU (`egograsp bench --models A,B --profile` tells). An invalid index is
+        /// refused with the list of candidates.
+        #[arg(long, value_delimiter = ',')]
+        float_nodes: Vec<usize>,
     },
     /// Evaluate a keypoint model (ONNX through tract, the device's code) on a dataset.
     Eval {
@@ -1001,13 +1007,14 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::json!({ "checkpoint": dir, "augment": augment, "validation": v }));
             }
         }
-        Command::Export { checkpoint, out, calibration_images, test_frames } => {
+        Command::Export { checkpoint, out, calibration_images, test_frames, float_nodes } => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");
             let report = egograsp_host::train::export::export_checkpoint(
                 &checkpoint,
                 &out,
                 calibration_images,
                 test_frames,
+                &float_nodes.into_iter().collect(),
                 &command,
             )?;
             println!("{}", serde_json::to_string_pretty(&report)?);

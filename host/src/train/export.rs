@@ -22,6 +22,10 @@ pub enum ExportError {
     Weights(String, String),
     #[error("running the exported graph in tract: {0}")]
     Tract(String),
+    #[error(
+        "node {node} cannot be left in f32 (not a convolution or upsampling stage of this network); the candidates are: {candidates}"
+    )]
+    FloatNode { node: usize, candidates: String },
 }
 
 /// A convolution with batch norm folded in.
@@ -385,53 +389,178 @@ impl Ir {
 
     /// The int8 graph with the activation ranges from `calibrate`.
     pub fn to_int8_onnx(&self, name: &str, ranges: &Ranges) -> Vec<u8> {
+        self.to_mixed_onnx(name, ranges, &std::collections::BTreeSet::new())
+    }
+
+    /// Indices into `nodes` that `to_mixed_onnx` can leave in f32: the convolutions and the
+    /// upsampling stages (the 1x1 head is f32 in every graph).
+    pub fn float_candidates(&self) -> Vec<usize> {
+        self.nodes
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| match n {
+                Node::Conv { out, .. } => *out != self.heatmaps,
+                Node::Upsample { .. } => true,
+                _ => false,
+            })
+            .map(|(i, _)| i)
+            .collect()
+    }
+
+    /// Refuses a node that `to_mixed_onnx` cannot leave in f32.
+    pub fn check_float_nodes(&self, float_nodes: &std::collections::BTreeSet<usize>) -> Result<(), ExportError> {
+        let candidates = self.float_candidates();
+        match float_nodes.iter().find(|i| !candidates.contains(i)) {
+            Some(&node) => Err(ExportError::FloatNode {
+                node,
+                candidates: candidates.iter().map(|&i| self.describe_node(i)).collect::<Vec<_>>().join("; "),
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// One line per `float_candidates` entry: index, kind, channels, kernel, stride.
+    pub fn describe_node(&self, i: usize) -> String {
+        match self.nodes.get(i) {
+            Some(Node::Conv { conv: c, .. }) => format!(
+                "node {i}: conv {}x{} stride {}, {} -> {} channels",
+                c.kernel[0], c.kernel[1], c.stride, c.cin, c.cout
+            ),
+            Some(Node::Upsample { phases, .. }) => format!(
+                "node {i}: upsampling x2 (4 phase convs), {} -> {} channels",
+                phases.first().map(|c| c.cin).unwrap_or(0),
+                phases.first().map(|c| c.cout).unwrap_or(0)
+            ),
+            Some(_) => format!("node {i}: not a convolution"),
+            None => format!("node {i}: none"),
+        }
+    }
+
+    /// The int8 graph with the convolutions whose node index is in `float_nodes` left in f32.
+    /// tract copies every quantised convolution's patches out eagerly (`Im2col`) while its
+    /// f32 convolutions gather them inside the product, so on a CPU whose f32 products are
+    /// fast a layer with few channels runs faster in f32; which layers is measured
+    /// (`egograsp bench --models ... --profile`), not guessed. Tensors move between the two
+    /// forms only at the boundaries, each at most once, with the calibrated ranges. An empty
+    /// set writes the all-int8 graph of earlier exports, node for node.
+    pub fn to_mixed_onnx(
+        &self,
+        name: &str,
+        ranges: &Ranges,
+        float_nodes: &std::collections::BTreeSet<usize>,
+    ) -> Vec<u8> {
         let mut g = GraphBuilder::new(name);
         let [ih, iw] = self.input_hw;
         g.input_f32("image", &[1, 3, ih, iw]);
         let mut q: HashMap<usize, (String, QParams)> = HashMap::new();
-        let qp0 = ranges.params(0);
-        let (sc, zp) = qp0.consts(&mut g);
-        let x0 = g.op("QuantizeLinear", &["image", &sc, &zp], &[]);
-        q.insert(0, (x0, qp0));
-        for node in &self.nodes {
+        // Tensors held in f32, and the f32 copies of quantised tensors made so far.
+        let mut f: HashMap<usize, String> = HashMap::new();
+        // The tensors whose own form is f32 (the rest are u8, possibly with an f32 copy).
+        let mut native: std::collections::HashSet<usize> = std::collections::HashSet::new();
+        let image_float = self.nodes.iter().enumerate().any(|(i, n)| match n {
+            Node::Conv { x: 0, .. } | Node::Upsample { x: 0, .. } => float_nodes.contains(&i),
+            _ => false,
+        });
+        if image_float {
+            f.insert(0, "image".into());
+            native.insert(0);
+        } else {
+            let qp0 = ranges.params(0);
+            let (sc, zp) = qp0.consts(&mut g);
+            let x0 = g.op("QuantizeLinear", &["image", &sc, &zp], &[]);
+            q.insert(0, (x0, qp0));
+        }
+        // The u8 form of tensor `t`, quantised from its f32 form on first use.
+        fn quantized(
+            g: &mut GraphBuilder,
+            q: &mut HashMap<usize, (String, QParams)>,
+            f: &HashMap<usize, String>,
+            ranges: &Ranges,
+            t: usize,
+        ) -> (String, QParams) {
+            if let Some(v) = q.get(&t) {
+                return v.clone();
+            }
+            let qp = ranges.params(t);
+            let (sc, zp) = qp.consts(g);
+            let y = g.op("QuantizeLinear", &[&f[&t], &sc, &zp], &[]);
+            q.insert(t, (y.clone(), qp));
+            (y, qp)
+        }
+        // The f32 form of tensor `t`, dequantised from its u8 form on first use.
+        fn float(
+            g: &mut GraphBuilder,
+            q: &HashMap<usize, (String, QParams)>,
+            f: &mut HashMap<usize, String>,
+            t: usize,
+        ) -> String {
+            if let Some(v) = f.get(&t) {
+                return v.clone();
+            }
+            let (xin, xq) = q[&t].clone();
+            let (sc, zp) = xq.consts(g);
+            let y = g.op("DequantizeLinear", &[&xin, &sc, &zp], &[]);
+            f.insert(t, y.clone());
+            y
+        }
+        let conv_f32 = |g: &mut GraphBuilder, x: &str, c: &FoldedConv, relu: bool| -> String {
+            let (k, st, p) = Self::conv_attrs(c);
+            let w = g.const_f32("w", &[c.cout, c.cin, c.kernel[0], c.kernel[1]], &c.weight);
+            let b = g.const_f32("b", &[c.cout], &c.bias);
+            let y = g.op(
+                "Conv",
+                &[x, &w, &b],
+                &[Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)],
+            );
+            if relu { g.op("Relu", &[&y], &[]) } else { y }
+        };
+        for (i, node) in self.nodes.iter().enumerate() {
+            let in_f32 = float_nodes.contains(&i);
             match node {
                 Node::Conv { x, conv, out, .. } if *out == self.heatmaps => {
                     // The 1x1 head stays f32 (1 % of the MACs): u8 heatmaps would quantise
                     // the values the sub-pixel peak refinement reads.
-                    let (xin, xq) = q[x].clone();
-                    let (sc, zp) = xq.consts(&mut g);
-                    let f = g.op("DequantizeLinear", &[&xin, &sc, &zp], &[]);
+                    let xf = float(&mut g, &q, &mut f, *x);
                     let (k, st, p) = Self::conv_attrs(conv);
                     let w = g.const_f32("w", &[conv.cout, conv.cin, conv.kernel[0], conv.kernel[1]], &conv.weight);
                     let b = g.const_f32("b", &[conv.cout], &conv.bias);
                     g.node(
                         "Conv",
-                        &[&f, &w, &b],
+                        &[&xf, &w, &b],
                         &[self.head_name],
                         &[Attr::Ints("kernel_shape", &k), Attr::Ints("strides", &st), Attr::Ints("pads", &p)],
                     );
                 }
+                Node::Conv { x, conv, relu, out } if in_f32 => {
+                    let xf = float(&mut g, &q, &mut f, *x);
+                    let y = conv_f32(&mut g, &xf, conv, *relu);
+                    f.insert(*out, y);
+                    native.insert(*out);
+                }
                 Node::Conv { x, conv, out, .. } => {
-                    let (xin, xq) = q[x].clone();
+                    let (xin, xq) = quantized(&mut g, &mut q, &f, ranges, *x);
                     let oq = ranges.params(*out);
                     let y = qconv(&mut g, &xin, xq, conv, oq);
                     q.insert(*out, (y, oq));
                 }
                 Node::MaxPool { x, out } => {
-                    // Max commutes with a monotonic quantisation: pool the u8 codes directly.
-                    let (xin, xq) = q[x].clone();
-                    let y = g.op(
-                        "MaxPool",
-                        &[&xin],
-                        &[
-                            Attr::Ints("kernel_shape", &[3, 3]),
-                            Attr::Ints("strides", &[2, 2]),
-                            Attr::Ints("pads", &[1, 1, 1, 1]),
-                        ],
-                    );
-                    q.insert(*out, (y, xq));
+                    let attrs = [
+                        Attr::Ints("kernel_shape", &[3, 3]),
+                        Attr::Ints("strides", &[2, 2]),
+                        Attr::Ints("pads", &[1, 1, 1, 1]),
+                    ];
+                    if native.contains(x) {
+                        let y = g.op("MaxPool", &[&f[x]], &attrs);
+                        f.insert(*out, y);
+                        native.insert(*out);
+                    } else {
+                        // Max commutes with a monotonic quantisation: pool the u8 codes directly.
+                        let (xin, xq) = q[x].clone();
+                        let y = g.op("MaxPool", &[&xin], &attrs);
+                        q.insert(*out, (y, xq));
+                    }
                 }
-                Node::AddRelu { a, b, out } => {
+                Node::AddRelu { a, b, out } if !native.contains(a) && !native.contains(b) => {
                     let (an, aq) = q[a].clone();
                     let (bn, bq) = q[b].clone();
                     let (asc, azp) = aq.consts(&mut g);
@@ -445,10 +574,24 @@ impl Ir {
                     let y = g.op("QuantizeLinear", &[&r, &osc, &ozp], &[]);
                     q.insert(*out, (y, oq));
                 }
+                Node::AddRelu { a, b, out } => {
+                    // One side is f32: add in f32 and stay there until an int8 layer asks.
+                    let af = float(&mut g, &q, &mut f, *a);
+                    let bf = float(&mut g, &q, &mut f, *b);
+                    let sum = g.op("Add", &[&af, &bf], &[]);
+                    let r = g.op("Relu", &[&sum], &[]);
+                    f.insert(*out, r);
+                    native.insert(*out);
+                }
                 Node::Upsample { x, phases, crop, out } => {
-                    let (xin, xq) = q[x].clone();
-                    let oq = ranges.params(*out);
-                    let outs: Vec<String> = phases.iter().map(|c| qconv(&mut g, &xin, xq, c, oq)).collect();
+                    let (outs, quant) = if in_f32 {
+                        let xf = float(&mut g, &q, &mut f, *x);
+                        (phases.iter().map(|c| conv_f32(&mut g, &xf, c, true)).collect::<Vec<_>>(), None)
+                    } else {
+                        let (xin, xq) = quantized(&mut g, &mut q, &f, ranges, *x);
+                        let oq = ranges.params(*out);
+                        (phases.iter().map(|c| qconv(&mut g, &xin, xq, c, oq)).collect(), Some(oq))
+                    };
                     let refs: Vec<&str> = outs.iter().map(|s| s.as_str()).collect();
                     let cat = g.op("Concat", &refs, &[Attr::Int("axis", 1)]);
                     let mut y = g.op("DepthToSpace", &[&cat], &[Attr::Int("blocksize", 2), Attr::Str("mode", "DCR")]);
@@ -457,13 +600,19 @@ impl Ir {
                         y = g.fresh("crop");
                         Self::crop_hw(&mut g, &full, *hw, &y);
                     }
-                    q.insert(*out, (y, oq));
+                    match quant {
+                        Some(oq) => {
+                            q.insert(*out, (y, oq));
+                        }
+                        None => {
+                            f.insert(*out, y);
+                            native.insert(*out);
+                        }
+                    }
                 }
                 Node::Pose { x, .. } => {
-                    let (xin, xq) = q[x].clone();
-                    let (sc, zp) = xq.consts(&mut g);
-                    let f = g.op("DequantizeLinear", &[&xin, &sc, &zp], &[]);
-                    self.pose_head(&mut g, node, &f);
+                    let xf = float(&mut g, &q, &mut f, *x);
+                    self.pose_head(&mut g, node, &xf);
                 }
             }
         }
@@ -640,6 +789,10 @@ pub struct ExportReport {
     pub calibration_images: usize,
     pub check_images: usize,
     pub macs: u64,
+    /// Nodes of the export IR left in f32 in the int8 graph (`export --float-nodes`), with
+    /// what each is; empty for the all-int8 graph.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub float_nodes: Vec<String>,
 }
 
 /// `, style realistic` for the styles that are not the classic one (which older cards imply),
@@ -690,6 +843,14 @@ fn style_note(cfg: &super::TrainConfig) -> String {
 }
 
 /// The card beside a model file, if it reads (provenance text only: a missing card is said so).
+/// The provenance's words for the layers an int8 export left in f32.
+fn float_note(precision: egograsp::contract::Precision, float_nodes: &[String]) -> String {
+    if precision != egograsp::contract::Precision::Int8 || float_nodes.is_empty() {
+        return String::new();
+    }
+    format!("; left in f32 (mixed precision): {}", float_nodes.join(", "))
+}
+
 fn card_beside(model: &std::path::Path) -> Option<egograsp::contract::ModelCard> {
     let text = std::fs::read_to_string(egograsp::model::card_path(model)).ok()?;
     egograsp::contract::ModelCard::from_json(&text).ok()
@@ -810,9 +971,22 @@ pub fn export_net(
     calibration: &[Vec<f32>],
     check: &[Vec<f32>],
 ) -> Result<(Vec<u8>, Vec<u8>, ExportReport), ExportError> {
+    export_net_mixed(net, cfg, calibration, check, &std::collections::BTreeSet::new())
+}
+
+/// `export_net` with the IR nodes in `float_nodes` left in f32 in the int8 graph
+/// (`Ir::to_mixed_onnx`).
+pub fn export_net_mixed(
+    net: &HandNet,
+    cfg: &NetConfig,
+    calibration: &[Vec<f32>],
+    check: &[Vec<f32>],
+    float_nodes: &std::collections::BTreeSet<usize>,
+) -> Result<(Vec<u8>, Vec<u8>, ExportReport), ExportError> {
     let device = burn::tensor::Device::flex();
     let net = net.clone().to_device(&device);
     let ir = Ir::from_net(&net, cfg)?;
+    ir.check_float_nodes(float_nodes)?;
     let f32_bytes = ir.to_f32_onnx(&format!("{}-f32", cfg.name), false);
     let (minmax, clipped) = calibrate_quantiles(&ir, calibration, &CALIBRATION_QUANTILES)?;
     let f = run_tract(&f32_bytes, check, cfg.input_size)?;
@@ -833,7 +1007,7 @@ pub fn export_net(
         std::iter::once("min-max".to_string()).chain(CALIBRATION_QUANTILES.iter().map(|q| format!("quantile {q}")));
     let mut candidates = Vec::with_capacity(1 + CALIBRATION_QUANTILES.len());
     for (name, ranges) in names.zip(std::iter::once(&minmax).chain(&clipped)) {
-        let bytes = ir.to_int8_onnx(&format!("{}-int8", cfg.name), ranges);
+        let bytes = ir.to_mixed_onnx(&format!("{}-int8", cfg.name), ranges, float_nodes);
         let q = run_tract(&bytes, check, cfg.input_size)?;
         let d = keypoint_diff(&q);
         log::info!("int8 with {name} ranges: keypoints {d:.3} px from f32 on the check images");
@@ -881,6 +1055,7 @@ pub fn export_net(
         check_images: check.len(),
         macs: cfg.macs(),
         calibration: calibration_name,
+        float_nodes: float_nodes.iter().map(|&i| ir.describe_node(i)).collect(),
     };
     Ok((f32_bytes, int8_bytes, report))
 }
@@ -921,6 +1096,7 @@ pub fn export_checkpoint(
     prefix: &std::path::Path,
     calibration_images: usize,
     test_frames: usize,
+    float_nodes: &std::collections::BTreeSet<usize>,
     command: &str,
 ) -> Result<ExportSummary, ExportCommandError> {
     use egograsp::contract::{Precision, Provenance};
@@ -930,7 +1106,7 @@ pub fn export_checkpoint(
     let state = super::read_state(dir).ok();
     let calib = synthetic_images(CALIBRATION_SEED, calibration_images.max(1), cfg.net.input_size);
     let check = synthetic_images(CALIBRATION_SEED ^ 1, 16, cfg.net.input_size);
-    let (f32_bytes, int8_bytes, report) = export_net(&net, &cfg.net, &calib, &check)?;
+    let (f32_bytes, int8_bytes, report) = export_net_mixed(&net, &cfg.net, &calib, &check, float_nodes)?;
     // A fine-tuned run names the runs it started from, back to random weights, so the card
     // tells the whole recipe.
     let lineage = lineage(&cfg);
@@ -952,7 +1128,7 @@ pub fn export_checkpoint(
         let provenance = Provenance {
             command: command.into(),
             data: format!(
-                "{}, seed {}, {} steps x {} images, mode {}, augment {}{}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}",
+                "{}, seed {}, {} steps x {} images, mode {}, augment {}{}{lineage}; calibration: {} synthetic images, seed {CALIBRATION_SEED:#x}{}",
                 if cfg.data.is_empty() {
                     "synthetic pairs (egograsp-host synth rig)".to_string()
                 } else {
@@ -964,7 +1140,8 @@ pub fn export_checkpoint(
                 cfg.mode.name(),
                 cfg.augment.name(),
                 style_note(&cfg),
-                calib.len()
+                calib.len(),
+                float_note(precision, &report.float_nodes)
             ),
             seed: cfg.seed,
             commit: egograsp::build_info::GIT_DESCRIBE.into(),
@@ -979,6 +1156,9 @@ pub fn export_checkpoint(
         card.metrics.insert("macs".into(), report.macs as f64);
         card.metrics.insert("export.max_abs_diff_f32_vs_burn".into(), f64::from(report.max_abs_diff_f32));
         card.metrics.insert("export.int8_mean_keypoint_diff_px".into(), f64::from(report.int8_mean_keypoint_diff_px));
+        if precision == Precision::Int8 && !report.float_nodes.is_empty() {
+            card.metrics.insert("export.float_nodes".into(), report.float_nodes.len() as f64);
+        }
         std::fs::write(&path, bytes).map_err(|source| ExportCommandError::Io { path: path.clone(), source })?;
         let card_path = egograsp::model::card_path(&path);
         std::fs::write(&card_path, card.to_json())
@@ -1069,5 +1249,85 @@ mod tests {
         // A run that is gone is said to be unreadable, not skipped.
         std::fs::remove_dir_all(&a).unwrap();
         assert!(lineage(&top).ends_with(&format!("fine-tuned from {}, whose config could not be read", a.display())));
+    }
+}
+
+#[cfg(test)]
+mod mixed_tests {
+    use super::*;
+    use prost::Message;
+    use std::collections::BTreeSet;
+
+    fn op_count(bytes: &[u8], op: &str) -> usize {
+        let model = tract_onnx::pb::ModelProto::decode(bytes).unwrap();
+        model.graph.unwrap().node.iter().filter(|n| n.op_type == op).count()
+    }
+
+    fn max_diff(a: &[Vec<Vec<f32>>], b: &[Vec<Vec<f32>>]) -> f32 {
+        let mut m = 0.0f32;
+        for (x, y) in a.iter().zip(b) {
+            for (u, v) in x.iter().zip(y) {
+                for (p, q) in u.iter().zip(v) {
+                    m = m.max((p - q).abs());
+                }
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn a_mixed_int8_graph_leaves_the_named_layers_in_f32_and_refuses_other_nodes() {
+        let device = burn::tensor::Device::flex();
+        device.seed(11);
+        let cfg = NetConfig::tiny_skips();
+        let net = HandNet::new(&cfg, &device);
+        let ir = Ir::from_net(&net, &cfg).unwrap();
+        let calib = synthetic_images(99, 8, cfg.input_size);
+        let check = synthetic_images(98, 3, cfg.input_size);
+        let (ranges, _) = calibrate_quantiles(&ir, &calib, &CALIBRATION_QUANTILES).unwrap();
+        let f32_out = run_tract(&ir.to_f32_onnx("f", false), &check, cfg.input_size).unwrap();
+        let candidates = ir.float_candidates();
+        // stem, three blocks' convolutions, decoder stages and laterals.
+        assert!(candidates.len() >= 8, "{candidates:?}");
+        assert_eq!(candidates[0], 0, "the stem is node 0");
+
+        let int8 = ir.to_int8_onnx("q", &ranges);
+        let all_q = op_count(&int8, "QLinearConv");
+        let all_int8_diff = max_diff(&run_tract(&int8, &check, cfg.input_size).unwrap(), &f32_out);
+        assert!(all_int8_diff > 1e-4, "the int8 graph should differ from f32: {all_int8_diff}");
+
+        // Every candidate in f32: no quantised layer is left and the graph computes the f32
+        // graph's values (only the order of the additions may differ).
+        let every: BTreeSet<usize> = candidates.iter().copied().collect();
+        let all_f = ir.to_mixed_onnx("m", &ranges, &every);
+        assert_eq!(op_count(&all_f, "QLinearConv"), 0);
+        assert_eq!(op_count(&all_f, "QuantizeLinear"), 0);
+        let d = max_diff(&run_tract(&all_f, &check, cfg.input_size).unwrap(), &f32_out);
+        assert!(d < 1e-4, "all layers f32: {d} from the f32 graph");
+
+        // The stem alone: one quantised layer fewer, the image goes to it unquantised, and
+        // the result stays near f32.
+        let stem: BTreeSet<usize> = [0].into();
+        let mixed = ir.to_mixed_onnx("m", &ranges, &stem);
+        assert_eq!(op_count(&mixed, "QLinearConv"), all_q - 1);
+        let graph = tract_onnx::pb::ModelProto::decode(mixed.as_slice()).unwrap().graph.unwrap();
+        let readers: Vec<&str> =
+            graph.node.iter().filter(|n| n.input.iter().any(|i| i == "image")).map(|n| n.op_type.as_str()).collect();
+        assert_eq!(readers, ["Conv"]);
+        let d = max_diff(&run_tract(&mixed, &check, cfg.input_size).unwrap(), &f32_out);
+        assert!(d <= 2.0 * all_int8_diff, "stem in f32: {d} from f32 (all int8: {all_int8_diff})");
+
+        // A block's second convolution: its f32 output meets an int8 skip at the addition.
+        let second = candidates[2];
+        let mixed = ir.to_mixed_onnx("m", &ranges, &[second].into());
+        assert_eq!(op_count(&mixed, "QLinearConv"), all_q - 1);
+        let out = run_tract(&mixed, &check, cfg.input_size).unwrap();
+        assert!(out.iter().flatten().flatten().all(|v| v.is_finite()));
+        assert!(max_diff(&out, &f32_out) <= 2.0 * all_int8_diff);
+
+        // The max pool (node 1) is not a layer that has a precision of its own.
+        let err = ir.check_float_nodes(&[1].into()).unwrap_err().to_string();
+        assert!(err.contains("node 1 cannot be left in f32") && err.contains("node 0: conv"), "{err}");
+        assert!(ir.check_float_nodes(&every).is_ok());
     }
 }

@@ -26,7 +26,7 @@ fn bootstrap_rounds_fit_write_train_and_resume() {
     let mut cfg = TrainConfig::new(NetConfig::tiny(), Mode::Pairs, 0, 3);
     cfg.val_pairs = 4;
     train::train(&ck, &cfg, &Augment::none(), None, |_, _| {}).unwrap();
-    train::export::export_checkpoint(&ck, &d.join("tiny"), 8, 0, "test").unwrap();
+    train::export::export_checkpoint(&ck, &d.join("tiny"), 8, 0, &Default::default(), "test").unwrap();
 
     let out_dir = d.join("rounds");
     let tiny_model = d.join("tiny-int8.onnx");
