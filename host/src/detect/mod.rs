@@ -919,12 +919,12 @@ mod tests {
             min_score,
             ..DetScores::default()
         };
-        let m = score_metrics("realval_gun71", &[at(0.5, 0.458), at(0.55, 0.364)]);
+        let m = score_metrics("labelled_set", &[at(0.5, 0.458), at(0.55, 0.364)]);
         let get = |k: &str| m.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
-        assert_eq!(get("realval_gun71.frames"), Some(330.0));
-        assert_eq!(get("realval_gun71.min_score_0.5.recall_iou50"), Some(0.458));
-        assert_eq!(get("realval_gun71.min_score_0.55.recall_iou50"), Some(0.364));
-        assert_eq!(get("realval_gun71.min_score_0.5.false_detection_share"), Some(0.16));
+        assert_eq!(get("labelled_set.frames"), Some(330.0));
+        assert_eq!(get("labelled_set.min_score_0.5.recall_iou50"), Some(0.458));
+        assert_eq!(get("labelled_set.min_score_0.55.recall_iou50"), Some(0.364));
+        assert_eq!(get("labelled_set.min_score_0.5.false_detection_share"), Some(0.16));
         // No hand-free frames: no hand-free figure.
         assert!(m.iter().all(|(n, _)| !n.contains("hand_free")), "{m:?}");
         let free = DetScores {

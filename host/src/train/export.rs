@@ -5,7 +5,7 @@
 //! Both graphs come from one small IR with batch norm folded into the convolutions, so the
 //! two precisions cannot drift apart structurally.
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap, HashSet};
 
 use burn::module::Module;
 use burn::tensor::Tensor;
@@ -389,7 +389,7 @@ impl Ir {
 
     /// The int8 graph with the activation ranges from `calibrate`.
     pub fn to_int8_onnx(&self, name: &str, ranges: &Ranges) -> Vec<u8> {
-        self.to_mixed_onnx(name, ranges, &std::collections::BTreeSet::new())
+        self.to_mixed_onnx(name, ranges, &BTreeSet::new())
     }
 
     /// Indices into `nodes` that `to_mixed_onnx` can leave in f32: the convolutions and the
@@ -408,7 +408,7 @@ impl Ir {
     }
 
     /// Refuses a node that `to_mixed_onnx` cannot leave in f32.
-    pub fn check_float_nodes(&self, float_nodes: &std::collections::BTreeSet<usize>) -> Result<(), ExportError> {
+    pub fn check_float_nodes(&self, float_nodes: &BTreeSet<usize>) -> Result<(), ExportError> {
         let candidates = self.float_candidates();
         match float_nodes.iter().find(|i| !candidates.contains(i)) {
             Some(&node) => Err(ExportError::FloatNode {
@@ -439,16 +439,11 @@ impl Ir {
     /// The int8 graph with the convolutions whose node index is in `float_nodes` left in f32.
     /// tract copies every quantised convolution's patches out eagerly (`Im2col`) while its
     /// f32 convolutions gather them inside the product, so on a CPU whose f32 products are
-    /// fast a layer with few channels runs faster in f32; which layers is measured
-    /// (`egograsp bench --models ... --profile`), not guessed. Tensors move between the two
+    /// fast some layers may run faster in f32; which (if any) is measured
+    /// (`egograsp bench --models ... --profile`; on Zen 5 none was, docs/speed.md). Tensors move between the two
     /// forms only at the boundaries, each at most once, with the calibrated ranges. An empty
     /// set writes the all-int8 graph of earlier exports, node for node.
-    pub fn to_mixed_onnx(
-        &self,
-        name: &str,
-        ranges: &Ranges,
-        float_nodes: &std::collections::BTreeSet<usize>,
-    ) -> Vec<u8> {
+    pub fn to_mixed_onnx(&self, name: &str, ranges: &Ranges, float_nodes: &BTreeSet<usize>) -> Vec<u8> {
         let mut g = GraphBuilder::new(name);
         let [ih, iw] = self.input_hw;
         g.input_f32("image", &[1, 3, ih, iw]);
@@ -456,7 +451,7 @@ impl Ir {
         // Tensors held in f32, and the f32 copies of quantised tensors made so far.
         let mut f: HashMap<usize, String> = HashMap::new();
         // The tensors whose own form is f32 (the rest are u8, possibly with an f32 copy).
-        let mut native: std::collections::HashSet<usize> = std::collections::HashSet::new();
+        let mut native: HashSet<usize> = HashSet::new();
         let image_float = self.nodes.iter().enumerate().any(|(i, n)| match n {
             Node::Conv { x: 0, .. } | Node::Upsample { x: 0, .. } => float_nodes.contains(&i),
             _ => false,
@@ -842,7 +837,6 @@ fn style_note(cfg: &super::TrainConfig) -> String {
     }
 }
 
-/// The card beside a model file, if it reads (provenance text only: a missing card is said so).
 /// The provenance's words for the layers an int8 export left in f32.
 fn float_note(precision: egograsp::contract::Precision, float_nodes: &[String]) -> String {
     if precision != egograsp::contract::Precision::Int8 || float_nodes.is_empty() {
@@ -851,6 +845,7 @@ fn float_note(precision: egograsp::contract::Precision, float_nodes: &[String]) 
     format!("; left in f32 (mixed precision): {}", float_nodes.join(", "))
 }
 
+/// The card beside a model file, if it reads (provenance text only: a missing card is said so).
 fn card_beside(model: &std::path::Path) -> Option<egograsp::contract::ModelCard> {
     let text = std::fs::read_to_string(egograsp::model::card_path(model)).ok()?;
     egograsp::contract::ModelCard::from_json(&text).ok()
@@ -971,7 +966,7 @@ pub fn export_net(
     calibration: &[Vec<f32>],
     check: &[Vec<f32>],
 ) -> Result<(Vec<u8>, Vec<u8>, ExportReport), ExportError> {
-    export_net_mixed(net, cfg, calibration, check, &std::collections::BTreeSet::new())
+    export_net_mixed(net, cfg, calibration, check, &BTreeSet::new())
 }
 
 /// `export_net` with the IR nodes in `float_nodes` left in f32 in the int8 graph
@@ -981,7 +976,7 @@ pub fn export_net_mixed(
     cfg: &NetConfig,
     calibration: &[Vec<f32>],
     check: &[Vec<f32>],
-    float_nodes: &std::collections::BTreeSet<usize>,
+    float_nodes: &BTreeSet<usize>,
 ) -> Result<(Vec<u8>, Vec<u8>, ExportReport), ExportError> {
     let device = burn::tensor::Device::flex();
     let net = net.clone().to_device(&device);
@@ -1096,7 +1091,7 @@ pub fn export_checkpoint(
     prefix: &std::path::Path,
     calibration_images: usize,
     test_frames: usize,
-    float_nodes: &std::collections::BTreeSet<usize>,
+    float_nodes: &BTreeSet<usize>,
     command: &str,
 ) -> Result<ExportSummary, ExportCommandError> {
     use egograsp::contract::{Precision, Provenance};
@@ -1256,7 +1251,6 @@ mod tests {
 mod mixed_tests {
     use super::*;
     use prost::Message;
-    use std::collections::BTreeSet;
 
     fn op_count(bytes: &[u8], op: &str) -> usize {
         let model = tract_onnx::pb::ModelProto::decode(bytes).unwrap();
