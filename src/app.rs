@@ -95,7 +95,7 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
     let g = &board.grasp;
     report(&format!(
         "grasp: {:?} hand, take-up at keypoint confidence {:.2} (window search {:.2}), tracked down to {:.2}; \
-         events from {:.2} to {:.2}, {} frames and {:.2} s or more",
+         events from {:.2} to {:.2}, {} frames and {:.2} s or more, at most {:.0} % of their frames under take-up",
         g.hand,
         g.takeup_confidence(),
         g.window_takeup_confidence(),
@@ -103,7 +103,8 @@ pub fn check(board: &BoardProfile, root: &Path, report: &mut dyn FnMut(&str)) ->
         g.enter_confidence,
         g.exit_confidence,
         g.min_event_frames,
-        g.min_event_secs.unwrap_or(0.0)
+        g.min_event_secs.unwrap_or(0.0),
+        g.max_weak_event_share.unwrap_or(1.0) * 100.0
     ));
     if let Some(d) = &board.detector {
         report(&format!(
@@ -219,6 +220,9 @@ pub struct RunSummary {
     pub takeup_refusals: u64,
     /// Events dropped for lasting less than the board's `min_event_secs`.
     pub short_events: u64,
+    /// Events dropped for having more than the board's `max_weak_event_share` of their frames
+    /// under the take-up confidence.
+    pub weak_events: u64,
     pub elapsed_s: f64,
     /// Wall-clock epoch (s) of stream time 0: event times minus this are clip times.
     pub epoch_s: f64,
@@ -329,6 +333,9 @@ pub fn build_pipeline(opts: &RunOptions, epoch_s: f64) -> Result<crate::pipeline
             exit: g.exit_confidence,
             min_frames: g.min_event_frames,
             min_secs: g.min_event_secs.unwrap_or(0.0),
+            // Weak: under the level that took the hand up, the box's or the window search's.
+            weak_below: if opts.detector().is_some() { g.takeup_confidence() } else { g.window_takeup_confidence() },
+            max_weak_share: g.max_weak_event_share.unwrap_or(1.0),
             alpha: 0.5,
         },
         epoch_s,
@@ -504,6 +511,7 @@ fn run_frames(
     summary.weak_drops = pipeline.weak_drops;
     summary.takeup_refusals = pipeline.takeup_refusals;
     summary.short_events = u64::from(pipeline.short_events());
+    summary.weak_events = u64::from(pipeline.weak_events());
     summary.decode_failures = source.decode_failures();
     summary.dropped = source.dropped();
     summary.elapsed_s = start.elapsed().as_secs_f64();

@@ -120,6 +120,13 @@ pub struct GraspProfile {
     /// does not change with the camera's frame rate.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_event_secs: Option<f64>,
+    /// Largest share, in [0, 1], of an event's frames whose keypoint confidence may be under
+    /// the take-up confidence (`min_takeup_confidence` with a detector, else
+    /// `min_window_takeup_confidence`); an event with more is dropped when it ends and counted.
+    /// A box on clutter can be taken up on a lucky frame and tracked down to
+    /// `min_hand_confidence`, but the keypoint model stays unsure along it. Absent: no limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_weak_event_share: Option<f32>,
 }
 
 /// The full-frame hand detector (`detector`): where hands are while none is tracked, and a
@@ -281,6 +288,11 @@ impl BoardProfile {
         {
             return Err(bad("grasp.min_event_secs", format!("{v} is not in [0, 60] seconds")));
         }
+        if let Some(v) = g.max_weak_event_share
+            && !(v.is_finite() && (0.0..=1.0).contains(&v))
+        {
+            return Err(bad("grasp.max_weak_event_share", format!("{v} is not a share in [0, 1]")));
+        }
         if let Some(d) = &self.detector {
             if !d.model.ends_with(".onnx") {
                 return Err(bad("detector.model", format!("`{}` is not an .onnx file", d.model)));
@@ -419,6 +431,18 @@ min_event_frames = 5
         }
         assert_eq!(BoardProfile::from_toml(&secs("0.8")).unwrap().grasp.min_event_secs, Some(0.8));
         assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_event_secs, None);
+        // The weak share: [0, 1], finite, absent by default.
+        let share = |v: &str| {
+            GOOD.replace("min_event_frames = 5", &format!("min_event_frames = 5\nmax_weak_event_share = {v}"))
+        };
+        for ok in ["0", "0.5", "1"] {
+            assert_eq!(field(&share(ok)), "ok", "max_weak_event_share = {ok}");
+        }
+        for bad in ["-0.1", "1.01", "nan", "inf", "\"half\""] {
+            assert_eq!(field(&share(bad)), "grasp.max_weak_event_share", "max_weak_event_share = {bad}");
+        }
+        assert_eq!(BoardProfile::from_toml(&share("0.5")).unwrap().grasp.max_weak_event_share, Some(0.5));
+        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.max_weak_event_share, None);
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

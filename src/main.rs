@@ -224,6 +224,12 @@ fn print_summary(s: &app::RunSummary) {
     if s.short_events > 0 {
         eprintln!("grasp: {} events shorter than the board's min_event_secs dropped", s.short_events);
     }
+    if s.weak_events > 0 {
+        eprintln!(
+            "grasp: {} events with more than the board's max_weak_event_share of their frames under take-up dropped",
+            s.weak_events
+        );
+    }
 }
 
 fn main() -> ExitCode {

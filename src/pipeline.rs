@@ -456,7 +456,7 @@ impl Pipeline {
                         .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b })
                         .0,
                 );
-                self.smoother.update(meta.time_s, Some(&self.probs[..classes]))
+                self.smoother.update(meta.time_s, Some((&self.probs[..classes], conf)))
             } else {
                 self.smoother.update(meta.time_s, None)
             }
@@ -629,6 +629,11 @@ impl Pipeline {
     /// Events the smoothing dropped for lasting less than `min_secs`.
     pub fn short_events(&self) -> u32 {
         self.smoother.short_dropped()
+    }
+
+    /// Events the smoothing dropped for having too many frames under the take-up level.
+    pub fn weak_events(&self) -> u32 {
+        self.smoother.weak_dropped()
     }
 
     /// Ends a running event at the end of the stream.

@@ -6,7 +6,11 @@
 //! gives one event; only a class that leads above `enter` for `SPLIT_FACTOR * min_frames`
 //! frames in a row splits it (a re-grasp without release). An event shorter than `min_secs`
 //! (first to last frame) is dropped when it ends and counted: a short false track on clutter
-//! can lead above `enter` for `min_frames`, a held grasp lasts longer. Fixed-size state, no
+//! can lead above `enter` for `min_frames`, a held grasp lasts longer. An event with more
+//! than `max_weak_share` of its frames under the keypoint confidence `weak_below` (the level
+//! that takes a hand up) is dropped too and counted: a detector box on clutter can be taken up
+//! and tracked, but the keypoint model stays unsure along that track, where along a hand it
+//! is sure on most frames (docs/detector.md, "The weak-event rule"). Fixed-size state, no
 //! allocation.
 
 use crate::taxonomy::NUM_FEIX;
@@ -18,6 +22,10 @@ pub struct SmoothingConfig {
     pub min_frames: u32,
     /// Shortest event kept, first to last frame, in seconds (0: all).
     pub min_secs: f64,
+    /// Keypoint confidence under which a frame is weak.
+    pub weak_below: f32,
+    /// Largest share of an event's frames that may be weak (1: no limit).
+    pub max_weak_share: f32,
     /// Weight of the newest frame in the exponential moving average.
     pub alpha: f32,
 }
@@ -30,6 +38,8 @@ pub struct SmoothedEvent {
     pub end: f64,
     pub confidence: f32,
     pub frames: u32,
+    /// Frames of the event whose keypoint confidence was under `weak_below`.
+    pub weak_frames: u32,
 }
 
 // The active state carries two fixed class arrays on purpose: boxing them would allocate.
@@ -42,12 +52,14 @@ enum State {
         class: usize,
         since: f64,
         frames: u32,
+        weak: u32,
         sum: f32,
     },
     Active {
         start: f64,
         last: f64,
         frames: u32,
+        weak: u32,
         sums: [f32; NUM_FEIX],
         missing: u32,
         rival: Option<Rival>,
@@ -62,6 +74,7 @@ struct Rival {
     /// The event's last frame time before the rival began.
     prev_last: f64,
     frames: u32,
+    weak: u32,
     sums: [f32; NUM_FEIX],
 }
 
@@ -80,6 +93,7 @@ pub struct GraspSmoother {
     have_ema: bool,
     state: State,
     short_dropped: u32,
+    weak_dropped: u32,
 }
 
 impl GraspSmoother {
@@ -91,6 +105,7 @@ impl GraspSmoother {
             have_ema: false,
             state: State::Idle,
             short_dropped: 0,
+            weak_dropped: 0,
         }
     }
 
@@ -99,10 +114,19 @@ impl GraspSmoother {
         self.short_dropped
     }
 
-    /// The event, unless it is shorter than `min_secs` (then it is counted).
+    /// Events dropped for having more than `max_weak_share` of their frames weak.
+    pub fn weak_dropped(&self) -> u32 {
+        self.weak_dropped
+    }
+
+    /// The event, unless it is shorter than `min_secs` or too many of its frames are weak
+    /// (then it is counted, as short if it is both).
     fn keep(&mut self, e: SmoothedEvent) -> Option<SmoothedEvent> {
         if e.end - e.start < self.cfg.min_secs {
             self.short_dropped += 1;
+            None
+        } else if e.weak_frames as f32 > self.cfg.max_weak_share * e.frames as f32 {
+            self.weak_dropped += 1;
             None
         } else {
             Some(e)
@@ -113,10 +137,12 @@ impl GraspSmoother {
         self.ema[..self.classes].iter().enumerate().fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b })
     }
 
-    /// Feeds one frame at `time` with class probabilities, or None when no hand is seen.
-    /// Returns an event when one ends on this frame.
-    pub fn update(&mut self, time: f64, probs: Option<&[f32]>) -> Option<SmoothedEvent> {
-        let Some(p) = probs else { return self.no_hand(time) };
+    /// Feeds one frame at `time` with class probabilities and the keypoint confidence of the
+    /// hand they were read from, or None when no hand is seen. Returns an event when one ends
+    /// on this frame.
+    pub fn update(&mut self, time: f64, probs: Option<(&[f32], f32)>) -> Option<SmoothedEvent> {
+        let Some((p, confidence)) = probs else { return self.no_hand(time) };
+        let w = u32::from(confidence < self.cfg.weak_below);
         let a = self.cfg.alpha;
         for (e, &v) in self.ema[..self.classes].iter_mut().zip(p) {
             *e = if self.have_ema { a * v + (1.0 - a) * *e } else { v };
@@ -126,28 +152,29 @@ impl GraspSmoother {
         match self.state {
             State::Idle => {
                 if lead_p >= self.cfg.enter {
-                    self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
+                    self.state = State::Candidate { class: lead, since: time, frames: 1, weak: w, sum: p[lead] };
                     self.promote(time);
                 }
                 None
             }
-            State::Candidate { class, since, frames, sum } => {
+            State::Candidate { class, since, frames, weak, sum } => {
                 if lead == class && lead_p >= self.cfg.enter {
-                    self.state = State::Candidate { class, since, frames: frames + 1, sum: sum + p[class] };
+                    self.state =
+                        State::Candidate { class, since, frames: frames + 1, weak: weak + w, sum: sum + p[class] };
                     self.promote(time);
                 } else if lead_p >= self.cfg.enter {
-                    self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
+                    self.state = State::Candidate { class: lead, since: time, frames: 1, weak: w, sum: p[lead] };
                     self.promote(time);
                 } else {
                     self.state = State::Idle;
                 }
                 None
             }
-            State::Active { start, frames, mut sums, rival, .. } => {
+            State::Active { start, frames, weak, mut sums, rival, .. } => {
                 if lead_p < self.cfg.exit {
                     let ended = self.finish();
                     if lead_p >= self.cfg.enter {
-                        self.state = State::Candidate { class: lead, since: time, frames: 1, sum: p[lead] };
+                        self.state = State::Candidate { class: lead, since: time, frames: 1, weak: w, sum: p[lead] };
                         self.promote(time);
                     }
                     return ended;
@@ -164,9 +191,10 @@ impl GraspSmoother {
                 // frames before the rival began (else a long rival would become the class).
                 let mut r = match rival {
                     Some(r) if r.class == lead => r,
-                    _ => Rival { class: lead, since: time, prev_last, frames: 0, sums: [0.0; NUM_FEIX] },
+                    _ => Rival { class: lead, since: time, prev_last, frames: 0, weak: 0, sums: [0.0; NUM_FEIX] },
                 };
                 r.frames += 1;
+                r.weak += w;
                 for (s, &v) in r.sums[..n].iter_mut().zip(p) {
                     *s += v;
                 }
@@ -187,18 +215,21 @@ impl GraspSmoother {
                         end: r.prev_last,
                         confidence: before[base] / kept.max(1) as f32,
                         frames: kept,
+                        weak_frames: weak + w - r.weak,
                     };
                     self.state = State::Active {
                         start: r.since,
                         last: time,
                         frames: r.frames,
+                        weak: r.weak,
                         sums: r.sums,
                         missing: 0,
                         rival: None,
                     };
                     return self.keep(ended);
                 }
-                self.state = State::Active { start, last: time, frames: frames + 1, sums, missing: 0, rival };
+                self.state =
+                    State::Active { start, last: time, frames: frames + 1, weak: weak + w, sums, missing: 0, rival };
                 None
             }
         }
@@ -206,24 +237,24 @@ impl GraspSmoother {
 
     /// `time`: the frame that made the candidate an event, its last frame so far.
     fn promote(&mut self, time: f64) {
-        if let State::Candidate { class, since, frames, sum } = self.state
+        if let State::Candidate { class, since, frames, weak, sum } = self.state
             && frames >= self.cfg.min_frames
         {
             // The candidate's frames all led with `class`: its mean stands for their sum.
             let mut sums = [0.0; NUM_FEIX];
             sums[class] = sum;
-            self.state = State::Active { start: since, last: time, frames, sums, missing: 0, rival: None };
+            self.state = State::Active { start: since, last: time, frames, weak, sums, missing: 0, rival: None };
         }
     }
 
     fn no_hand(&mut self, _time: f64) -> Option<SmoothedEvent> {
         self.have_ema = false;
         match self.state {
-            State::Active { start, last, frames, sums, missing, rival } => {
+            State::Active { start, last, frames, weak, sums, missing, rival } => {
                 if missing + 1 > self.cfg.min_frames {
                     self.finish()
                 } else {
-                    self.state = State::Active { start, last, frames, sums, missing: missing + 1, rival };
+                    self.state = State::Active { start, last, frames, weak, sums, missing: missing + 1, rival };
                     None
                 }
             }
@@ -237,10 +268,16 @@ impl GraspSmoother {
     fn finish(&mut self) -> Option<SmoothedEvent> {
         let s = std::mem::replace(&mut self.state, State::Idle);
         match s {
-            State::Active { start, last, frames, sums, .. } => {
+            State::Active { start, last, frames, weak, sums, .. } => {
                 let class = argmax(&sums[..self.classes]);
-                let e =
-                    SmoothedEvent { class, start, end: last, confidence: sums[class] / frames.max(1) as f32, frames };
+                let e = SmoothedEvent {
+                    class,
+                    start,
+                    end: last,
+                    confidence: sums[class] / frames.max(1) as f32,
+                    frames,
+                    weak_frames: weak,
+                };
                 self.keep(e)
             }
             _ => None,
@@ -263,8 +300,21 @@ mod tests {
         v
     }
 
+    /// Probabilities read from a hand the keypoint model is sure of.
+    fn sure(p: &[f32; 4]) -> Option<(&[f32], f32)> {
+        Some((&p[..], 0.9))
+    }
+
     fn cfg() -> SmoothingConfig {
-        SmoothingConfig { enter: 0.6, exit: 0.4, min_frames: 3, min_secs: 0.0, alpha: 0.5 }
+        SmoothingConfig {
+            enter: 0.6,
+            exit: 0.4,
+            min_frames: 3,
+            min_secs: 0.0,
+            weak_below: 0.5,
+            max_weak_share: 1.0,
+            alpha: 0.5,
+        }
     }
 
     #[test]
@@ -279,7 +329,7 @@ mod tests {
                 for _ in 0..frames {
                     let p = class.map(|c| probs(c, 0.95));
                     // Times from the frame number, so the first event spans exactly 0.5 s.
-                    events.extend(s.update(f64::from(frame) * 0.1, p.as_ref().map(|p| &p[..])));
+                    events.extend(s.update(f64::from(frame) * 0.1, p.as_ref().and_then(sure)));
                     frame += 1;
                 }
             }
@@ -298,6 +348,74 @@ mod tests {
         assert_eq!((kept.len(), dropped), (1, 1), "{kept:?}");
     }
 
+    /// Runs `(class, frames, keypoint confidence)` stretches at 10 fps (class None: no hand)
+    /// and returns the events and the weak drops.
+    fn weak_run(max_weak_share: f32, parts: &[(Option<usize>, u32, f32)]) -> (Vec<SmoothedEvent>, u32) {
+        let mut s = GraspSmoother::new(SmoothingConfig { max_weak_share, ..cfg() }, 4);
+        let (mut events, mut frame) = (Vec::new(), 0u32);
+        for &(class, frames, conf) in parts {
+            for _ in 0..frames {
+                let p = class.map(|c| probs(c, 0.95));
+                events.extend(s.update(f64::from(frame) * 0.1, p.as_ref().map(|p| (&p[..], conf))));
+                frame += 1;
+            }
+        }
+        events.extend(s.flush());
+        (events, s.weak_dropped())
+    }
+
+    #[test]
+    fn an_event_with_too_many_weak_frames_is_dropped_and_counted() {
+        // Two holds of 12 frames: the first on 10 frames under weak_below (0.5), as the
+        // clutter track of hand-free clip 24, the second on 3, as a real hold's worst.
+        let holds = |first: u32, second: u32| {
+            vec![
+                (Some(1), 12 - first, 0.7),
+                (Some(1), first, 0.45),
+                (None, 5, 0.0),
+                (Some(2), second, 0.45),
+                (Some(2), 12 - second, 0.7),
+                (None, 5, 0.0),
+            ]
+        };
+        let (all, dropped) = weak_run(1.0, &holds(10, 3));
+        assert_eq!(
+            all.iter().map(|e| (e.class, e.frames, e.weak_frames)).collect::<Vec<_>>(),
+            [(1, 12, 10), (2, 12, 3)]
+        );
+        assert_eq!(dropped, 0);
+        let (kept, dropped) = weak_run(0.5, &holds(10, 3));
+        assert_eq!((kept.len(), dropped), (1, 1), "{kept:?}");
+        assert_eq!(kept[0], all[1]);
+        // "More than" the share: exactly half weak is kept, one frame more is not.
+        let (kept, dropped) = weak_run(0.5, &holds(6, 7));
+        assert_eq!(kept.iter().map(|e| (e.class, e.weak_frames)).collect::<Vec<_>>(), [(1, 6)]);
+        assert_eq!(dropped, 1);
+        // No limit at 1 even when every frame is weak; none kept at 0 when one is.
+        assert_eq!(weak_run(1.0, &holds(12, 12)).0.len(), 2);
+        let (kept, dropped) = weak_run(0.0, &holds(1, 0));
+        assert_eq!((kept.iter().map(|e| (e.class, e.weak_frames)).collect::<Vec<_>>(), dropped), (vec![(2, 0)], 1));
+    }
+
+    #[test]
+    fn a_split_event_counts_its_weak_frames_on_each_side() {
+        // A re-grasp without release: class 1 for 15 frames, then class 2 for 15, one of the
+        // two weak throughout. The split gives each part its own frames' count.
+        for (first, second) in [(0.45, 0.7), (0.7, 0.45)] {
+            let parts = [(Some(1), 15, first), (Some(2), 15, second)];
+            let (all, _) = weak_run(1.0, &parts);
+            assert_eq!(all.iter().map(|e| e.class).collect::<Vec<_>>(), [1, 2], "{all:?}");
+            // The first class-2 frame ties the two in the EMA, so class 1 still leads on it:
+            // the first part has 16 frames, the second 14, and the switch frame's confidence
+            // is the second stretch's.
+            let weak = if first < 0.5 { (15, 0) } else { (1, 14) };
+            assert_eq!(all.iter().map(|e| (e.frames, e.weak_frames)).collect::<Vec<_>>(), [(16, weak.0), (14, weak.1)]);
+            let (kept, dropped) = weak_run(0.5, &parts);
+            assert_eq!(dropped, 1, "{kept:?}");
+            assert_eq!(kept.iter().map(|e| e.class).collect::<Vec<_>>(), [if first < 0.5 { 2 } else { 1 }]);
+        }
+    }
+
     #[test]
     fn an_event_that_ends_as_soon_as_it_starts_ends_at_its_last_frame() {
         // Exactly min_frames (3) frames of class 1, then the stream ends: the event spans its
@@ -305,7 +423,7 @@ mod tests {
         let mut s = GraspSmoother::new(cfg(), 4);
         let mut events = Vec::new();
         for i in 0..3 {
-            events.extend(s.update(i as f64 * 0.1, Some(&probs(1, 0.95))));
+            events.extend(s.update(i as f64 * 0.1, sure(&probs(1, 0.95))));
         }
         events.extend(s.flush());
         assert_eq!(events.len(), 1, "{events:?}");
@@ -325,7 +443,7 @@ mod tests {
                 s.update(t, None)
             } else {
                 let p = if i % 4 == 3 { 0.45 } else { 0.9 };
-                s.update(t, Some(&probs(2, p)))
+                s.update(t, sure(&probs(2, p)))
             };
             events.extend(e);
         }
@@ -346,7 +464,7 @@ mod tests {
         for i in 0..24 {
             let c = if (i / 4) % 2 == 0 { 1 } else { 2 };
             let p = if c == 1 { 0.9 } else { 0.7 };
-            events.extend(s.update(i as f64 * 0.1, Some(&probs(c, p))));
+            events.extend(s.update(i as f64 * 0.1, sure(&probs(c, p))));
         }
         events.extend(s.flush());
         assert_eq!(events.len(), 1, "{events:?}");
@@ -358,15 +476,15 @@ mod tests {
         let mut s = GraspSmoother::new(cfg(), 4);
         let mut events = Vec::new();
         for i in 0..2 {
-            events.extend(s.update(i as f64, Some(&probs(1, 0.95))));
+            events.extend(s.update(i as f64, sure(&probs(1, 0.95))));
         }
         events.extend(s.update(2.0, None));
         assert!(events.is_empty());
         for i in 3..10 {
-            events.extend(s.update(i as f64, Some(&probs(0, 0.9))));
+            events.extend(s.update(i as f64, sure(&probs(0, 0.9))));
         }
         for i in 10..25 {
-            events.extend(s.update(i as f64, Some(&probs(3, 0.95))));
+            events.extend(s.update(i as f64, sure(&probs(3, 0.95))));
         }
         events.extend(s.flush());
         let classes: Vec<usize> = events.iter().map(|e| e.class).collect();

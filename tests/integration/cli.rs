@@ -164,6 +164,8 @@ fn check_reports_the_profiles_levels_before_the_missing_camera() {
         "{stdout}"
     );
     assert!(stdout.contains(&format!("tracked down to {:.2}", g.min_hand_confidence)), "{stdout}");
+    let weak = format!("at most {:.0} % of their frames under take-up", g.max_weak_event_share.unwrap() * 100.0);
+    assert!(stdout.contains(&weak), "{weak} missing:\n{stdout}");
 }
 
 #[test]

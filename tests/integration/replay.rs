@@ -131,3 +131,29 @@ fn min_event_secs_drops_and_counts_the_shorter_events() {
     assert_eq!((dropped.events.len(), dropped.short_events, dropped.events_total), (0, 2, 0), "{:?}", dropped.events);
     assert_eq!(dropped.hand_frames, kept.hand_frames);
 }
+
+/// The board's `max_weak_event_share` reaches the smoothing: at the board's 0.5 both scripted
+/// holds are kept (the int8 pair with session 40's detector: 5 of 22 and 1 of 18 frames under
+/// the take-up level 0.55); at 0 every event with one such frame is dropped and counted, and
+/// the first hold has several, so at least one goes (the f32 pair).
+#[test]
+fn max_weak_event_share_drops_and_counts_the_unsure_events() {
+    let opts = RunOptions {
+        print_events: false,
+        stats_every_s: 0.0,
+        precision: Some(egograsp::contract::Precision::F32),
+        ..RunOptions::demo(&root()).unwrap()
+    };
+    assert_eq!(opts.board.grasp.max_weak_event_share, Some(0.5));
+    let kept = app::run(&opts).unwrap();
+    assert_eq!((kept.events.len(), kept.weak_events), (2, 0), "{:?}", kept.events);
+    let mut board = opts.board.clone();
+    board.grasp.max_weak_event_share = Some(0.0);
+    let strict = app::run(&RunOptions { board, ..opts }).unwrap();
+    eprintln!("at 0: {} kept, {} dropped", strict.events.len(), strict.weak_events);
+    assert_eq!(strict.events.len() as u64 + strict.weak_events, 2, "{:?}", strict.events);
+    assert!(strict.weak_events >= 1, "{:?}", strict.events);
+    // What is kept is one of the two holds, unchanged.
+    assert!(strict.events.iter().all(|e| kept.events.iter().any(|k| k.feix == e.feix && k.frames == e.frames)));
+    assert_eq!(strict.hand_frames, kept.hand_frames);
+}
