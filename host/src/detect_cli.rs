@@ -104,6 +104,11 @@ pub enum DetectorCommand {
         /// validation and test frames keep none.
         #[arg(long, default_value_t = 0.0, value_parser = crate::parse_share)]
         off_frame_share: f64,
+        /// Average these f32 exports of the same network with --init's (an f32 export) into the
+        /// starting weights, a uniform model soup: FILE[,FILE...]. With --steps 0 and then
+        /// `detector export`, the soup itself is the model.
+        #[arg(long, value_delimiter = ',')]
+        soup: Vec<PathBuf>,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -200,12 +205,16 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             table,
             hand_free_share,
             off_frame_share,
+            soup,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-tiny");
             };
             if frames == 0 || batch == 0 || val_every == 0 {
                 anyhow::bail!("--frames, --batch and --val-every must be at least 1");
+            }
+            if !soup.is_empty() && !init.as_deref().is_some_and(egograsp_host::train::is_onnx_init) {
+                anyhow::bail!("--soup averages with --init's weights: pass --init FILE-f32.onnx");
             }
             let cfg = DetTrainConfig {
                 net,
@@ -223,6 +232,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 table,
                 hand_free_share,
                 off_frame_share,
+                soup,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

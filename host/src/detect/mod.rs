@@ -107,6 +107,10 @@ pub struct DetTrainConfig {
     /// validation, calibration and test frames and in runs from before.
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub off_frame_share: f64,
+    /// f32 exports of the same network averaged with `init_from`'s (an f32 export too) into
+    /// the starting weights, a uniform model soup; empty in runs from before.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub soup: Vec<PathBuf>,
 }
 
 fn default_hand_free() -> f64 {
@@ -428,7 +432,7 @@ pub fn train(
         let net = match &cfg.init_from {
             // Shapes are checked now; the statistics are measured once frames are rendered.
             Some(init) if crate::train::is_onnx_init(init) => {
-                crate::train::import::det_net_from_onnx(init, &cfg.net, &[], &Device::flex())?;
+                crate::train::import::det_net_from_onnx(init, &cfg.soup, &cfg.net, &[], &Device::flex())?;
                 DetNet::new(&cfg.net, &device)
             }
             Some(init) => {
@@ -462,7 +466,8 @@ pub fn train(
     {
         let calibration: Vec<Vec<f32>> = frames.iter().take(64).map(|f| input_of(&f.rgb, &cfg.net)).collect();
         log::info!("initialising from {} (batch norm measured on {} frames)", init.display(), calibration.len());
-        let imported = crate::train::import::det_net_from_onnx(init, &cfg.net, &calibration, &Device::flex())?;
+        let imported =
+            crate::train::import::det_net_from_onnx(init, &cfg.soup, &cfg.net, &calibration, &Device::flex())?;
         // Through a record, so that the parameters are the tracked leaves a backward pass needs.
         net = DetNet::new(&cfg.net, &device).load_record(imported.into_record());
     }
@@ -523,8 +528,16 @@ fn lineage(cfg: &DetTrainConfig) -> String {
     for _ in 0..16 {
         let Some(init) = next else { break };
         if crate::train::is_onnx_init(&init) {
-            // The file's own card says how it was made.
+            // The file's own card says how it was made (and each soup file's its own).
             out.push_str(&format!(", fine-tuned from {}", init.display()));
+            if !cfg.soup.is_empty() {
+                let files: Vec<String> = cfg.soup.iter().map(|p| p.display().to_string()).collect();
+                out.push_str(&format!(
+                    ", its weights averaged (a uniform model soup of {} f32 files) with {}",
+                    1 + files.len(),
+                    files.join(", ")
+                ));
+            }
             break;
         }
         match (read_config(&init), read_step(&init)) {

@@ -495,13 +495,16 @@ fn apply_moments(bns: Vec<&mut BatchNorm>, m: &Moments, device: &Device) {
 /// writes it) into a `DetNet`, with batch norm statistics measured on `calibration` inputs
 /// ([3, H, W] each, normalised): what lets a fresh checkout fine-tune the shipped detector
 /// (`detector train --init models/detector-f32.onnx`) without the run folder it came from.
+/// With `soup` (f32 exports of the same network), the weights are the uniform soup of `path`
+/// and them (`soup_layers`), the statistics measured on that average.
 pub fn det_net_from_onnx(
     path: &Path,
+    soup: &[PathBuf],
     cfg: &DetConfig,
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<DetNet, ImportError> {
-    let mut r = Reader { path, layers: read_layers(path)?.into_iter(), index: 0 };
+    let mut r = Reader { path, layers: soup_layers(path, soup, 1.0)?.into_iter(), index: 0 };
     let mut net = DetNet::new(cfg, device);
     load_conv_bn(&mut r, &mut net.c1, "the first convolution", device)?;
     load_conv_bn(&mut r, &mut net.c2, "the second convolution", device)?;
@@ -833,7 +836,7 @@ mod tests {
             let bytes = ir.to_f32_onnx("d", false);
             let path = dir.path().join(format!("{}-f32.onnx", cfg.name));
             std::fs::write(&path, &bytes).expect("write");
-            let back = det_net_from_onnx(&path, &cfg, &images, &device).expect("import");
+            let back = det_net_from_onnx(&path, &[], &cfg, &images, &device).expect("import");
             let out = |n: &DetNet| {
                 let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &device);
                 n.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
@@ -841,6 +844,16 @@ mod tests {
             let (o0, o1) = (out(&net), out(&back));
             assert_eq!(o0.len(), 6 * 6 * (h / 8) * (w / 8));
             assert!(max_diff(&o0, &o1) < 1e-4, "{}: outputs differ by {}", cfg.name, max_diff(&o0, &o1));
+            // `detector train --soup`: the file souped with itself is the file; souped with
+            // another run's file it is neither (the layer means are `soup_layers`' test).
+            let same = det_net_from_onnx(&path, &[path.clone(), path.clone()], &cfg, &images, &device).expect("soup");
+            assert!(max_diff(&o0, &out(&same)) < 1e-4, "{}: a soup of one file differs", cfg.name);
+            device.seed(11);
+            let other = DetNet::new(&cfg, &device).ir(&cfg).expect("ir").to_f32_onnx("d", false);
+            let other_path = dir.path().join(format!("{}-other-f32.onnx", cfg.name));
+            std::fs::write(&other_path, &other).expect("write");
+            let mixed = out(&det_net_from_onnx(&path, &[other_path], &cfg, &images, &device).expect("soup"));
+            assert!(max_diff(&o0, &mixed) > 1e-3, "{}: the soup of two runs is the first", cfg.name);
             // tract runs the exported graph (its Slice included) as burn runs the network.
             let tract = crate::train::export::run_tract_hw(&bytes, &images, [h, w]).expect("tract");
             let tract: Vec<f32> = tract.iter().flat_map(|outs| outs[0].clone()).collect();
@@ -867,7 +880,8 @@ mod tests {
         }
         // A file of the other layout is refused, naming both (the weights alone would load).
         let tiny48 = dir.path().join("det-tiny-f32.onnx");
-        let e = det_net_from_onnx(&tiny48, &odd_cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        let e =
+            det_net_from_onnx(&tiny48, &[], &odd_cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("det-tiny-f32.onnx") && e.contains("[1, 3, 48, 64]") && e.contains("[1, 3, 40, 64]"), "{e}");
         // A keypoint export is not a detector: refused naming the layer.
         let kp = HandNet::new(&NetConfig::tiny(), &device);
@@ -877,7 +891,7 @@ mod tests {
             Ir::from_net(&kp, &NetConfig::tiny()).map(|ir| ir.to_f32_onnx("k", false)).expect("export"),
         )
         .expect("write");
-        let e = det_net_from_onnx(&kp_path, &DetConfig::tiny(), &[], &device)
+        let e = det_net_from_onnx(&kp_path, &[], &DetConfig::tiny(), &[], &device)
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();

@@ -115,6 +115,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         // Not the default quarter: the card must say the run's own share.
         hand_free_share: 0.4,
         off_frame_share: 0.3,
+        soup: Vec::new(),
     };
     let run = dir.path().join("run");
     let mut lines = 0;
