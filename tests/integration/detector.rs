@@ -176,7 +176,8 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     // edge96-posture re-seeds 4 and drops one at 1.4 s, where the hand has moved off the
     // square taken up at 1.3 s and the detector's box (0.84) lies beside it; the next frame
     // takes the hand up from that box. With edge96-border and session 36's detector (`d7`),
-    // and with session 38's (`d12`): 4 re-seeds, no drop; with session 40's (`d13`): 5 and none.
+    // and with session 38's (`d12`): 4 re-seeds, no drop; with session 40's (`d13`) and session
+    // 41's soup (`d16`): 5 and none.
     // No re-seed would mean the weak path no longer runs;
     // more than one drop, that tracks are lost on a hand the detector sees.
     eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
@@ -282,7 +283,7 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     // and 3 with edge96-border (f32, session 35), whose one drop at 0.35 is the weak-track
     // drop the board allows on this clip (`the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in`);
     // with session 36's detector (`d7`), and session 38's (`d12`), 3 and 0 against 2 and 1;
-    // with session 40's (`d13`), 2 and 0 against 1 and 1.
+    // with session 40's (`d13`) and session 41's (`d16`), 2 and 0 against 1 and 1.
     let at = |track_min_score: f32| {
         let mut o = opts.clone();
         if let Some(det) = o.board.detector.as_mut() {
