@@ -420,29 +420,25 @@ min_event_frames = 5
         );
         assert_eq!((plain.takeup_confidence(), plain.window_takeup_confidence()), (0.3, 0.3));
         assert_eq!((takeup.takeup_confidence(), takeup.window_takeup_confidence()), (0.45, 0.45));
-        // The shortest event: [0, 60] s, finite, absent by default.
-        let secs =
-            |v: &str| GOOD.replace("min_event_frames = 5", &format!("min_event_frames = 5\nmin_event_secs = {v}"));
-        for ok in ["0", "0.8", "60"] {
-            assert_eq!(field(&secs(ok)), "ok", "min_event_secs = {ok}");
+        // The shortest event ([0, 60] s) and the weak share ([0, 1]): finite, absent by default.
+        let grasp_line =
+            |key: &str, v: &str| GOOD.replace("min_event_frames = 5", &format!("min_event_frames = 5\n{key} = {v}"));
+        let ranges: [(&str, &[&str], &[&str]); 2] = [
+            ("min_event_secs", &["0", "0.8", "60"], &["-0.1", "61", "nan", "inf", "\"1s\""]),
+            ("max_weak_event_share", &["0", "0.5", "1"], &["-0.1", "1.01", "nan", "inf", "\"half\""]),
+        ];
+        for (key, oks, bads) in ranges {
+            for ok in oks {
+                assert_eq!(field(&grasp_line(key, ok)), "ok", "{key} = {ok}");
+            }
+            for bad in bads {
+                assert_eq!(field(&grasp_line(key, bad)), format!("grasp.{key}"), "{key} = {bad}");
+            }
         }
-        for bad in ["-0.1", "61", "nan", "inf", "\"1s\""] {
-            assert_eq!(field(&secs(bad)), "grasp.min_event_secs", "min_event_secs = {bad}");
-        }
-        assert_eq!(BoardProfile::from_toml(&secs("0.8")).unwrap().grasp.min_event_secs, Some(0.8));
-        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.min_event_secs, None);
-        // The weak share: [0, 1], finite, absent by default.
-        let share = |v: &str| {
-            GOOD.replace("min_event_frames = 5", &format!("min_event_frames = 5\nmax_weak_event_share = {v}"))
-        };
-        for ok in ["0", "0.5", "1"] {
-            assert_eq!(field(&share(ok)), "ok", "max_weak_event_share = {ok}");
-        }
-        for bad in ["-0.1", "1.01", "nan", "inf", "\"half\""] {
-            assert_eq!(field(&share(bad)), "grasp.max_weak_event_share", "max_weak_event_share = {bad}");
-        }
-        assert_eq!(BoardProfile::from_toml(&share("0.5")).unwrap().grasp.max_weak_event_share, Some(0.5));
-        assert_eq!(BoardProfile::from_toml(GOOD).unwrap().grasp.max_weak_event_share, None);
+        let g = |t: &str| BoardProfile::from_toml(t).unwrap().grasp;
+        assert_eq!(g(&grasp_line("min_event_secs", "0.8")).min_event_secs, Some(0.8));
+        assert_eq!(g(&grasp_line("max_weak_event_share", "0.5")).max_weak_event_share, Some(0.5));
+        assert_eq!((g(GOOD).min_event_secs, g(GOOD).max_weak_event_share), (None, None));
         assert_eq!(field(&GOOD.replace("edge-int8.onnx", "edge.bin")), "model.keypoints");
         assert!(field("name = [").starts_with("syntax:"));
         let det =

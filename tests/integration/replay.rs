@@ -23,6 +23,16 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The bundled clip with the f32 pair, quiet: the fast form on every CPU (docs/speed.md).
+fn f32_demo() -> RunOptions {
+    RunOptions {
+        print_events: false,
+        stats_every_s: 0.0,
+        precision: Some(egograsp::contract::Precision::F32),
+        ..RunOptions::demo(&root()).unwrap()
+    }
+}
+
 #[test]
 fn events_on_the_bundled_clip_match_its_script() {
     script_matches(None);
@@ -36,14 +46,7 @@ fn events_on_the_bundled_clip_match_its_script() {
 /// passes' frames are in the latencies. The f32 pair: fast on every CPU (docs/speed.md).
 #[test]
 fn a_looped_replay_repeats_the_events_and_times_only_the_passes_after_the_warm_up() {
-    let opts = RunOptions {
-        print_events: false,
-        stats_every_s: 0.0,
-        precision: Some(egograsp::contract::Precision::F32),
-        warm_up_passes: 1,
-        replay_passes: 2,
-        ..RunOptions::demo(&root()).unwrap()
-    };
+    let opts = RunOptions { warm_up_passes: 1, replay_passes: 2, ..f32_demo() };
     let once = app::run(&RunOptions { warm_up_passes: 0, replay_passes: 1, ..opts.clone() }).unwrap();
     let looped = app::run(&opts).unwrap();
     let n = once.frames;
@@ -116,12 +119,7 @@ fn script_matches(precision: Option<egograsp::contract::Precision>) {
 /// it drops both and counts them; the board's own 0.8 s keeps both (the f32 pair).
 #[test]
 fn min_event_secs_drops_and_counts_the_shorter_events() {
-    let opts = RunOptions {
-        print_events: false,
-        stats_every_s: 0.0,
-        precision: Some(egograsp::contract::Precision::F32),
-        ..RunOptions::demo(&root()).unwrap()
-    };
+    let opts = f32_demo();
     assert_eq!(opts.board.grasp.min_event_secs, Some(0.8));
     let kept = app::run(&opts).unwrap();
     assert_eq!((kept.events.len(), kept.short_events), (2, 0), "{:?}", kept.events);
@@ -138,12 +136,7 @@ fn min_event_secs_drops_and_counts_the_shorter_events() {
 /// the first hold has several, so at least one goes (the f32 pair).
 #[test]
 fn max_weak_event_share_drops_and_counts_the_unsure_events() {
-    let opts = RunOptions {
-        print_events: false,
-        stats_every_s: 0.0,
-        precision: Some(egograsp::contract::Precision::F32),
-        ..RunOptions::demo(&root()).unwrap()
-    };
+    let opts = f32_demo();
     assert_eq!(opts.board.grasp.max_weak_event_share, Some(0.5));
     let kept = app::run(&opts).unwrap();
     assert_eq!((kept.events.len(), kept.weak_events), (2, 0), "{:?}", kept.events);
