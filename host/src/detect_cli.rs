@@ -58,7 +58,7 @@ pub enum DetectorCommand {
     Train {
         #[arg(long)]
         out: PathBuf,
-        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init must be of the same layout (refused otherwise): the shipped one is det-s120.
+        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s144 (the same network on 192x144), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init must be of the same layout (refused otherwise): the shipped one is det-s120.
         #[arg(long, default_value = "det-s120")]
         net: String,
         #[arg(long, default_value_t = 1)]
@@ -109,6 +109,16 @@ pub enum DetectorCommand {
         /// `detector export`, the soup itself is the model.
         #[arg(long, value_delimiter = ',')]
         soup: Vec<PathBuf>,
+        /// Learn box size and offset on every cell within this many cells of a hand's centre
+        /// (weighted by the centre map's Gaussian, half weight off the centre), not only on the
+        /// centre cell: a peak one cell off still gets its box right. 0: the centre only.
+        #[arg(long, default_value_t = 0)]
+        reg_radius: usize,
+        /// --init's f32 file was made at another input size than --net's: carry its weights
+        /// over (the network is fully convolutional; the batch norms are measured again on
+        /// --net's frames). Without it a size mismatch is refused.
+        #[arg(long)]
+        init_other_size: bool,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -206,9 +216,11 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             hand_free_share,
             off_frame_share,
             soup,
+            reg_radius,
+            init_other_size,
         } => {
             let Some(net) = DetConfig::named(&net) else {
-                anyhow::bail!("--net {net} is not one of det-s, det-s120, det-tiny");
+                anyhow::bail!("--net {net} is not one of det-s, det-s120, det-s144, det-tiny");
             };
             if frames == 0 || batch == 0 || val_every == 0 {
                 anyhow::bail!("--frames, --batch and --val-every must be at least 1");
@@ -233,6 +245,8 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 hand_free_share,
                 off_frame_share,
                 soup,
+                reg_radius,
+                init_other_size,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

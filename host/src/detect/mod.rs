@@ -111,6 +111,18 @@ pub struct DetTrainConfig {
     /// the starting weights, a uniform model soup; empty in runs from before.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub soup: Vec<PathBuf>,
+    /// Box size and offset are learnt on the cells within this many cells of each hand's
+    /// centre (`net::targets`), not only on the centre cell; 0 in runs from before.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub reg_radius: usize,
+    /// `init_from` (an f32 export) was made at another input size and its weights are carried
+    /// to this network's; false in runs from before.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub init_other_size: bool,
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
 }
 
 fn default_hand_free() -> f64 {
@@ -209,6 +221,24 @@ pub struct DetScores {
     /// Hand-free frames with at least one detection.
     pub hand_free_frames_with_detection: usize,
     pub min_score: f32,
+    /// Recall by the hand's size: the box's longer side over the frame's width, in the bins
+    /// of `SIZE_BINS` (where the misses are; session 42).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub recall_by_size: Vec<SizeRecall>,
+}
+
+/// Upper edges of the size bins of `DetScores::recall_by_size` (box's longer side over the
+/// frame's width); the last bin is open.
+pub const SIZE_BINS: [f32; 3] = [0.1, 0.2, 0.35];
+
+/// Recall of the hands of one size bin.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct SizeRecall {
+    /// The bin's lower and upper edge (the last one's upper edge is infinite, written as 10).
+    pub longer_side_over_width: [f32; 2],
+    pub hands: usize,
+    pub recall_iou50: f64,
+    pub recall_iou30: f64,
 }
 
 /// Running counts behind `DetScores`.
@@ -224,12 +254,19 @@ pub struct Tally {
     unmatched: usize,
     free: usize,
     free_hit: usize,
+    /// Per size bin: hands, matched at 0.5, overlapped at 0.3.
+    by_size: [[usize; 3]; SIZE_BINS.len() + 1],
+}
+
+fn size_bin(h: &Detection, frame_w: usize) -> usize {
+    let share = h.w.max(h.h) / (frame_w.max(1) as f32);
+    SIZE_BINS.iter().position(|&edge| share < edge).unwrap_or(SIZE_BINS.len())
 }
 
 impl Tally {
     /// Adds one frame: its labelled hands (ignored ones are neither found nor missed) and the
-    /// detections.
-    pub fn add(&mut self, hands: &[HandBox], dets: &[Detection]) {
+    /// detections, on a frame `frame_w` pixels wide.
+    pub fn add(&mut self, hands: &[HandBox], dets: &[Detection], frame_w: usize) {
         self.frames += 1;
         let wanted: Vec<Detection> = hands.iter().filter(|h| !h.ignore).map(|h| h.as_detection()).collect();
         let ignored: Vec<Detection> = hands.iter().filter(|h| h.ignore).map(|h| h.as_detection()).collect();
@@ -240,7 +277,8 @@ impl Tally {
             }
         }
         self.hands += wanted.len();
-        self.loose += wanted.iter().filter(|h| dets.iter().any(|d| d.iou(h) >= 0.3)).count();
+        let loose: Vec<bool> = wanted.iter().map(|h| dets.iter().any(|d| d.iou(h) >= 0.3)).collect();
+        self.loose += loose.iter().filter(|&&l| l).count();
         let mut taken = vec![false; wanted.len()];
         for d in dets {
             let best = wanted
@@ -268,6 +306,13 @@ impl Tally {
                 }
             }
         }
+        for (i, h) in wanted.iter().enumerate() {
+            if let Some(bin) = self.by_size.get_mut(size_bin(h, frame_w)) {
+                bin[0] += 1;
+                bin[1] += usize::from(taken[i]);
+                bin[2] += usize::from(loose[i]);
+            }
+        }
     }
 
     pub fn scores(&self, min_score: f32) -> DetScores {
@@ -283,6 +328,20 @@ impl Tally {
             hand_free_frames: self.free,
             hand_free_frames_with_detection: self.free_hit,
             min_score,
+            recall_by_size: self
+                .by_size
+                .iter()
+                .enumerate()
+                .map(|(k, &[hands, matched, loose])| SizeRecall {
+                    longer_side_over_width: [
+                        if k == 0 { 0.0 } else { SIZE_BINS[k - 1] },
+                        SIZE_BINS.get(k).copied().unwrap_or(10.0),
+                    ],
+                    hands,
+                    recall_iou50: r(matched, hands),
+                    recall_iou30: r(loose, hands),
+                })
+                .collect(),
         }
     }
 }
@@ -306,7 +365,7 @@ fn score_net(
             let mut dets: heapless::Vec<Detection, MAX_DETECTIONS> = heapless::Vec::new();
             let Some(o) = out.get(k * per..(k + 1) * per) else { continue };
             egograsp::detector::decode(o, gw, gh, DetConfig::STRIDE as f32, &lb, min_score, &mut dets);
-            tally.add(boxes, &dets);
+            tally.add(boxes, &dets, *w);
         }
     }
     tally.scores(min_score)
@@ -432,7 +491,14 @@ pub fn train(
         let net = match &cfg.init_from {
             // Shapes are checked now; the statistics are measured once frames are rendered.
             Some(init) if crate::train::is_onnx_init(init) => {
-                crate::train::import::det_net_from_onnx(init, &cfg.soup, &cfg.net, &[], &Device::flex())?;
+                crate::train::import::det_net_from_onnx(
+                    init,
+                    &cfg.soup,
+                    &cfg.net,
+                    cfg.init_other_size,
+                    &[],
+                    &Device::flex(),
+                )?;
                 DetNet::new(&cfg.net, &device)
             }
             Some(init) => {
@@ -466,8 +532,14 @@ pub fn train(
     {
         let calibration: Vec<Vec<f32>> = frames.iter().take(64).map(|f| input_of(&f.rgb, &cfg.net)).collect();
         log::info!("initialising from {} (batch norm measured on {} frames)", init.display(), calibration.len());
-        let imported =
-            crate::train::import::det_net_from_onnx(init, &cfg.soup, &cfg.net, &calibration, &Device::flex())?;
+        let imported = crate::train::import::det_net_from_onnx(
+            init,
+            &cfg.soup,
+            &cfg.net,
+            cfg.init_other_size,
+            &calibration,
+            &Device::flex(),
+        )?;
         // Through a record, so that the parameters are the tracked leaves a backward pass needs.
         net = DetNet::new(&cfg.net, &device).load_record(imported.into_record());
     }
@@ -491,7 +563,7 @@ pub fn train(
             let f = &frames[rng.below(frames.len())];
             let (x, boxes, [w, h]) = augmented(f, &cfg.net, &mut rng, true);
             let lb = Letterbox::fit(w, h, cfg.net.input_w, cfg.net.input_h);
-            batch.push(&x, &net::targets(&boxes, &lb, gw, gh, stride));
+            batch.push(&x, &net::targets(&boxes, &lb, gw, gh, stride, cfg.reg_radius));
         }
         let lr = lr_at(cfg, step);
         let (total, heat, reg) = net::loss(&net, &cfg.net, &batch, &device);
@@ -530,6 +602,12 @@ fn lineage(cfg: &DetTrainConfig) -> String {
         if crate::train::is_onnx_init(&init) {
             // The file's own card says how it was made (and each soup file's its own).
             out.push_str(&format!(", fine-tuned from {}", init.display()));
+            if cfg.init_other_size {
+                out.push_str(&format!(
+                    " (made at another input size, its weights carried to {}x{})",
+                    cfg.net.input_w, cfg.net.input_h
+                ));
+            }
             if !cfg.soup.is_empty() {
                 let files: Vec<String> = cfg.soup.iter().map(|p| p.display().to_string()).collect();
                 out.push_str(&format!(
@@ -687,6 +765,12 @@ pub fn export(
                             s.push_str(&format!(
                                 ", {} % of the one-hand frames with the hand beyond the frame's edge and only its forearm in view",
                                 (cfg.off_frame_share * 100.0).round()
+                            ));
+                        }
+                        if cfg.reg_radius > 0 {
+                            s.push_str(&format!(
+                                ", box size and offset learnt within {} cell(s) of each centre",
+                                cfg.reg_radius
                             ));
                         }
                         s
@@ -884,7 +968,7 @@ pub fn evaluate_with_overlays(
     let mut run = |img: &RgbImage, boxes: &[HandBox], det: &mut HandDetector| -> Result<(), DetectError> {
         let view = RgbView { data: img.as_raw(), width: img.width() as usize, height: img.height() as usize };
         det.detect(view, &mut dets)?;
-        tally.add(boxes, &dets);
+        tally.add(boxes, &dets, img.width() as usize);
         if let Some(dir) = overlays {
             let mut o = img.clone();
             for b in boxes {
@@ -966,13 +1050,13 @@ mod tests {
         let hand = hb(0.0, 0.0, 10.0, 10.0, false);
         let good = Detection { cx: 5.0, cy: 5.0, w: 10.0, h: 10.0, score: 0.9, left: false };
         let twin = Detection { score: 0.8, ..good };
-        t.add(&[hand], &[good, twin]);
-        t.add(&[hb(20.0, 20.0, 30.0, 30.0, true)], &[]);
-        t.add(&[], &[good]);
-        t.add(&[], &[]);
+        t.add(&[hand], &[good, twin], 100);
+        t.add(&[hb(20.0, 20.0, 30.0, 30.0, true)], &[], 100);
+        t.add(&[], &[good], 100);
+        t.add(&[], &[], 100);
         // A 20x20 box around a 12x12 hand: IoU 0.36, found only loosely.
         let loose = Detection { cx: 6.0, cy: 6.0, w: 20.0, h: 20.0, score: 0.7, left: false };
-        t.add(&[hb(0.0, 0.0, 12.0, 12.0, false)], &[loose]);
+        t.add(&[hb(0.0, 0.0, 12.0, 12.0, false)], &[loose], 100);
         let s = t.scores(0.5);
         assert_eq!((s.frames, s.hands), (5, 3));
         assert!((s.recall_iou50 - 1.0 / 3.0).abs() < 1e-9);
@@ -981,6 +1065,17 @@ mod tests {
         // The twin, the hand-free frame's box and the loose box match nothing: 3 of 4.
         assert!((s.false_detection_share - 3.0 / 4.0).abs() < 1e-9);
         assert_eq!((s.hand_free_frames, s.hand_free_frames_with_detection), (2, 1));
+        // On a 100-pixel frame the 10-pixel hands fall in the second bin, the 12-pixel one too;
+        // a 40-pixel hand added alone lands in the last.
+        let sizes: Vec<usize> = s.recall_by_size.iter().map(|b| b.hands).collect();
+        assert_eq!(sizes, vec![0, 3, 0, 0]);
+        assert!((s.recall_by_size[1].recall_iou50 - 1.0 / 3.0).abs() < 1e-9);
+        assert!((s.recall_by_size[1].recall_iou30 - 2.0 / 3.0).abs() < 1e-9);
+        t.add(&[hb(0.0, 0.0, 40.0, 20.0, false)], &[], 100);
+        let s = t.scores(0.5);
+        assert_eq!(s.recall_by_size[3].hands, 1);
+        assert_eq!(s.recall_by_size[3].recall_iou50, 0.0);
+        assert_eq!(s.recall_by_size[3].longer_side_over_width, [0.35, 10.0]);
     }
 
     #[test]

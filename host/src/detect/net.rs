@@ -38,6 +38,12 @@ impl DetConfig {
         DetConfig { name: "det-s120".into(), input_w: 160, input_h: 120, channels: [16, 32, 48, 96] }
     }
 
+    /// The same network on a 192x144 input (a 4:3 frame, as MediaPipe's palm detector's
+    /// 192-pixel side): hands 1.2x larger in cells, 1.44x the multiply-accumulates.
+    pub fn small_144() -> Self {
+        DetConfig { name: "det-s144".into(), input_w: 192, input_h: 144, channels: [16, 32, 48, 96] }
+    }
+
     /// For tests: the same graph at a quarter of the width on a 64x48 input.
     pub fn tiny() -> Self {
         DetConfig { name: "det-tiny".into(), input_w: 64, input_h: 48, channels: [8, 8, 12, 16] }
@@ -47,6 +53,7 @@ impl DetConfig {
         match name {
             "det-s" => Some(Self::small()),
             "det-s120" => Some(Self::small_120()),
+            "det-s144" => Some(Self::small_144()),
             "det-tiny" => Some(Self::tiny()),
             _ => None,
         }
@@ -202,8 +209,22 @@ fn encode(b: &HandBox, lb: &Letterbox, stride: f32) -> ([f32; 2], [f32; 2]) {
     ([xi / stride, yi / stride], [(w * lb.scale / stride).max(0.25).ln(), (h * lb.scale / stride).max(0.25).ln()])
 }
 
-/// Targets for `boxes` (frame pixels) seen through `lb` on a grid of `stride`.
-pub fn targets(boxes: &[HandBox], lb: &Letterbox, grid_w: usize, grid_h: usize, stride: f32) -> Targets {
+/// Weight of the regression on a cell off the centre, times the centre map's Gaussian there.
+pub const OFF_CENTRE_REG_WEIGHT: f32 = 0.5;
+
+/// Targets for `boxes` (frame pixels) seen through `lb` on a grid of `stride`. Size and offset
+/// are asked of the centre cell (weight 1) and, with `reg_radius` r > 0, of every cell within r
+/// cells of it (weight `OFF_CENTRE_REG_WEIGHT` x the Gaussian; the offset then from that
+/// cell), so that a peak found a cell off still decodes the hand's box; where two hands claim
+/// a cell, the heavier weight wins.
+pub fn targets(
+    boxes: &[HandBox],
+    lb: &Letterbox,
+    grid_w: usize,
+    grid_h: usize,
+    stride: f32,
+    reg_radius: usize,
+) -> Targets {
     let plane = grid_w * grid_h;
     let mut t = Targets {
         heat: vec![0.0; 2 * plane],
@@ -244,10 +265,30 @@ pub fn targets(boxes: &[HandBox], lb: &Letterbox, grid_w: usize, grid_h: usize, 
         let cell = iy * grid_w + ix;
         t.pos[side * plane + cell] = 1.0;
         t.heat[side * plane + cell] = 1.0;
-        let vals = [ls[0], ls[1], c[0] - gx - 0.5, c[1] - gy - 0.5];
-        for (ch, v) in vals.iter().enumerate() {
-            t.reg[ch * plane + cell] = *v;
-            t.reg_mask[ch * plane + cell] = 1.0;
+        let r = reg_radius as isize;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (ix as isize + dx, iy as isize + dy);
+                if x < 0 || y < 0 || x >= grid_w as isize || y >= grid_h as isize {
+                    continue;
+                }
+                let (x, y) = (x as usize, y as usize);
+                let at = y * grid_w + x;
+                let weight = if dx == 0 && dy == 0 {
+                    1.0
+                } else {
+                    let d2 = (dx * dx + dy * dy) as f32;
+                    OFF_CENTRE_REG_WEIGHT * (-d2 / (2.0 * sigma * sigma)).exp()
+                };
+                if weight <= t.reg_mask[at] || (weight < 1.0 && ignore[at]) {
+                    continue;
+                }
+                let vals = [ls[0], ls[1], c[0] - x as f32 - 0.5, c[1] - y as f32 - 0.5];
+                for (ch, v) in vals.iter().enumerate() {
+                    t.reg[ch * plane + at] = *v;
+                    t.reg_mask[ch * plane + at] = weight;
+                }
+            }
         }
         t.positives += 1;
     }
@@ -320,7 +361,7 @@ mod tests {
     fn targets_put_the_hand_on_its_side_cell_and_ignore_what_is_cut_off() {
         let lb = Letterbox::fit(320, 240, 160, 128);
         let right = HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false };
-        let t = targets(&[right], &lb, 20, 16, 8.0);
+        let t = targets(&[right], &lb, 20, 16, 8.0, 0);
         let plane = 20 * 16;
         // Centre (132, 92) → input (66.25, 50.25) → cell (8, 6).
         let cell = 6 * 20 + 8;
@@ -334,10 +375,43 @@ mod tests {
         // The left map stays negative everywhere.
         assert!(t.heat[..plane].iter().all(|&v| v == 0.0));
         let cut = HandBox { ignore: true, ..right };
-        let t = targets(&[cut], &lb, 20, 16, 8.0);
+        let t = targets(&[cut], &lb, 20, 16, 8.0, 0);
         assert_eq!(t.positives, 0);
         assert_eq!(t.neg[plane + cell], 0.0);
         assert_eq!(t.neg[0], 1.0);
+    }
+
+    #[test]
+    fn a_regression_radius_asks_the_neighbours_for_the_same_box_from_where_they_are() {
+        let lb = Letterbox::fit(320, 240, 160, 128);
+        let right = HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false };
+        let (centre, plane) = (6 * 20 + 8, 20 * 16);
+        let one = targets(&[right], &lb, 20, 16, 8.0, 0);
+        let t = targets(&[right], &lb, 20, 16, 8.0, 1);
+        // The centre maps and the centre cell's regression are those of radius 0.
+        assert_eq!((t.heat.clone(), t.pos.clone(), t.neg.clone(), t.positives), (one.heat, one.pos, one.neg, 1));
+        for ch in 0..4 {
+            assert_eq!(t.reg[ch * plane + centre], one.reg[ch * plane + centre]);
+            assert_eq!(t.reg_mask[ch * plane + centre], 1.0);
+        }
+        // 9 cells carry the box; the one to the right sees the centre 1 cell further left.
+        assert_eq!(t.reg_mask[..plane].iter().filter(|&&m| m > 0.0).count(), 9);
+        let right_of = centre + 1;
+        assert!((t.reg[2 * plane + right_of] - (t.reg[2 * plane + centre] - 1.0)).abs() < 1e-6);
+        assert_eq!(t.reg[3 * plane + right_of], t.reg[3 * plane + centre]);
+        assert_eq!(t.reg[right_of], t.reg[centre]);
+        // Weight: half the Gaussian, sigma = sqrt(4 x 4) / 6 cells.
+        let sigma: f32 = 4.0 / 6.0;
+        let want = OFF_CENTRE_REG_WEIGHT * (-1.0 / (2.0 * sigma * sigma)).exp();
+        assert!((t.reg_mask[right_of] - want).abs() < 1e-6, "{}", t.reg_mask[right_of]);
+        let diagonal = centre + 20 + 1;
+        assert!(t.reg_mask[diagonal] < t.reg_mask[right_of] && t.reg_mask[diagonal] > 0.0);
+        // A hand in the corner keeps its neighbours inside the grid.
+        // Centre (10, 2) → input (5, 5) → cell (0, 0): 3 x 3 of radius 2's 5 x 5 are inside.
+        let corner = HandBox { x0: 0.0, y0: 0.0, x1: 20.0, y1: 4.0, left: true, ignore: false };
+        let t = targets(&[corner], &lb, 20, 16, 8.0, 2);
+        assert_eq!(t.reg_mask[..plane].iter().filter(|&&m| m > 0.0).count(), 9);
+        assert_eq!(t.reg_mask[0], 1.0);
     }
 
     #[test]
@@ -360,7 +434,7 @@ mod tests {
         }
         let b = HandBox { x0: 23.5, y0: 15.5, x1: 39.5, y1: 31.5, left: false, ignore: false };
         let mut batch = DetBatch::default();
-        batch.push(&img, &targets(&[b], &lb, gw, gh, 8.0));
+        batch.push(&img, &targets(&[b], &lb, gw, gh, 8.0, 0));
         let mut optim = AdamWConfig::new().init();
         let first = loss(&net, &cfg, &batch, &device).1;
         for _ in 0..60 {

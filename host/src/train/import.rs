@@ -501,6 +501,7 @@ pub fn det_net_from_onnx(
     path: &Path,
     soup: &[PathBuf],
     cfg: &DetConfig,
+    other_size: bool,
     calibration: &[Vec<f32>],
     device: &Device,
 ) -> Result<DetNet, ImportError> {
@@ -523,15 +524,18 @@ pub fn det_net_from_onnx(
     // above by its layers), but each file's grid sits on its own layout: run at the other, the
     // shipped weights lose 8 points of recall (docs/detector.md, "A detector without letterbox
     // rows"), so a mismatch is refused.
+    // With `other_size` the file's weights are carried to another input size on purpose (the
+    // network is fully convolutional; a fine-tune then fits the new scale).
     let want = vec![1, 3, cfg.input_h, cfg.input_w];
     let dims = input_dims(&read_graph(path)?);
-    if dims.as_ref() != Some(&want) {
+    if !other_size && dims.as_ref() != Some(&want) {
         let shown = dims.map_or_else(|| "no fixed shape".to_string(), |d| format!("{d:?}"));
         return Err(ImportError::Graph {
             path: path.into(),
             message: format!(
                 "takes input {shown}, but --net {} takes {want:?}; pick the net the file was trained as \
-                 (det-s: 160x128, det-s120: 160x120)",
+                 (det-s: 160x128, det-s120: 160x120, det-s144: 192x144), or pass --init-other-size to carry \
+                 the weights to another size",
                 cfg.name
             ),
         });
@@ -836,7 +840,7 @@ mod tests {
             let bytes = ir.to_f32_onnx("d", false);
             let path = dir.path().join(format!("{}-f32.onnx", cfg.name));
             std::fs::write(&path, &bytes).expect("write");
-            let back = det_net_from_onnx(&path, &[], &cfg, &images, &device).expect("import");
+            let back = det_net_from_onnx(&path, &[], &cfg, false, &images, &device).expect("import");
             let out = |n: &DetNet| {
                 let x = Tensor::<4>::from_data(TensorData::new(flat.clone(), [6, 3, h, w]), &device);
                 n.forward(x).into_data().try_to_vec::<f32>().unwrap_or_default()
@@ -846,13 +850,14 @@ mod tests {
             assert!(max_diff(&o0, &o1) < 1e-4, "{}: outputs differ by {}", cfg.name, max_diff(&o0, &o1));
             // `detector train --soup`: the file souped with itself is the file; souped with
             // another run's file it is neither (the layer means are `soup_layers`' test).
-            let same = det_net_from_onnx(&path, &[path.clone(), path.clone()], &cfg, &images, &device).expect("soup");
+            let same =
+                det_net_from_onnx(&path, &[path.clone(), path.clone()], &cfg, false, &images, &device).expect("soup");
             assert!(max_diff(&o0, &out(&same)) < 1e-4, "{}: a soup of one file differs", cfg.name);
             device.seed(11);
             let other = DetNet::new(&cfg, &device).ir(&cfg).expect("ir").to_f32_onnx("d", false);
             let other_path = dir.path().join(format!("{}-other-f32.onnx", cfg.name));
             std::fs::write(&other_path, &other).expect("write");
-            let mixed = out(&det_net_from_onnx(&path, &[other_path], &cfg, &images, &device).expect("soup"));
+            let mixed = out(&det_net_from_onnx(&path, &[other_path], &cfg, false, &images, &device).expect("soup"));
             assert!(max_diff(&o0, &mixed) > 1e-3, "{}: the soup of two runs is the first", cfg.name);
             // tract runs the exported graph (its Slice included) as burn runs the network.
             let tract = crate::train::export::run_tract_hw(&bytes, &images, [h, w]).expect("tract");
@@ -880,9 +885,18 @@ mod tests {
         }
         // A file of the other layout is refused, naming both (the weights alone would load).
         let tiny48 = dir.path().join("det-tiny-f32.onnx");
-        let e =
-            det_net_from_onnx(&tiny48, &[], &odd_cfg, &[], &device).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = det_net_from_onnx(&tiny48, &[], &odd_cfg, false, &[], &device)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("det-tiny-f32.onnx") && e.contains("[1, 3, 48, 64]") && e.contains("[1, 3, 40, 64]"), "{e}");
+        assert!(e.contains("--init-other-size"), "{e}");
+        // Asked for, the weights go to the other size as they are.
+        let carried = det_net_from_onnx(&tiny48, &[], &odd_cfg, true, &[], &device).expect("carried");
+        let same = det_net_from_onnx(&tiny48, &[], &DetConfig::tiny(), false, &[], &device).expect("import");
+        let weights = |n: &DetNet| n.head.weight.val().into_data().try_to_vec::<f32>().unwrap_or_default();
+        assert!(!weights(&same).is_empty());
+        assert_eq!(weights(&carried), weights(&same));
         // A keypoint export is not a detector: refused naming the layer.
         let kp = HandNet::new(&NetConfig::tiny(), &device);
         let kp_path = dir.path().join("kp.onnx");
@@ -891,7 +905,7 @@ mod tests {
             Ir::from_net(&kp, &NetConfig::tiny()).map(|ir| ir.to_f32_onnx("k", false)).expect("export"),
         )
         .expect("write");
-        let e = det_net_from_onnx(&kp_path, &[], &DetConfig::tiny(), &[], &device)
+        let e = det_net_from_onnx(&kp_path, &[], &DetConfig::tiny(), false, &[], &device)
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
