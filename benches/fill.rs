@@ -80,7 +80,7 @@ fn main() {
         "{:<26} {:>9} {:>9} {:>12} {:>12} {:>7} {:>6}",
         "frame -> input", "p50 ms", "p95 ms", "before p50", "before p95", "ratio", "bits"
     );
-    for (w, h, iw, ih) in [(640, 480, 160, 128), (640, 480, 160, 120), (1280, 720, 160, 128)] {
+    for (w, h, iw, ih) in [(640, 480, 160, 128), (640, 480, 160, 120), (640, 480, 192, 144), (1280, 720, 160, 128)] {
         let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 2654435761usize) >> 7) as u8).collect();
         let frame = RgbView { data: &data, width: w, height: h };
         let lb = Letterbox::fit(w, h, iw, ih);

@@ -58,8 +58,8 @@ pub enum DetectorCommand {
     Train {
         #[arg(long)]
         out: PathBuf,
-        /// det-s120 (160x120 input: a 4:3 frame without letterbox rows; shipped since session 36), det-s144 (the same network on 192x144), det-s (the same network on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init must be of the same layout (refused otherwise): the shipped one is det-s120.
-        #[arg(long, default_value = "det-s120")]
+        /// det-s144 (192x144 input, a 4:3 frame; shipped since session 42), det-s120 (the same network on 160x120, shipped in sessions 36-41), det-s (on 160x128, the earlier files' layout) or det-tiny (tests). A file given to --init must be of the same layout (refused otherwise, unless --init-other-size): the shipped one is det-s144.
+        #[arg(long, default_value = "det-s144")]
         net: String,
         #[arg(long, default_value_t = 1)]
         seed: u64,

@@ -36,12 +36,22 @@ fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
                 assert!(shapes == vec![vec![1, 33]] || shapes == vec![vec![1, 17]], "{}: {shapes:?}", path.display());
             }
             ModelKind::Detector => {
-                // `det-s120` (160x120, shipped since session 36) or `det-s` (160x128, letterbox rows):
-                // one stride-8 cell per 8 input pixels.
-                let rows = card.input.shape[2];
-                assert!(rows == 120 || rows == 128, "{}: input {:?}", path.display(), card.input.shape);
-                assert_eq!(card.input.shape, vec![1, 3, rows, 160], "{}", path.display());
-                assert_eq!(shapes, vec![vec![1, egograsp::detector::DET_CHANNELS, rows / 8, 20]], "{}", path.display());
+                // `det-s144` (192x144, shipped since session 42), `det-s120` (160x120, sessions
+                // 36-41) or `det-s` (160x128, letterbox rows): one stride-8 cell per 8 input pixels.
+                let (rows, cols) = (card.input.shape[2], card.input.shape[3]);
+                assert!(
+                    [(144, 192), (120, 160), (128, 160)].contains(&(rows, cols)),
+                    "{}: input {:?}",
+                    path.display(),
+                    card.input.shape
+                );
+                assert_eq!(card.input.shape, vec![1, 3, rows, cols], "{}", path.display());
+                assert_eq!(
+                    shapes,
+                    vec![vec![1, egograsp::detector::DET_CHANNELS, rows / 8, cols / 8]],
+                    "{}",
+                    path.display()
+                );
             }
         }
         let input = Tensor::zero::<f32>(&card.input.shape).unwrap();
