@@ -156,6 +156,19 @@ fn uniform_columns<const K: usize, T: Copy + Into<u32>>(
     }
 }
 
+/// The per-channel sums of one footprint of `K` columns (`p` holds `3 * K` values).
+fn column_sum<const K: usize, T: Copy + Into<u32>>(p: &[T]) -> [u32; 3] {
+    let mut acc = [0u32; 3];
+    if let Some(p) = p.get(..3 * K) {
+        for j in 0..K {
+            acc[0] += p[3 * j].into();
+            acc[1] += p[3 * j + 1].into();
+            acc[2] += p[3 * j + 2].into();
+        }
+    }
+    acc
+}
+
 /// One input row from its row of sums: the uniform run through its unrolled loop where `k`
 /// is one the loop is made for, every other column through the general one.
 fn columns_pass<T: Copy + Into<u32>>(
@@ -186,12 +199,24 @@ fn columns_pass<T: Copy + Into<u32>>(
         if x1 <= x0 || (done && (run.start..run.end).contains(&x)) {
             continue;
         }
-        let mut acc = [0u32; 3];
-        for p in sums[x0 * 3..x1 * 3].chunks_exact(3) {
-            acc[0] += p[0].into();
-            acc[1] += p[1].into();
-            acc[2] += p[2].into();
-        }
+        // Footprints of mixed widths (640 frame pixels into 192: 3 or 4 each) still take a
+        // loop of fixed length; the width's branch follows the columns' repeating pattern.
+        let p = &sums[x0 * 3..x1 * 3];
+        let acc = match x1 - x0 {
+            2 => column_sum::<2, T>(p),
+            3 => column_sum::<3, T>(p),
+            4 => column_sum::<4, T>(p),
+            5 => column_sum::<5, T>(p),
+            _ => {
+                let mut acc = [0u32; 3];
+                for q in p.chunks_exact(3) {
+                    acc[0] += q[0].into();
+                    acc[1] += q[1].into();
+                    acc[2] += q[2].into();
+                }
+                acc
+            }
+        };
         r[x] = acc[0] as f32 * (scale.gain[0] * inv_cols) + scale.offset[0];
         g[x] = acc[1] as f32 * (scale.gain[1] * inv_cols) + scale.offset[1];
         b[x] = acc[2] as f32 * (scale.gain[2] * inv_cols) + scale.offset[2];
@@ -517,7 +542,8 @@ mod tests {
     #[test]
     fn row_sums_give_the_same_values_as_the_pixel_by_pixel_filter() {
         let norm = Normalisation { scale: [0.5; 3], offset: [-1.0; 3] };
-        // The board's 640x480 (into the shipped input and a 160x120 one), a 16:9 frame (padding
+        // The board's 640x480 (into 160x128, 160x120 and the shipped 192x144, whose footprints
+        // are 3 or 4 pixels: the mixed-width loop), a 16:9 frame (padding
         // above and below), a tall one (padding at the sides), sizes whose footprints are not
         // whole pixels, whole-number footprints of 2, 3 and 1 pixels (the unrolled loops), and
         // footprints of 300 rows (the 32-bit sums) and 64 columns (no unrolled loop).
@@ -525,6 +551,7 @@ mod tests {
         for (w, h, iw, ih) in [
             (640, 480, 160, 128),
             (640, 480, 160, 120),
+            (640, 480, 192, 144),
             (1280, 720, 160, 128),
             (300, 500, 160, 128),
             (97, 61, 23, 17),
@@ -542,7 +569,7 @@ mod tests {
             fill_reference(frame, &lb, iw, ih, &mut want);
             // Footprints of a power-of-two count (4x4 from 640x480, 8x8 from 1280x720, 2x2,
             // 1x1) give the division's very bits; others are within one rounding of it.
-            let exact = matches!((w, h), (640, 480) | (1280, 720) | (320, 240) | (160, 120));
+            let exact = matches!((w, h, iw), (640, 480, 160) | (1280, 720, _) | (320, 240, _) | (160, 120, _));
             for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
                 if exact {
                     assert_eq!(a.to_bits(), b.to_bits(), "{w}x{h} -> {iw}x{ih}, value {i}: {a} against {b}");
