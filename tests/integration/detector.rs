@@ -177,7 +177,7 @@ fn the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in() {
     // square taken up at 1.3 s and the detector's box (0.84) lies beside it; the next frame
     // takes the hand up from that box. With edge96-border and session 36's detector (`d7`),
     // and with session 38's (`d12`): 4 re-seeds, no drop; with session 40's (`d13`) and session
-    // 41's soup (`d16`): 5 and none; with session 42's `d20` (192x144): 5 and none.
+    // 41's soup (`d16`): 5 and none; with session 42's `d20` (192x144): 5 and none; with `d21`, 6 and none.
     // No re-seed would mean the weak path no longer runs;
     // more than one drop, that tracks are lost on a hand the detector sees.
     eprintln!("weak tracks: {} re-seeded, {} dropped", pipeline.weak_reseeds, pipeline.weak_drops);
@@ -287,7 +287,7 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     // Session 42's `d20` (192x144) scores the clip's weak tracks higher: in f32 its one weak
     // track is re-seeded by a box over 0.7 at both levels (1 and 0 against 1 and 0, at every
     // take-up score from 0.6 to 0.75), so this part runs the boards' int8 pair, where it gives
-    // 6 and 0 against 1 and 2.
+    // 6 and 0 against 1 and 2 (`d21`, the shipped soup of four: 6 and 0 against 2 and 1).
     let at = |track_min_score: f32| {
         let mut o = opts.clone();
         o.precision = Some(egograsp::contract::Precision::Int8);
