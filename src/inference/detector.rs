@@ -144,12 +144,7 @@ fn uniform_columns<const K: usize, T: Copy + Into<u32>>(
     let gain = scale.gain.map(|g| g * inv_cols);
     let Some(src) = sums.get(x_first * 3..(x_first + n * K) * 3) else { return };
     for (((p, r), g), b) in src.chunks_exact(3 * K).zip(out.r.iter_mut()).zip(out.g.iter_mut()).zip(out.b.iter_mut()) {
-        let mut acc = [0u32; 3];
-        for j in 0..K {
-            acc[0] += p[3 * j].into();
-            acc[1] += p[3 * j + 1].into();
-            acc[2] += p[3 * j + 2].into();
-        }
+        let acc = column_sum::<K, T>(p);
         *r = acc[0] as f32 * gain[0] + scale.offset[0];
         *g = acc[1] as f32 * gain[1] + scale.offset[1];
         *b = acc[2] as f32 * gain[2] + scale.offset[2];
