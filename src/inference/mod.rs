@@ -5,5 +5,6 @@
 pub mod detector;
 pub mod estimate;
 pub mod heatmap;
+pub mod im2col;
 pub mod model;
 pub mod preprocess;

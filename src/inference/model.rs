@@ -67,6 +67,30 @@ fn optimise(graph: InferenceModel) -> TractResult<TypedModel> {
     scope.enter(|| graph.into_optimized())
 }
 
+/// Which code copies the int8 convolutions' patches (docs/speed.md, "The device's own patch
+/// copy").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PatchCopy {
+    /// [`crate::inference::im2col::TableIm2col`] in place of tract's `Im2col`: the same bytes, faster.
+    Table,
+    /// tract's own `Im2col`, to measure against and to check that the values are the same.
+    Tract,
+}
+
+/// The environment variable that picks tract's patch copy (`EGOGRASP_IM2COL=tract`), so the
+/// two can be timed side by side with any command.
+pub const PATCH_COPY_VAR: &str = "EGOGRASP_IM2COL";
+
+impl PatchCopy {
+    /// [`PatchCopy::Table`] unless `EGOGRASP_IM2COL=tract`.
+    pub fn from_env() -> Self {
+        match std::env::var(PATCH_COPY_VAR) {
+            Ok(v) if v.eq_ignore_ascii_case("tract") => PatchCopy::Tract,
+            _ => PatchCopy::Table,
+        }
+    }
+}
+
 /// The card beside a model: `models/edge-int8.onnx` → `models/edge-int8.json`.
 pub fn card_path(model: &Path) -> PathBuf {
     model.with_extension("json")
@@ -132,11 +156,19 @@ impl LoadedModel {
     }
 
     pub fn load_with_card(model: &Path, card: ModelCard) -> Result<Self, ModelError> {
+        Self::load_with(model, card, PatchCopy::from_env())
+    }
+
+    /// [`LoadedModel::load_with_card`] with the int8 patch copy chosen by the caller.
+    pub fn load_with(model: &Path, card: ModelCard, patch_copy: PatchCopy) -> Result<Self, ModelError> {
         let path = model.to_path_buf();
         let load = |e: TractError| ModelError::Load { path: path.clone(), message: format!("{e:#}") };
         let mut graph = tract_onnx::onnx().model_for_path(model).map_err(load)?;
         graph.set_input_fact(0, f32::fact(&card.input.shape).into()).map_err(load)?;
-        let typed = optimise(graph).map_err(load)?;
+        let mut typed = optimise(graph).map_err(load)?;
+        if patch_copy == PatchCopy::Table {
+            crate::inference::im2col::install(&mut typed).map_err(load)?;
+        }
 
         let inputs = typed.input_outlets().map_err(load)?;
         if inputs.len() != 1 {

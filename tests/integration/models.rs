@@ -73,10 +73,14 @@ fn the_profile_times_every_node_and_leaves_the_model_as_it_was() {
     let input = Tensor::from_shape(&shape, &data).unwrap();
     let before = m.run(input.clone()).unwrap()[0].clone().into_tensor();
     let rows = m.profile(&input, 3).unwrap();
-    // The int8 detector: 18 integer matmuls, 15 behind an im2col (the 3 1x1 convolutions are
-    // packed without one), every node timed once per run.
+    // The int8 detector: 18 integer matmuls, 15 behind a patch copy (the 3 1x1 convolutions
+    // are packed without one), every node timed once per run. Each copy is the device's own
+    // (`im2col::TableIm2col`), none is tract's, unless the environment asks for tract's.
     assert!(rows.len() > 50, "{} nodes", rows.len());
-    assert_eq!(rows.iter().filter(|r| r.op == "Im2col").count(), 15);
+    let (table, tract) =
+        if egograsp::model::PatchCopy::from_env() == egograsp::model::PatchCopy::Table { (15, 0) } else { (0, 15) };
+    assert_eq!(rows.iter().filter(|r| r.op == "TableIm2col").count(), table);
+    assert_eq!(rows.iter().filter(|r| r.op == "Im2col").count(), tract);
     assert_eq!(rows.iter().filter(|r| r.op == "OptMatMul").count(), 18);
     assert!(rows.iter().all(|r| r.median_ms >= 0.0 && r.median_ms.is_finite()));
     assert!(rows.windows(2).all(|w| w[0].median_ms >= w[1].median_ms), "slowest first");
@@ -124,6 +128,59 @@ fn the_lazy_gather_of_the_upsampling_changes_the_plan_not_the_outputs() {
             let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
             let diff = want.iter().zip(got.iter()).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
             assert!(diff <= 1e-4 * scale.max(1.0), "{name} output {o}: max difference {diff} (values up to {scale})");
+        }
+    }
+}
+
+/// The device's patch copy (`im2col::TableIm2col`) takes over every eager `Im2col` of every
+/// shipped int8 graph and leaves every output bit for bit what tract's own copy gives: the
+/// packed panels are the same bytes, so the integer products are the same.
+#[test]
+fn the_table_patch_copy_takes_over_every_int8_im2col_and_gives_tract_s_bits() {
+    use egograsp::model::{PatchCopy, load_card};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let mut int8: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with("-int8.onnx"))
+        .collect();
+    int8.sort();
+    assert!(int8.len() >= 6, "{int8:?}");
+    for path in &int8 {
+        let card = load_card(path).unwrap();
+        let mut table = LoadedModel::load_with(path, card.clone(), PatchCopy::Table).unwrap();
+        let mut tract = LoadedModel::load_with(path, card.clone(), PatchCopy::Tract).unwrap();
+        let shape = card.input.shape.clone();
+        let n: usize = shape.iter().product();
+        let count = |m: &mut LoadedModel, op: &str| {
+            let input = Tensor::zero::<f32>(&shape).unwrap();
+            m.profile(&input, 1).unwrap().iter().filter(|r| r.op == op).count()
+        };
+        let eager = count(&mut tract, "Im2col");
+        // 29 in the keypoint graphs (the stem, 19 encoder and 9 upsampling convolutions), 15
+        // in the detectors.
+        assert!(eager == 29 || eager == 15, "{}: {eager} eager im2col nodes in tract's plan", path.display());
+        assert_eq!(count(&mut table, "TableIm2col"), eager, "{}", path.display());
+        assert_eq!(count(&mut table, "Im2col"), 0, "{}", path.display());
+        // A flat input, a ramp that saturates, and noise from a fixed seed.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut noise = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let inputs = [
+            vec![0.5f32; n],
+            (0..n).map(|i| (i % 257) as f32 / 128.0 - 1.0).collect::<Vec<_>>(),
+            (0..n).map(|_| noise()).collect::<Vec<_>>(),
+        ];
+        for (i, data) in inputs.iter().enumerate() {
+            let input = Tensor::from_shape(&shape, data).unwrap();
+            let want = tract.run(input.clone()).unwrap();
+            let got = table.run(input).unwrap();
+            assert_eq!(want.len(), got.len());
+            for (w, g) in want.iter().zip(got.iter()) {
+                assert_eq!(w, g, "{} input {i}: the outputs differ from tract's", path.display());
+            }
         }
     }
 }
