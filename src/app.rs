@@ -534,12 +534,27 @@ fn ramp_input(m: &crate::model::LoadedModel) -> Result<tract_onnx::prelude::Tens
         .map_err(|e| ModelError::Run { name: m.card.name.clone(), message: format!("{e:#}") })?)
 }
 
+/// Where `bench --models` takes a model from: `FILE` as the device loads it, or `FILE@tract`
+/// (`FILE@table`) with tract's own (the device's) int8 patch copy, so that the two can be timed
+/// side by side in one process (docs/speed.md, "The device's own patch copy").
+pub fn load_bench_model(spec: &Path) -> Result<crate::model::LoadedModel, AppError> {
+    use crate::model::{LoadedModel, PatchCopy};
+    let text = spec.to_string_lossy();
+    let (file, copy) = match text.rsplit_once('@') {
+        Some((file, "tract")) => (PathBuf::from(file), PatchCopy::Tract),
+        Some((file, "table")) => (PathBuf::from(file), PatchCopy::Table),
+        _ => return Ok(LoadedModel::load(spec)?),
+    };
+    let card = crate::model::load_card(&file)?;
+    Ok(LoadedModel::load_with(&file, card, copy)?)
+}
+
 /// The per-node profile of each model (`egograsp bench --models ... --profile`): every node's
 /// median time over `runs` runs on the ramp input, slowest first.
 pub fn profile_models(paths: &[PathBuf], runs: usize) -> Result<Vec<Vec<crate::model::NodeTime>>, AppError> {
     let mut models = Vec::with_capacity(paths.len());
     for p in paths {
-        models.push(crate::model::LoadedModel::load(p)?);
+        models.push(load_bench_model(p)?);
     }
     // As the frame loop does (`run_frames`): from here freed blocks are kept for the next run,
     // so tract's per-run tensors cost what they cost on the device (no mmap per run).
@@ -565,10 +580,9 @@ pub struct ModelTiming {
 /// Times models alone (one thread, a fixed input of the card's shape), interleaved round by
 /// round so that every model sees the same machine load: the medians compare side by side.
 pub fn bench_models(paths: &[PathBuf], rounds: usize, runs_per_round: usize) -> Result<Vec<ModelTiming>, AppError> {
-    use crate::model::LoadedModel;
     let mut models = Vec::new();
     for p in paths {
-        let m = LoadedModel::load(p)?;
+        let m = load_bench_model(p)?;
         let input = ramp_input(&m)?;
         models.push((m, input, Vec::with_capacity(rounds * runs_per_round)));
     }

@@ -21,6 +21,7 @@ use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::{EvalContext, EvalOp, Op, StaticName, TypedOp};
+use tract_onnx::tract_core::ops::cnn::PoolSpec;
 use tract_onnx::tract_core::ops::cnn::conv::Im2Col;
 use tract_onnx::tract_core::ops::nn::DataFormat;
 use tract_onnx::tract_core::tract_linalg::mmm::{
@@ -117,22 +118,33 @@ impl TableIm2col {
         let Some(packed) = output.exotic_fact().and_then(|f| f.downcast_ref::<PackedExoticFact>()) else {
             return Ok(None);
         };
-        let (panels, r, panel_len, align) = if let Some(pf) = packed.format.downcast_ref::<PackedFormat>() {
-            (Panels::KMajor, pf.r, pf.single_panel_len(packed.k), pf.alignment())
-        } else if let Some(p4) = packed.format.downcast_ref::<PackedI8K4>() {
-            (Panels::K4, p4.r, p4.single_panel_len(packed.k), p4.alignment())
-        } else {
+        let Some(gather) = Gather::new(&op.pool_spec, op.group, shape, &*packed.format, packed.k) else {
             return Ok(None);
         };
-        let spec = &op.pool_spec;
+        Ok(Some(TableIm2col { tract_op: op, format: packed.format.clone(), gather: Arc::new(gather) }))
+    }
+}
+
+impl Gather {
+    /// The copy of a convolution (`spec`, `group`) over an input of `shape` into `format`'s
+    /// panels of `k` rows, or `None` where it is not one this copy handles.
+    fn new(spec: &PoolSpec, group: usize, shape: &[usize], format: &dyn MMMInputFormat, k: usize) -> Option<Self> {
+        let (panels, r, panel_len, align) = if let Some(pf) = format.downcast_ref::<PackedFormat>() {
+            (Panels::KMajor, pf.r, pf.single_panel_len(k), pf.alignment())
+        } else if let Some(p4) = format.downcast_ref::<PackedI8K4>() {
+            (Panels::K4, p4.r, p4.single_panel_len(k), p4.alignment())
+        } else {
+            return None;
+        };
         let (batches, channels, hw): (usize, usize, &[usize]) = match spec.data_format {
             DataFormat::NCHW if shape.len() >= 3 => (shape[0], shape[1], &shape[2..]),
             DataFormat::CHW if shape.len() >= 2 => (1, shape[0], &shape[1..]),
-            _ => return Ok(None),
+            _ => return None,
         };
         let rank = hw.len();
-        if !(1..=2).contains(&rank) || spec.kernel_shape.len() != rank || op.group == 0 || channels % op.group != 0 {
-            return Ok(None);
+        if !(1..=2).contains(&rank) || spec.kernel_shape.len() != rank || group == 0 || channels % group != 0 || r == 0
+        {
+            return None;
         }
         let strides = spec.strides();
         let dilations = spec.dilations();
@@ -157,18 +169,14 @@ impl TableIm2col {
         let (p_h, p_w) = (pad_at(0), pad_at(1));
         let (out_h, out_w) = (out_at(0), out_at(1));
         let n = out_h * out_w;
-        let channels_per_group = channels / op.group;
-        let k = channels_per_group * k_h * k_w;
-        if n == 0 || k == 0 || k != packed.k {
-            return Ok(None);
+        let channels_per_group = channels / group;
+        if n == 0 || k == 0 || k != channels_per_group * k_h * k_w {
+            return None;
         }
         // The rows and columns the patches reach, from the first padding row on.
         let padded_h = (out_h - 1) * s_h + (k_h - 1) * d_h + 1;
         let padded_w = (out_w - 1) * s_w + (k_w - 1) * d_w + 1;
-        let padded_len = channels_per_group * padded_h * padded_w;
-        if u32::try_from(padded_len).is_err() {
-            return Ok(None);
-        }
+        u32::try_from(channels_per_group * padded_h * padded_w).ok()?;
         let mut row_offsets = Vec::with_capacity(k);
         for c in 0..channels_per_group {
             for ky in 0..k_h {
@@ -183,13 +191,13 @@ impl TableIm2col {
                 position_offsets.push((oy * s_h * padded_w + ox * s_w) as u32);
             }
         }
-        let gather = Gather {
+        Some(Gather {
             panels,
             r,
             panel_len,
             align,
             batches,
-            groups: op.group,
+            groups: group,
             channels_per_group,
             in_hw: (in_h, in_w),
             pad_before: (p_h, p_w),
@@ -199,12 +207,9 @@ impl TableIm2col {
             input_len: batches * channels * in_h * in_w,
             row_offsets,
             position_offsets,
-        };
-        Ok(Some(TableIm2col { tract_op: op, format: packed.format.clone(), gather: Arc::new(gather) }))
+        })
     }
-}
 
-impl Gather {
     /// Copies one (batch, group)'s channels into `padded` with the padding around them.
     fn pad(&self, slab: &[u8], pad: u8, padded: &mut Vec<u8>) {
         let (in_h, in_w) = self.in_hw;
@@ -332,5 +337,182 @@ impl TypedOp for TableIm2col {
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         self.tract_op.output_facts(inputs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tract_onnx::tract_core::ops::cnn::PaddingSpec;
+
+    /// The patch matrix written out the plain way, one (k, n) matrix per (batch, group): row
+    /// `c * taps + ky * kw + kx`, column `oy * out_w + ox`, the zero point outside the input.
+    fn plain_matrices(spec: &PoolSpec, group: usize, shape: &[usize], input: &[u8], pad: u8) -> Vec<Vec<u8>> {
+        let hw = &shape[2..];
+        let rank = hw.len();
+        let two = |v: &[usize], d: usize| if rank == 2 { (v[0], v[1]) } else { (d, v[0]) };
+        let (in_h, in_w) = two(hw, 1);
+        let (k_h, k_w) = two(&spec.kernel_shape, 1);
+        let (s_h, s_w) = two(&spec.strides(), 1);
+        let (d_h, d_w) = two(&spec.dilations(), 1);
+        let padding = spec.computed_padding(hw);
+        let before: Vec<usize> = padding.iter().map(|p| p.pad_before).collect();
+        let out: Vec<usize> = padding.iter().map(|p| p.convoluted).collect();
+        let (p_h, p_w) = two(&before, 0);
+        let (out_h, out_w) = two(&out, 1);
+        let cpg = shape[1] / group;
+        let mut matrices = Vec::new();
+        for b in 0..shape[0] {
+            for g in 0..group {
+                let mut m = Vec::new();
+                for c in 0..cpg {
+                    let channel = &input[((b * shape[1]) + g * cpg + c) * in_h * in_w..][..in_h * in_w];
+                    for ky in 0..k_h {
+                        for kx in 0..k_w {
+                            for oy in 0..out_h {
+                                for ox in 0..out_w {
+                                    let iy = (oy * s_h + ky * d_h) as isize - p_h as isize;
+                                    let ix = (ox * s_w + kx * d_w) as isize - p_w as isize;
+                                    let inside = (0..in_h as isize).contains(&iy) && (0..in_w as isize).contains(&ix);
+                                    m.push(if inside { channel[iy as usize * in_w + ix as usize] } else { pad });
+                                }
+                            }
+                        }
+                    }
+                }
+                matrices.push(m);
+            }
+        }
+        matrices
+    }
+
+    fn spec(
+        kernel: &[usize],
+        strides: &[usize],
+        dilations: &[usize],
+        padding: PaddingSpec,
+        channels: usize,
+    ) -> PoolSpec {
+        PoolSpec {
+            data_format: DataFormat::NCHW,
+            kernel_shape: kernel.into(),
+            padding,
+            dilations: Some(dilations.into()),
+            strides: Some(strides.into()),
+            input_channels: channels,
+            output_channels: 8,
+        }
+    }
+
+    /// The copy writes the bytes that tract's own packers (`PackedFormat::pack_tensor`,
+    /// `PackedI8K4::pack_view`) write for the plain patch matrix, in every panel and lane the
+    /// product reads, and zeros in a K4 panel's padding; for kernels, strides, dilations,
+    /// paddings and groups like the device's graphs' and beyond them, and panels of 4, 8 and
+    /// 16 lanes in both layouts. The layouts do not depend on the CPU, so this runs
+    /// everywhere, whichever layout the CPU's own int8 kernel takes.
+    #[test]
+    fn panels_match_tract_s_packers_for_every_geometry_and_layout() {
+        let explicit = |b: &[usize], a: &[usize]| PaddingSpec::Explicit(b.into(), a.into());
+        let cases: Vec<(PoolSpec, usize, Vec<usize>)> = vec![
+            // 3x3, stride 1, one pixel of padding: the encoder blocks; K = 45, not a multiple of 4.
+            (spec(&[3, 3], &[1, 1], &[1, 1], explicit(&[1, 1], &[1, 1]), 5), 1, vec![1, 5, 7, 9]),
+            // The 7x7 stride-2 stem over 3 channels.
+            (spec(&[7, 7], &[2, 2], &[1, 1], explicit(&[3, 3], &[3, 3]), 3), 1, vec![1, 3, 20, 18]),
+            // 3x3 stride 2 and tract's own padding rule.
+            (spec(&[3, 3], &[2, 2], &[1, 1], PaddingSpec::SameUpper, 4), 1, vec![1, 4, 10, 13]),
+            // An upsampling phase: 2x2, no padding.
+            (spec(&[2, 2], &[1, 1], &[1, 1], PaddingSpec::Valid, 6), 1, vec![1, 6, 5, 6]),
+            // Dilation 2, uneven padding, two groups, two images.
+            (spec(&[3, 2], &[1, 2], &[2, 2], explicit(&[2, 0], &[1, 3]), 4), 2, vec![2, 4, 9, 8]),
+            // A 1-D convolution.
+            (spec(&[3], &[2], &[1], explicit(&[1], &[2]), 3), 1, vec![1, 3, 17]),
+        ];
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        for (case, (spec, group, shape)) in cases.iter().enumerate() {
+            let len: usize = shape.iter().product();
+            let input: Vec<u8> = (0..len)
+                .map(|_| {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    (seed >> 24) as u8
+                })
+                .collect();
+            let pad = 0x85;
+            let plain = plain_matrices(spec, *group, shape, &input, pad);
+            let k = shape[1] / group * spec.kernel_shape.iter().product::<usize>();
+            let n = plain[0].len() / k;
+            for r in [4, 8, 16] {
+                let formats: [Box<dyn MMMInputFormat>; 2] =
+                    [Box::new(PackedFormat::new(DatumType::I8, r, 16)), Box::new(PackedI8K4::new(r))];
+                for format in formats {
+                    let what = format!("case {case}, {format}");
+                    let g = Gather::new(spec, *group, shape, &*format, k).expect(&what);
+                    assert_eq!((g.k, g.n, g.batches * g.groups), (k, n, plain.len()), "{what}");
+                    let slab_len = len / plain.len();
+                    let mut padded = Vec::new();
+                    for (slab, matrix) in input.chunks_exact(slab_len).zip(&plain) {
+                        g.pad(slab, pad, &mut padded);
+                        let mut ours = vec![0u8; n.div_ceil(r) * g.panel_len];
+                        g.fill(&padded, &mut ours);
+                        let plain =
+                            Tensor::from_shape(&[k, n], &matrix.iter().map(|&v| v as i8).collect::<Vec<_>>()).unwrap();
+                        let theirs = if let Some(pf) = format.downcast_ref::<PackedFormat>() {
+                            pf.pack_tensor(&plain, 0, 1).unwrap()
+                        } else {
+                            format.downcast_ref::<PackedI8K4>().unwrap().pack_view(&plain.view(), 0, 1).unwrap()
+                        };
+                        let theirs = theirs.downcast_ref::<EagerPackedInput>().expect(&what);
+                        assert_eq!(theirs.panel_bytes, g.panel_len, "{what}");
+                        let theirs = theirs.packed.as_bytes();
+                        assert_eq!(theirs.len(), ours.len(), "{what}");
+                        for p in 0..n.div_ceil(r) {
+                            let lanes = r.min(n - p * r);
+                            for row in 0..k {
+                                for lane in 0..r {
+                                    let at = p * g.panel_len
+                                        + match g.panels {
+                                            Panels::KMajor => row * r + lane,
+                                            Panels::K4 => (row / 4) * 4 * r + lane * 4 + row % 4,
+                                        };
+                                    if lane < lanes {
+                                        assert_eq!(ours[at], theirs[at], "{what}: panel {p}, row {row}, lane {lane}");
+                                        assert_eq!(ours[at], matrix[row * n + p * r + lane], "{what}");
+                                    } else {
+                                        assert_eq!(ours[at], 0, "{what}: a padding lane, panel {p}, row {row}");
+                                    }
+                                }
+                            }
+                            if g.panels == Panels::K4 {
+                                // The K padding rows of a K4 panel are summed by the product.
+                                for row in k..k.div_ceil(4) * 4 {
+                                    for lane in 0..r {
+                                        let at = p * g.panel_len + (row / 4) * 4 * r + lane * 4 + row % 4;
+                                        assert_eq!(ours[at], 0, "{what}: K padding, panel {p}, row {row}");
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// What the copy does not take over it says so, and tract's op stays.
+    #[test]
+    fn geometries_it_does_not_handle_are_left_to_tract() {
+        let s = spec(&[3, 3], &[1, 1], &[1, 1], PaddingSpec::Valid, 4);
+        let k4: Box<dyn MMMInputFormat> = Box::new(PackedI8K4::new(16));
+        assert!(Gather::new(&s, 1, &[1, 4, 8, 8], &*k4, 36).is_some());
+        // Channels last, a K that is not the kernel's, groups that do not divide the channels,
+        // and an f32 packing.
+        let hwc = PoolSpec { data_format: DataFormat::NHWC, ..s.clone() };
+        assert!(Gather::new(&hwc, 1, &[1, 8, 8, 4], &*k4, 36).is_none());
+        assert!(Gather::new(&s, 1, &[1, 4, 8, 8], &*k4, 35).is_none());
+        assert!(Gather::new(&s, 3, &[1, 4, 8, 8], &*k4, 12).is_none());
+        let f32_panels: Box<dyn MMMInputFormat> = Box::new(PackedFormat::new(DatumType::F32, 16, 64));
+        let g = Gather::new(&s, 1, &[1, 4, 8, 8], &*f32_panels, 36);
+        assert!(g.is_some(), "the layout is the same; the op refuses 4-byte values itself");
     }
 }
