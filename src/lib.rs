@@ -13,7 +13,7 @@ pub mod output;
 
 pub use capture::{camera, faults, pixels, source};
 pub use grasp::{smoothing, taxonomy};
-pub use inference::{detector, estimate, heatmap, im2col, model, preprocess};
+pub use inference::{detector, estimate, heatmap, im2col, model, preprocess, quantize};
 pub use output::{events, service};
 
 pub mod alloc;

@@ -41,7 +41,7 @@ enum Command {
         #[command(flatten)]
         args: RunArgs,
         /// Models to time alone, interleaved (e.g. models/edge-int8.onnx,models/edge-f32.onnx);
-        /// FILE@tract runs an int8 file with tract's own patch copy instead of the device's.
+        /// FILE@tract runs an int8 file with tract's own patch copy and quantisation, not the device's.
         #[arg(long, value_delimiter = ',')]
         models: Vec<PathBuf>,
         /// Rounds of the interleaved model timing (20 runs of each model per round).

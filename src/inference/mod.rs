@@ -8,3 +8,4 @@ pub mod heatmap;
 pub mod im2col;
 pub mod model;
 pub mod preprocess;
+pub mod quantize;

@@ -67,26 +67,28 @@ fn optimise(graph: InferenceModel) -> TractResult<TypedModel> {
     scope.enter(|| graph.into_optimized())
 }
 
-/// Which code copies the int8 convolutions' patches (docs/speed.md, "The device's own patch
-/// copy").
+/// Whose code runs the int8 graphs' patch copies and quantisations (docs/speed.md, "The
+/// device's own patch copy and quantisation").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PatchCopy {
-    /// [`crate::inference::im2col::TableIm2col`] in place of tract's `Im2col`: the same bytes, faster.
-    Table,
-    /// tract's own `Im2col`, to measure against and to check that the values are the same.
+pub enum GraphOps {
+    /// The device's: [`crate::inference::im2col::TableIm2col`] in place of tract's `Im2col` and
+    /// [`crate::inference::quantize::QuantizeU8`] in place of its `QuantizeLinearU8`. The same
+    /// bytes, faster.
+    Device,
+    /// tract's own, to measure against and to check that the values are the same.
     Tract,
 }
 
-/// The environment variable that picks tract's patch copy (`EGOGRASP_IM2COL=tract`), so the
-/// two can be timed side by side with any command.
-pub const PATCH_COPY_VAR: &str = "EGOGRASP_IM2COL";
+/// The environment variable that keeps tract's ops (`EGOGRASP_OPS=tract`), so that the two
+/// can be timed with any command.
+pub const GRAPH_OPS_VAR: &str = "EGOGRASP_OPS";
 
-impl PatchCopy {
-    /// [`PatchCopy::Table`] unless `EGOGRASP_IM2COL=tract`.
+impl GraphOps {
+    /// [`GraphOps::Device`] unless `EGOGRASP_OPS=tract`.
     pub fn from_env() -> Self {
-        match std::env::var(PATCH_COPY_VAR) {
-            Ok(v) if v.eq_ignore_ascii_case("tract") => PatchCopy::Tract,
-            _ => PatchCopy::Table,
+        match std::env::var(GRAPH_OPS_VAR) {
+            Ok(v) if v.eq_ignore_ascii_case("tract") => GraphOps::Tract,
+            _ => GraphOps::Device,
         }
     }
 }
@@ -156,18 +158,19 @@ impl LoadedModel {
     }
 
     pub fn load_with_card(model: &Path, card: ModelCard) -> Result<Self, ModelError> {
-        Self::load_with(model, card, PatchCopy::from_env())
+        Self::load_with(model, card, GraphOps::from_env())
     }
 
-    /// [`LoadedModel::load_with_card`] with the int8 patch copy chosen by the caller.
-    pub fn load_with(model: &Path, card: ModelCard, patch_copy: PatchCopy) -> Result<Self, ModelError> {
+    /// [`LoadedModel::load_with_card`] with the int8 graphs' ops chosen by the caller.
+    pub fn load_with(model: &Path, card: ModelCard, ops: GraphOps) -> Result<Self, ModelError> {
         let path = model.to_path_buf();
         let load = |e: TractError| ModelError::Load { path: path.clone(), message: format!("{e:#}") };
         let mut graph = tract_onnx::onnx().model_for_path(model).map_err(load)?;
         graph.set_input_fact(0, f32::fact(&card.input.shape).into()).map_err(load)?;
         let mut typed = optimise(graph).map_err(load)?;
-        if patch_copy == PatchCopy::Table {
+        if ops == GraphOps::Device {
             crate::inference::im2col::install(&mut typed).map_err(load)?;
+            crate::inference::quantize::install(&mut typed).map_err(load)?;
         }
 
         let inputs = typed.input_outlets().map_err(load)?;

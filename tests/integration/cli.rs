@@ -176,18 +176,18 @@ fn bench_profile_prints_the_time_per_operator_and_needs_models() {
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
     assert!(stdout.starts_with("models/detector-int8.onnx (sum of node medians "), "{stdout}");
-    // The device's patch copy, then tract's for the same file (`FILE@tract`).
+    // The device's patch copy and quantisation, then tract's for the same file (`FILE@tract`).
     let second = stdout.find("models/detector-int8.onnx@tract (sum of node medians ").expect(&stdout);
     let (device, tract) = stdout.split_at(second);
     let has = |part: &str, op: &str| part.lines().any(|l| l.trim_start().starts_with(&format!("{op} ")));
-    for op in ["TableIm2col", "OptMatMul", "QuantizeLinearU8"] {
+    for op in ["TableIm2col", "OptMatMul", "QuantizeU8"] {
         assert!(has(device, op), "{op} missing:\n{stdout}");
     }
-    assert!(!has(device, "Im2col"), "{stdout}");
+    assert!(!has(device, "Im2col") && !has(device, "QuantizeLinearU8"), "{stdout}");
     for op in ["Im2col", "OptMatMul", "QuantizeLinearU8"] {
         assert!(has(tract, op), "{op} missing:\n{stdout}");
     }
-    assert!(!has(tract, "TableIm2col"), "{stdout}");
+    assert!(!has(tract, "TableIm2col") && !has(tract, "QuantizeU8"), "{stdout}");
     let out = egograsp(&["bench", "--profile"], root);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out).1);
     assert!(text(&out).1.contains("--profile needs --models"), "{}", text(&out).1);

@@ -78,7 +78,7 @@ fn the_profile_times_every_node_and_leaves_the_model_as_it_was() {
     // (`im2col::TableIm2col`), none is tract's, unless the environment asks for tract's.
     assert!(rows.len() > 50, "{} nodes", rows.len());
     let (table, tract) =
-        if egograsp::model::PatchCopy::from_env() == egograsp::model::PatchCopy::Table { (15, 0) } else { (0, 15) };
+        if egograsp::model::GraphOps::from_env() == egograsp::model::GraphOps::Device { (15, 0) } else { (0, 15) };
     assert_eq!(rows.iter().filter(|r| r.op == "TableIm2col").count(), table);
     assert_eq!(rows.iter().filter(|r| r.op == "Im2col").count(), tract);
     assert_eq!(rows.iter().filter(|r| r.op == "OptMatMul").count(), 18);
@@ -132,12 +132,13 @@ fn the_lazy_gather_of_the_upsampling_changes_the_plan_not_the_outputs() {
     }
 }
 
-/// The device's patch copy (`im2col::TableIm2col`) takes over every eager `Im2col` of every
-/// shipped int8 graph and leaves every output bit for bit what tract's own copy gives: the
-/// packed panels are the same bytes, so the integer products are the same.
+/// The device's patch copy (`im2col::TableIm2col`) and quantisation (`quantize::QuantizeU8`)
+/// take over every eager `Im2col` and every `QuantizeLinearU8` of every shipped int8 graph and
+/// leave every output bit for bit what tract's own ops give: the packed panels and the
+/// quantised values are the same bytes, so the integer products are the same.
 #[test]
-fn the_table_patch_copy_takes_over_every_int8_im2col_and_gives_tract_s_bits() {
-    use egograsp::model::{PatchCopy, load_card};
+fn the_device_ops_take_over_every_int8_im2col_and_quantisation_and_give_tract_s_bits() {
+    use egograsp::model::{GraphOps, load_card};
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let mut int8: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
@@ -148,8 +149,8 @@ fn the_table_patch_copy_takes_over_every_int8_im2col_and_gives_tract_s_bits() {
     assert!(int8.len() >= 6, "{int8:?}");
     for path in &int8 {
         let card = load_card(path).unwrap();
-        let mut table = LoadedModel::load_with(path, card.clone(), PatchCopy::Table).unwrap();
-        let mut tract = LoadedModel::load_with(path, card.clone(), PatchCopy::Tract).unwrap();
+        let mut table = LoadedModel::load_with(path, card.clone(), GraphOps::Device).unwrap();
+        let mut tract = LoadedModel::load_with(path, card.clone(), GraphOps::Tract).unwrap();
         let shape = card.input.shape.clone();
         let n: usize = shape.iter().product();
         let count = |m: &mut LoadedModel, op: &str| {
@@ -162,6 +163,12 @@ fn the_table_patch_copy_takes_over_every_int8_im2col_and_gives_tract_s_bits() {
         assert!(eager == 29 || eager == 15, "{}: {eager} eager im2col nodes in tract's plan", path.display());
         assert_eq!(count(&mut table, "TableIm2col"), eager, "{}", path.display());
         assert_eq!(count(&mut table, "Im2col"), 0, "{}", path.display());
+        // The input's and those after each f32 addition: 9 in the keypoint graphs, 6 in the
+        // detectors.
+        let quantise = count(&mut tract, "QuantizeLinearU8");
+        assert!(quantise == 9 || quantise == 6, "{}: {quantise} quantisations", path.display());
+        assert_eq!(count(&mut table, "QuantizeU8"), quantise, "{}", path.display());
+        assert_eq!(count(&mut table, "QuantizeLinearU8"), 0, "{}", path.display());
         // A flat input, a ramp that saturates, and noise from a fixed seed.
         let mut state = 0x9E37_79B9_7F4A_7C15u64;
         let mut noise = || {
