@@ -5,9 +5,10 @@
 //! cost of the int8 graphs: 9 nodes and about a sixth of the keypoint model, a third of the
 //! detector, whose 192x144 input alone is 83 k values (docs/speed.md, "The device's own patch
 //! copy"). tract rounds each value with a test on its exponent and sign, a branch per value
-//! that keeps the loop scalar. Here the value is clamped to the few units around the u8 range
-//! first, and rounded with the 1.5 x 2^23 constant, which rounds ties to even as tract does
-//! for every value that small: the loop has no branch and the compiler vectorises it. The
+//! that keeps the loop scalar. Here the value is clamped to the u8 range first and rounded
+//! with the 1.5 x 2^23 constant, which rounds ties to even as tract does for every value that
+//! small and leaves the integer in the low bits: the loop has no branch and no conversion, and
+//! the compiler vectorises it. The
 //! bytes are tract's for every input, NaN included, up to products of 2^31 where tract's own
 //! integer sum overflows (`tests::the_bytes_are_tract_s`).
 
@@ -58,14 +59,21 @@ impl QuantizeU8 {
     /// Quantises `xs` into `ys` (the same length).
     fn run(&self, xs: &[f32], ys: &mut [u8]) {
         let zero_point = self.zero_point as i32;
-        // Outside these the result is 0 or 255 whatever the value: clamping first keeps the
-        // rounding constant exact without changing a single result.
-        let (low, high) = ((-zero_point - 1) as f32, (256 - zero_point) as f32);
+        // The values that quantise to 0 and 255: clamping to them first gives tract's result
+        // for every value, keeps the rounding constant exact, and leaves the rounded value's
+        // low mantissa bits holding the integer, so no conversion instruction is needed.
+        let (low, high) = ((-zero_point) as f32, (255 - zero_point) as f32);
+        let bias = ROUNDING.to_bits() as i32 - zero_point;
         for (y, &x) in ys.iter_mut().zip(xs) {
-            // `clamp` lets NaN through, `as i32` makes it 0: tract's result for NaN too.
-            let v = (x * self.scale).clamp(low, high);
-            let rounded = (v + ROUNDING) - ROUNDING;
-            *y = (rounded as i32 + zero_point).clamp(0, 255) as u8;
+            let v = x * self.scale;
+            // NaN compares false: it becomes 0 and quantises to the zero point, as in tract.
+            #[allow(clippy::eq_op)]
+            let v = if v == v { v } else { 0.0 };
+            // Written as comparisons, not `clamp`, so that they compile to min / max
+            // instructions and the loop vectorises.
+            let v = if v < low { low } else { v };
+            let v = if v > high { high } else { v };
+            *y = ((v + ROUNDING).to_bits() as i32 - bias) as u8;
         }
     }
 }
