@@ -54,7 +54,8 @@ pub const LAZY_IM2COL_KNOB: &str = "TRACT_LAZY_IM2COL_MIN_KERNEL";
 /// eager copy, one copy per phase of the same input. Gathered lazily, the f32 pipeline's
 /// p50 fell by about 7 % on a Zen 3 core (docs/speed.md, session 21); the products are the
 /// same, so the outputs are too (`tests/integration/models.rs`). int8 graphs are not
-/// affected: tract copies every quantised convolution's patches eagerly.
+/// affected: tract copies every quantised convolution's patches eagerly, and the device puts
+/// its own copy in place of each (`inference::im2col`).
 pub const LAZY_IM2COL_MIN_TAPS: &str = "4";
 
 /// `into_optimized` with the device's tract knobs. A knob set in the environment is left
