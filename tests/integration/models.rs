@@ -153,22 +153,26 @@ fn the_device_ops_take_over_every_int8_im2col_and_quantisation_and_give_tract_s_
         let mut tract = LoadedModel::load_with(path, card.clone(), GraphOps::Tract).unwrap();
         let shape = card.input.shape.clone();
         let n: usize = shape.iter().product();
-        let count = |m: &mut LoadedModel, op: &str| {
+        // One profiled run each gives every node's op (cheap on VNNI, seconds on CPUs whose
+        // int8 kernels are slow: once per graph).
+        let ops = |m: &mut LoadedModel| -> Vec<String> {
             let input = Tensor::zero::<f32>(&shape).unwrap();
-            m.profile(&input, 1).unwrap().iter().filter(|r| r.op == op).count()
+            m.profile(&input, 1).unwrap().into_iter().map(|r| r.op).collect()
         };
-        let eager = count(&mut tract, "Im2col");
+        let (device_ops, tract_ops) = (ops(&mut table), ops(&mut tract));
+        let count = |ops: &[String], op: &str| ops.iter().filter(|o| *o == op).count();
+        let eager = count(&tract_ops, "Im2col");
         // 29 in the keypoint graphs (the stem, 19 encoder and 9 upsampling convolutions), 15
         // in the detectors.
         assert!(eager == 29 || eager == 15, "{}: {eager} eager im2col nodes in tract's plan", path.display());
-        assert_eq!(count(&mut table, "TableIm2col"), eager, "{}", path.display());
-        assert_eq!(count(&mut table, "Im2col"), 0, "{}", path.display());
+        assert_eq!(count(&device_ops, "TableIm2col"), eager, "{}", path.display());
+        assert_eq!(count(&device_ops, "Im2col"), 0, "{}", path.display());
         // The input's and those after each f32 addition: 9 in the keypoint graphs, 6 in the
         // detectors.
-        let quantise = count(&mut tract, "QuantizeLinearU8");
+        let quantise = count(&tract_ops, "QuantizeLinearU8");
         assert!(quantise == 9 || quantise == 6, "{}: {quantise} quantisations", path.display());
-        assert_eq!(count(&mut table, "QuantizeU8"), quantise, "{}", path.display());
-        assert_eq!(count(&mut table, "QuantizeLinearU8"), 0, "{}", path.display());
+        assert_eq!(count(&device_ops, "QuantizeU8"), quantise, "{}", path.display());
+        assert_eq!(count(&device_ops, "QuantizeLinearU8"), 0, "{}", path.display());
         // A flat input, a ramp that saturates, and noise from a fixed seed.
         let mut state = 0x9E37_79B9_7F4A_7C15u64;
         let mut noise = || {
