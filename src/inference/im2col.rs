@@ -7,10 +7,11 @@
 //! values long and the panels 8 or 16 wide, so most rows straddle panels and the copy takes
 //! the per-element path: 55-60 % of each int8 graph's time on a VNNI core (docs/speed.md,
 //! "Where a model's time goes"), more than the integer products it feeds. This op writes the
-//! same bytes from a gather table worked out once per node (which input element, or the
-//! padding, each patch value is), panel by panel, so the writes stay within one panel at a
-//! time. The values are the same bytes in the same layout, so the products, and every
-//! output, are bit for bit tract's (`tests/integration/models.rs`).
+//! same bytes panel by panel: the input is first copied into a padded image, and each value
+//! is then one load at a row offset plus a position offset, both from tables worked out once
+//! per node (3-4x tract's copy: docs/speed.md, "Session 43"). The values are the same bytes
+//! in the same layout, so the products, and every output, are bit for bit tract's
+//! (`tests/integration/models.rs`; the layouts against tract's own packers in `tests` below).
 //!
 //! Only what the device's graphs use is taken over: one- or two-dimensional kernels,
 //! channels-first input, 8-bit values, and tract's two activation packings (`PackedFormat`,
