@@ -170,8 +170,13 @@ impl LoadedModel {
         graph.set_input_fact(0, f32::fact(&card.input.shape).into()).map_err(load)?;
         let mut typed = optimise(graph).map_err(load)?;
         if ops == GraphOps::Device {
-            crate::inference::im2col::install(&mut typed).map_err(load)?;
-            crate::inference::quantize::install(&mut typed).map_err(load)?;
+            let copies = crate::inference::im2col::install(&mut typed).map_err(load)?;
+            let quantisations = crate::inference::quantize::install(&mut typed).map_err(load)?;
+            // On a CPU whose kernels take another panel layout the counts say it: 0 copies.
+            log::debug!(
+                "model {}: the device's ops in place of {copies} of tract's Im2col and {quantisations} QuantizeLinearU8",
+                path.display()
+            );
         }
 
         let inputs = typed.input_outlets().map_err(load)?;
