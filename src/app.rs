@@ -536,18 +536,18 @@ fn ramp_input(m: &crate::model::LoadedModel) -> Result<tract_onnx::prelude::Tens
 
 /// Where `bench --models` takes a model from: `FILE` as the device loads it, or `FILE@tract`
 /// (`FILE@device`) with tract's own (the device's) patch copy and quantisation in the int8
-/// graphs, so that the two can be timed side by side in one process (docs/speed.md, "The
-/// device's own patch copy and quantisation").
+/// graphs, so that the two can be timed side by side in one process (docs/speed.md, "Session
+/// 43").
 pub fn load_bench_model(spec: &Path) -> Result<crate::model::LoadedModel, AppError> {
     use crate::model::{GraphOps, LoadedModel};
     let text = spec.to_string_lossy();
-    let (file, copy) = match text.rsplit_once('@') {
+    let (file, ops) = match text.rsplit_once('@') {
         Some((file, "tract")) => (PathBuf::from(file), GraphOps::Tract),
         Some((file, "device")) => (PathBuf::from(file), GraphOps::Device),
         _ => return Ok(LoadedModel::load(spec)?),
     };
     let card = crate::model::load_card(&file)?;
-    Ok(LoadedModel::load_with(&file, card, copy)?)
+    Ok(LoadedModel::load_with(&file, card, ops)?)
 }
 
 /// The per-node profile of each model (`egograsp bench --models ... --profile`): every node's

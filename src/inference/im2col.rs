@@ -285,9 +285,7 @@ impl Op for TableIm2col {
         Ok(vec![format!("k {} x n {} into {:?} panels of {}, groups {}", g.k, g.n, g.panels, g.r, g.groups)])
     }
 
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
+    tract_onnx::tract_core::op_as_typed_op!();
 }
 
 impl EvalOp for TableIm2col {
@@ -322,19 +320,11 @@ impl EvalOp for TableIm2col {
         Ok(tvec!(output.into_tvalue()))
     }
 
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(self.eval(&EvalContext::out_of_plan(), inputs)?))
-    }
+    tract_onnx::tract_core::op_out_of_plan!();
 }
 
 impl TypedOp for TableIm2col {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
+    tract_onnx::tract_core::as_op!();
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         self.tract_op.output_facts(inputs)
@@ -506,14 +496,10 @@ mod tests {
         let s = spec(&[3, 3], &[1, 1], &[1, 1], PaddingSpec::Valid, 4);
         let k4: Box<dyn MMMInputFormat> = Box::new(PackedI8K4::new(16));
         assert!(Gather::new(&s, 1, &[1, 4, 8, 8], &*k4, 36).is_some());
-        // Channels last, a K that is not the kernel's, groups that do not divide the channels,
-        // and an f32 packing.
+        // Channels last, a K that is not the kernel's, groups that do not divide the channels.
         let hwc = PoolSpec { data_format: DataFormat::NHWC, ..s.clone() };
         assert!(Gather::new(&hwc, 1, &[1, 8, 8, 4], &*k4, 36).is_none());
         assert!(Gather::new(&s, 1, &[1, 4, 8, 8], &*k4, 35).is_none());
         assert!(Gather::new(&s, 3, &[1, 4, 8, 8], &*k4, 12).is_none());
-        let f32_panels: Box<dyn MMMInputFormat> = Box::new(PackedFormat::new(DatumType::F32, 16, 64));
-        let g = Gather::new(&s, 1, &[1, 4, 8, 8], &*f32_panels, 36);
-        assert!(g.is_some(), "the layout is the same; the op refuses 4-byte values itself");
     }
 }

@@ -68,8 +68,8 @@ fn optimise(graph: InferenceModel) -> TractResult<TypedModel> {
     scope.enter(|| graph.into_optimized())
 }
 
-/// Whose code runs the int8 graphs' patch copies and quantisations (docs/speed.md, "The
-/// device's own patch copy and quantisation").
+/// Whose code runs the int8 graphs' patch copies and quantisations (docs/speed.md, "Session
+/// 43").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GraphOps {
     /// The device's: [`crate::inference::im2col::TableIm2col`] in place of tract's `Im2col` and

@@ -3,8 +3,8 @@
 //!
 //! Why: once the patch copy is fast (`inference::im2col`), quantising is the next largest
 //! cost of the int8 graphs: 9 nodes and about a sixth of the keypoint model, a third of the
-//! detector, whose 192x144 input alone is 83 k values (docs/speed.md, "The device's own patch
-//! copy"). tract rounds each value with a test on its exponent and sign, a branch per value
+//! detector, whose 192x144 input alone is 83 k values (docs/speed.md, "Session
+//! 43"). tract rounds each value with a test on its exponent and sign, a branch per value
 //! that keeps the loop scalar. Here the value is clamped to the u8 range first and rounded
 //! with the 1.5 x 2^23 constant, which rounds ties to even as tract does for every value that
 //! small and leaves the integer in the low bits: the loop has no branch and no conversion, and
@@ -87,9 +87,7 @@ impl Op for QuantizeU8 {
         Ok(vec![format!("scale: {} zero_point: {}", self.scale, self.zero_point)])
     }
 
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
+    tract_onnx::tract_core::op_as_typed_op!();
 }
 
 impl EvalOp for QuantizeU8 {
@@ -101,19 +99,11 @@ impl EvalOp for QuantizeU8 {
         Ok(tvec!(output.into_tvalue()))
     }
 
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(self.eval(&EvalContext::out_of_plan(), inputs)?))
-    }
+    tract_onnx::tract_core::op_out_of_plan!();
 }
 
 impl TypedOp for QuantizeU8 {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
+    tract_onnx::tract_core::as_op!();
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         let Some(input) = inputs.first() else { return Err(TractError::msg("QuantizeU8: no input")) };

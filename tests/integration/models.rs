@@ -7,15 +7,21 @@ use egograsp::contract::ModelKind;
 use egograsp::model::LoadedModel;
 use tract_onnx::prelude::*;
 
-#[test]
-fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
+/// The files in `models/` whose names end with `suffix`, sorted.
+fn shipped_models(suffix: &str) -> Vec<std::path::PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    let mut onnx: Vec<_> = std::fs::read_dir(&dir)
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "onnx"))
+        .filter(|p| p.to_string_lossy().ends_with(suffix))
         .collect();
-    onnx.sort();
+    files.sort();
+    files
+}
+
+#[test]
+fn every_shipped_model_loads_with_the_expected_shapes_and_runs() {
+    let onnx = shipped_models(".onnx");
     // The board default pair, the realistic-style pair and the classifiers.
     assert!(onnx.len() >= 7, "{onnx:?}");
     for path in &onnx {
@@ -139,13 +145,7 @@ fn the_lazy_gather_of_the_upsampling_changes_the_plan_not_the_outputs() {
 #[test]
 fn the_device_ops_take_over_every_int8_im2col_and_quantisation_and_give_tract_s_bits() {
     use egograsp::model::{GraphOps, load_card};
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    let mut int8: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with("-int8.onnx"))
-        .collect();
-    int8.sort();
+    let int8 = shipped_models("-int8.onnx");
     assert!(int8.len() >= 6, "{int8:?}");
     for path in &int8 {
         let card = load_card(path).unwrap();
