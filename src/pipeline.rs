@@ -67,8 +67,9 @@ fn keypoint_bounds(est: &HandEstimate) -> ([f32; 2], [f32; 2]) {
     (lo, hi)
 }
 
-/// The keypoints' bounding box as a detection-shaped box (for the drift check).
-fn keypoint_box(est: &HandEstimate) -> Detection {
+/// The keypoints' bounding box (frame pixels) as a detection of score 1: the track's box for
+/// the drift check, and what `detector eval --refine` scores.
+pub fn keypoint_box(est: &HandEstimate) -> Detection {
     let (lo, hi) = keypoint_bounds(est);
     Detection {
         cx: 0.5 * (lo[0] + hi[0]),

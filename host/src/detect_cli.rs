@@ -162,6 +162,23 @@ pub enum DetectorCommand {
         /// for each score S.
         #[arg(long)]
         record_card: Option<String>,
+        /// Score the hands the device takes up instead of the raw boxes: each box through
+        /// this keypoint model, kept when its mean confidence reaches --refine-confidence,
+        /// and replaced by the keypoints' bounding box.
+        #[arg(long)]
+        refine: Option<PathBuf>,
+        /// The take-up confidence for --refine (the boards' min_takeup_confidence).
+        #[arg(long, default_value_t = 0.55)]
+        refine_confidence: f32,
+        /// 1: the take-up frame's box; 2: the box of a second run on the keypoints' own
+        /// square (the track's box on the next frame).
+        #[arg(long, default_value_t = 1)]
+        refine_passes: usize,
+        /// With --refine: write every box through the keypoint model to this CSV (frame,
+        /// score, left, confidence, box_iou, keypoint_box_iou, hand_free), at the first
+        /// --min-score: what a board's min_score and min_takeup_confidence trade.
+        #[arg(long)]
+        takeups: Option<PathBuf>,
     },
 }
 
@@ -281,7 +298,22 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             overlays,
             workers: w,
             record_card,
+            refine,
+            refine_confidence,
+            refine_passes,
+            takeups,
         } => {
+            if takeups.is_some() && refine.is_none() {
+                anyhow::bail!(
+                    "--takeups lists the boxes that --refine takes through a keypoint model: give --refine MODEL"
+                );
+            }
+            let refine = refine.map(|model| detect::Refine {
+                model,
+                min_confidence: refine_confidence,
+                passes: refine_passes,
+                takeups: None,
+            });
             if let Some(name) = &record_card {
                 egograsp_host::eval::check_record_name(name)?;
             }
@@ -298,7 +330,10 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                     anyhow::bail!("--min-score {t} must be between 0 and 1");
                 }
                 let dump = if out.is_empty() { overlays.as_deref() } else { None };
-                out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), dump)?);
+                let refine_here = refine
+                    .clone()
+                    .map(|r| detect::Refine { takeups: if out.is_empty() { takeups.clone() } else { None }, ..r });
+                out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), dump, refine_here.as_ref())?);
             }
             if let Some(name) = &record_card {
                 let card = egograsp_host::eval::record_in_card(&model, &detect::score_metrics(name, &out))?;

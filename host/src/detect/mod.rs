@@ -905,7 +905,94 @@ pub fn labelled_frames(dir: &Path) -> Result<Vec<(PathBuf, Vec<HandBox>)>, Detec
 /// Scores the detector model `model` (its card beside it) on `source` through the device's
 /// `HandDetector`; images that do not decode are skipped and logged.
 pub fn evaluate(model: &Path, source: &Source, min_score: f32, workers: usize) -> Result<DetScores, DetectError> {
-    evaluate_with_overlays(model, source, min_score, workers, None)
+    evaluate_with_overlays(model, source, min_score, workers, None, None)
+}
+
+/// The device's take-up after the detector, for `detector eval --refine`: each box's square
+/// (`Square::of_detection`, mirrored for a left hand) through the keypoint model, the box
+/// kept only where the mean keypoint confidence reaches `min_confidence` (the board's
+/// `min_takeup_confidence`) and then replaced by the keypoints' bounding box, which is what
+/// the device tracks from that frame on. `passes` 2 runs the model once more on the
+/// keypoints' own square (`Square::around`): the box the track has on the next frame.
+#[derive(Debug, Clone)]
+pub struct Refine {
+    pub model: PathBuf,
+    pub min_confidence: f32,
+    pub passes: usize,
+    /// A CSV of every box through the keypoint model: frame, score, side, mean confidence,
+    /// the box's and the keypoints' box's best IoU with a labelled hand, hand-free frame.
+    pub takeups: Option<PathBuf>,
+}
+
+/// A refined box overlapping a stronger one this much (IoU) is the same hand.
+const REFINED_SAME_HAND_IOU: f32 = 0.5;
+
+struct Refiner {
+    est: egograsp::estimate::KeypointEstimator,
+    out: egograsp::estimate::HandEstimate,
+    min_confidence: f32,
+    passes: usize,
+}
+
+impl Refiner {
+    fn load(r: &Refine) -> Result<Refiner, DetectError> {
+        if !(r.min_confidence >= 0.0 && r.min_confidence < 1.0) {
+            return Err(DetectError::Labels {
+                path: r.model.clone(),
+                message: format!("refine: min confidence {} must be in [0, 1)", r.min_confidence),
+            });
+        }
+        if !(1..=2).contains(&r.passes) {
+            return Err(DetectError::Labels {
+                path: r.model.clone(),
+                message: format!("refine: {} passes; 1 or 2 are meant", r.passes),
+            });
+        }
+        let est = egograsp::estimate::KeypointEstimator::new(egograsp::model::LoadedModel::load(&r.model)?)?;
+        Ok(Refiner {
+            est,
+            out: egograsp::estimate::HandEstimate::default(),
+            min_confidence: r.min_confidence,
+            passes: r.passes,
+        })
+    }
+
+    /// Replaces `dets` (sorted by score) by the boxes the keypoint model takes up; `seen`
+    /// gets every box with its keypoints' box and mean confidence, taken up or not.
+    fn refine(
+        &mut self,
+        view: RgbView<'_>,
+        dets: &mut heapless::Vec<Detection, MAX_DETECTIONS>,
+        seen: &mut heapless::Vec<(Detection, Detection, f32), MAX_DETECTIONS>,
+    ) -> Result<(), DetectError> {
+        use egograsp::pipeline::{Square, keypoint_box};
+        let size = self.est.input_size();
+        let min_side = size as f32 * 0.5;
+        seen.clear();
+        let mut kept: heapless::Vec<Detection, MAX_DETECTIONS> = heapless::Vec::new();
+        for d in dets.iter() {
+            let mut square = Square::of_detection(d, min_side);
+            let mut confidence = 0.0;
+            for _ in 0..self.passes {
+                self.est.estimate(view, &square.crop(size, d.left), &mut self.out)?;
+                confidence = self.out.mean_confidence();
+                square = Square::around(&self.out, min_side);
+            }
+            let b = Detection { score: d.score, left: d.left, ..keypoint_box(&self.out) };
+            // Both hold at most as many as the detector gave, so neither push can fail.
+            let _ = seen.push((*d, b, confidence));
+            if confidence >= self.min_confidence && kept.iter().all(|k| k.iou(&b) < REFINED_SAME_HAND_IOU) {
+                let _ = kept.push(b);
+            }
+        }
+        *dets = kept;
+        Ok(())
+    }
+}
+
+/// The best IoU of `d` with the hands to find in `hands` (0 with none).
+fn best_iou(d: &Detection, hands: &[HandBox]) -> f32 {
+    hands.iter().filter(|h| !h.ignore).map(|h| d.iou(&h.as_detection())).fold(0.0, f32::max)
 }
 
 /// Draws a box outline (clipped to the image).
@@ -950,15 +1037,21 @@ pub fn score_metrics(name: &str, scores: &[DetScores]) -> Vec<(String, f64)> {
 }
 
 /// `evaluate`, also writing each frame with its labelled boxes (green; yellow where ignored)
-/// and detections (red: right hand, blue: left) into `overlays` when given.
+/// and detections (red: right hand, blue: left) into `overlays` when given, and with the
+/// detections taken through the keypoint model as the device takes a hand up when `refine`
+/// is given.
 pub fn evaluate_with_overlays(
     model: &Path,
     source: &Source,
     min_score: f32,
     workers: usize,
     overlays: Option<&Path>,
+    refine: Option<&Refine>,
 ) -> Result<DetScores, DetectError> {
     let mut det = HandDetector::load(model, min_score)?;
+    let mut refiner = refine.map(Refiner::load).transpose()?;
+    let mut seen = heapless::Vec::new();
+    let mut takeup_lines = String::from("frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free\n");
     let mut tally = Tally::default();
     let mut dets = heapless::Vec::new();
     if let Some(d) = overlays {
@@ -968,6 +1061,21 @@ pub fn evaluate_with_overlays(
     let mut run = |img: &RgbImage, boxes: &[HandBox], det: &mut HandDetector| -> Result<(), DetectError> {
         let view = RgbView { data: img.as_raw(), width: img.width() as usize, height: img.height() as usize };
         det.detect(view, &mut dets)?;
+        if let Some(r) = refiner.as_mut() {
+            r.refine(view, &mut dets, &mut seen)?;
+            for (raw, refined, confidence) in &seen {
+                use std::fmt::Write;
+                let _ = writeln!(
+                    takeup_lines,
+                    "{index},{:.4},{},{confidence:.4},{:.4},{:.4},{}",
+                    raw.score,
+                    u8::from(raw.left),
+                    best_iou(raw, boxes),
+                    best_iou(refined, boxes),
+                    u8::from(boxes.is_empty())
+                );
+            }
+        }
         tally.add(boxes, &dets, img.width() as usize);
         if let Some(dir) = overlays {
             let mut o = img.clone();
@@ -999,6 +1107,9 @@ pub fn evaluate_with_overlays(
                 }
             }
         }
+    }
+    if let Some(path) = refine.and_then(|r| r.takeups.as_deref()) {
+        std::fs::write(path, takeup_lines).map_err(io(path))?;
     }
     Ok(tally.scores(min_score))
 }

@@ -30,6 +30,60 @@ fn shipped_detector_on_held_out_renders() {
 }
 
 #[test]
+fn refined_through_the_keypoint_model_the_boxes_fit_and_the_take_up_level_gates_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None };
+    let raw = detect::evaluate(&model(), &source, 0.5, 2).unwrap();
+    let refine = |min_confidence: f32, takeups: Option<PathBuf>| detect::Refine {
+        model: root().join("models/edge96-border-int8.onnx"),
+        min_confidence,
+        passes: 1,
+        takeups,
+    };
+    let csv = dir.path().join("takeups.csv");
+    let every =
+        detect::evaluate_with_overlays(&model(), &source, 0.5, 2, None, Some(&refine(0.0, Some(csv.clone())))).unwrap();
+    let gated = detect::evaluate_with_overlays(&model(), &source, 0.5, 2, None, Some(&refine(0.55, None))).unwrap();
+    eprintln!("raw {raw:?}\nevery {every:?}\ngated {gated:?}");
+    // 400 held-out frames with photographs (docs/detector.md, "What the device takes up"):
+    // raw 0.779 at mean IoU 0.76; every box refined 0.782 at 0.80; gated at 0.55 0.422 at
+    // 0.85. The keypoints' box fits better than the detector's, and the take-up level
+    // refuses about half the hands.
+    assert_eq!(every.hands, raw.hands);
+    assert!((every.recall_iou50 - raw.recall_iou50).abs() <= 0.06, "{every:?} {raw:?}");
+    assert!(every.mean_iou >= raw.mean_iou + 0.02, "{every:?} {raw:?}");
+    assert!(gated.recall_iou50 <= every.recall_iou50 && gated.recall_iou50 >= 0.2, "{gated:?}");
+    assert!(gated.recall_iou50 <= 0.8 * every.recall_iou50, "{gated:?} {every:?}");
+    assert_eq!(gated.hand_free_frames_with_detection, 0, "{gated:?}");
+    // One CSV line per box the detector gave, each through the keypoint model.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free"));
+    let rows: Vec<Vec<f32>> =
+        lines.map(|l| l.split(',').map(|v| v.parse::<f32>().unwrap()).collect::<Vec<_>>()).collect();
+    assert!(rows.len() >= raw.hands / 2, "{} rows", rows.len());
+    for r in &rows {
+        assert_eq!(r.len(), 7);
+        assert!(r[1] >= 0.5 && r[1] <= 1.0 && (0.0..=1.0).contains(&r[3]), "{r:?}");
+        assert!((0.0..=1.0).contains(&r[4]) && (0.0..=1.0).contains(&r[5]), "{r:?}");
+    }
+    // The hands the gated run found are rows at the take-up level whose keypoints' box fits.
+    let fitting = rows.iter().filter(|r| r[3] >= 0.55 && r[5] >= 0.5).count();
+    assert!(fitting as f64 >= gated.recall_iou50 * gated.hands as f64 - 0.5, "{fitting} rows");
+}
+
+#[test]
+fn a_refinement_out_of_range_is_refused_naming_the_model() {
+    let source = Source::Synthetic { seed: 1, count: 2, backgrounds: None };
+    let keypoints = root().join("models/edge96-border-int8.onnx");
+    for (min_confidence, passes) in [(1.5, 1), (0.5, 3), (f32::NAN, 1)] {
+        let r = detect::Refine { model: keypoints.clone(), min_confidence, passes, takeups: None };
+        let e = detect::evaluate_with_overlays(&model(), &source, 0.5, 1, None, Some(&r)).unwrap_err().to_string();
+        assert!(e.contains("edge96-border-int8.onnx") && e.contains("refine"), "{e}");
+    }
+}
+
+#[test]
 fn a_hand_free_clip_logs_no_event() {
     let dir = tempfile::tempdir().unwrap();
     let clip = dir.path().join("clip");
