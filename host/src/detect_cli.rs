@@ -119,6 +119,10 @@ pub enum DetectorCommand {
         /// --net's frames). Without it a size mismatch is refused.
         #[arg(long)]
         init_other_size: bool,
+        /// Add this weight x (1 - GIoU) of each hand's box at its centre to the L1 on size and
+        /// offset: a centre error weighed against the box's size. 0: L1 alone.
+        #[arg(long, default_value_t = 0.0)]
+        giou_weight: f64,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -235,10 +239,14 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             soup,
             reg_radius,
             init_other_size,
+            giou_weight,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-s144, det-tiny");
             };
+            if !(giou_weight >= 0.0 && giou_weight.is_finite()) {
+                anyhow::bail!("--giou-weight {giou_weight} must be 0 or more");
+            }
             if frames == 0 || batch == 0 || val_every == 0 {
                 anyhow::bail!("--frames, --batch and --val-every must be at least 1");
             }
@@ -264,6 +272,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 soup,
                 reg_radius,
                 init_other_size,
+                giou_weight,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

@@ -119,6 +119,10 @@ pub struct DetTrainConfig {
     /// to this network's; false in runs from before.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub init_other_size: bool,
+    /// Weight of a GIoU term on the boxes at the centres (`net::giou_loss`), added to the L1
+    /// on size and offset; 0 in runs from before.
+    #[serde(default, skip_serializing_if = "crate::train::is_zero")]
+    pub giou_weight: f64,
 }
 
 fn is_zero_usize(v: &usize) -> bool {
@@ -566,7 +570,7 @@ pub fn train(
             batch.push(&x, &net::targets(&boxes, &lb, gw, gh, stride, cfg.reg_radius));
         }
         let lr = lr_at(cfg, step);
-        let (total, heat, reg) = net::loss(&net, &cfg.net, &batch, &device);
+        let (total, heat, reg) = net::loss_with(&net, &cfg.net, &batch, &device, cfg.giou_weight as f32);
         let grads = GradientsParams::from_grads(total.backward(), &net);
         net = optim.step(lr, net, grads);
         step += 1;
@@ -766,6 +770,9 @@ pub fn export(
                                 ", {} % of the one-hand frames with the hand beyond the frame's edge and only its forearm in view",
                                 (cfg.off_frame_share * 100.0).round()
                             ));
+                        }
+                        if cfg.giou_weight > 0.0 {
+                            s.push_str(&format!(", a GIoU term of weight {} on the boxes", cfg.giou_weight));
                         }
                         if cfg.reg_radius > 0 {
                             s.push_str(&format!(

@@ -322,9 +322,47 @@ impl DetBatch {
     }
 }
 
+/// `1 - GIoU` of the boxes that `reg` decodes against those of `reg_t` (both `[n, 4, H, W]`:
+/// ln width, ln height, centre offset x and y, in cells), each cell weighted by `mask`
+/// (`[n, 1, H, W]`), summed. Unlike L1 on the offset, it weighs a centre error against the
+/// box's size, so a small hand's box pays for a cell's quarter more than a large one's.
+pub fn giou_loss(reg: Tensor<4>, reg_t: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+    let ch = |t: &Tensor<4>, c: usize| t.clone().narrow(1, c, 1);
+    // The decoder's clamp (`egograsp::detector::decode`) keeps exp finite here too.
+    let (pw, ph) = (ch(&reg, 0).clamp(-4.0, 6.0).exp(), ch(&reg, 1).clamp(-4.0, 6.0).exp());
+    let (tw, th) = (ch(&reg_t, 0).clamp(-4.0, 6.0).exp(), ch(&reg_t, 1).clamp(-4.0, 6.0).exp());
+    let dx = ch(&reg, 2) - ch(&reg_t, 2);
+    let dy = ch(&reg, 3) - ch(&reg_t, 3);
+    // The target box centred on 0, the prediction on (dx, dy).
+    let (p_x0, p_x1) = (dx.clone() - pw.clone().div_scalar(2.0), dx + pw.clone().div_scalar(2.0));
+    let (p_y0, p_y1) = (dy.clone() - ph.clone().div_scalar(2.0), dy + ph.clone().div_scalar(2.0));
+    let (t_x0, t_x1) = (tw.clone().div_scalar(-2.0), tw.clone().div_scalar(2.0));
+    let (t_y0, t_y1) = (th.clone().div_scalar(-2.0), th.clone().div_scalar(2.0));
+    let iw = (p_x1.clone().min_pair(t_x1.clone()) - p_x0.clone().max_pair(t_x0.clone())).clamp_min(0.0);
+    let ih = (p_y1.clone().min_pair(t_y1.clone()) - p_y0.clone().max_pair(t_y0.clone())).clamp_min(0.0);
+    let inter = iw * ih;
+    let union = pw * ph + tw * th - inter.clone();
+    let cw = p_x1.max_pair(t_x1) - p_x0.min_pair(t_x0);
+    let chh = p_y1.max_pair(t_y1) - p_y0.min_pair(t_y0);
+    let hull = cw * chh;
+    let giou = inter / union.clone() - (hull.clone() - union) / hull;
+    (giou.neg().add_scalar(1.0) * mask).sum()
+}
+
 /// Focal loss on the centre maps (CenterNet's α = 2, β = 4) plus L1 on size and offset at the
 /// centres, both over the number of hands; returns (total, heat, regression).
 pub fn loss(net: &DetNet, cfg: &DetConfig, b: &DetBatch, device: &Device) -> (Tensor<1>, f32, f32) {
+    loss_with(net, cfg, b, device, 0.0)
+}
+
+/// `loss` with `giou_weight` x `giou_loss` (over the number of hands) added to the regression.
+pub fn loss_with(
+    net: &DetNet,
+    cfg: &DetConfig,
+    b: &DetBatch,
+    device: &Device,
+    giou_weight: f32,
+) -> (Tensor<1>, f32, f32) {
     let n = b.n;
     let (gw, gh) = cfg.grid();
     let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [n, 3, cfg.input_h, cfg.input_w]), device);
@@ -341,7 +379,10 @@ pub fn loss(net: &DetNet, cfg: &DetConfig, b: &DetBatch, device: &Device) -> (Te
     let neg_term = neg * p.clone() * p * log_sigmoid(heat.neg());
     let norm = b.positives.max(1) as f32;
     let heat_loss = (pos_term + neg_term).sum().neg().div_scalar(norm);
-    let reg_loss = ((reg - reg_t).abs() * reg_m).sum().div_scalar(norm);
+    let mut reg_loss = ((reg.clone() - reg_t.clone()).abs() * reg_m.clone()).sum().div_scalar(norm);
+    if giou_weight > 0.0 {
+        reg_loss = reg_loss + giou_loss(reg, reg_t, reg_m.narrow(1, 0, 1)).mul_scalar(giou_weight / norm);
+    }
     let scalar = |t: &Tensor<1>| t.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied());
     let (h, r) = (scalar(&heat_loss).unwrap_or(f32::NAN), scalar(&reg_loss).unwrap_or(f32::NAN));
     (heat_loss + reg_loss, h, r)
@@ -415,6 +456,26 @@ mod tests {
     }
 
     #[test]
+    fn giou_is_zero_on_the_box_itself_and_grows_with_the_miss() {
+        let device = Device::flex();
+        let t4 = |v: [f32; 4]| Tensor::<4>::from_data(TensorData::new(v.to_vec(), [1, 4, 1, 1]), &device);
+        let one = || Tensor::<4>::from_data(TensorData::new(vec![1.0f32], [1, 1, 1, 1]), &device);
+        let value = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap()[0];
+        let target = [4f32.ln(), 4f32.ln(), 0.2, -0.1];
+        assert!(value(giou_loss(t4(target), t4(target), one())).abs() < 1e-5);
+        // A 2x2 box at the 4x4 target's centre: IoU 1/4, the hull is the target: 1 - 1/4.
+        let small = [2f32.ln(), 2f32.ln(), 0.2, -0.1];
+        assert!((value(giou_loss(t4(small), t4(target), one())) - 0.75).abs() < 1e-5);
+        // The same box moved 4 cells right, touching the target's edge: IoU 0, hull 6x4 = 24,
+        // union 20: 1 - (0 - 4/24).
+        let far = [2f32.ln(), 2f32.ln(), 4.2 - 1.0, -0.1];
+        assert!((value(giou_loss(t4(far), t4(target), one())) - (1.0 + 4.0 / 24.0)).abs() < 1e-5);
+        // A cell of weight 0 counts nothing.
+        let zero = Tensor::<4>::from_data(TensorData::new(vec![0.0f32], [1, 1, 1, 1]), &device);
+        assert_eq!(value(giou_loss(t4(far), t4(target), zero)), 0.0);
+    }
+
+    #[test]
     fn the_tiny_detector_has_the_contract_shape_and_learns_a_box() {
         use burn::optim::{AdamWConfig, GradientsParams};
         let cfg = DetConfig::tiny();
@@ -438,7 +499,8 @@ mod tests {
         let mut optim = AdamWConfig::new().init();
         let first = loss(&net, &cfg, &batch, &device).1;
         for _ in 0..60 {
-            let (total, _, _) = loss(&net, &cfg, &batch, &device);
+            // With the GIoU term, so that its gradients are known to be finite and to help.
+            let (total, _, _) = loss_with(&net, &cfg, &batch, &device, 1.0);
             let grads = GradientsParams::from_grads(total.backward(), &net);
             net = optim.step(3e-3, net, grads);
         }

@@ -172,6 +172,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         soup: Vec::new(),
         reg_radius: 1,
         init_other_size: false,
+        giou_weight: 0.5,
     };
     let run = dir.path().join("run");
     let mut lines = 0;
@@ -183,6 +184,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     let card = std::fs::read_to_string(egograsp::model::card_path(&r.f32_model)).unwrap();
     assert!(card.contains("about 40 % hand-free, 10 % with a second"), "{card}");
     assert!(card.contains("30 % of the one-hand frames with the hand beyond the frame's edge"), "{card}");
+    assert!(card.contains("a GIoU term of weight 0.5 on the boxes"), "{card}");
     assert!(card.contains("box size and offset learnt within 1 cell(s) of each centre"), "{card}");
     let frame = vec![90u8; 320 * 240 * 3];
     for path in [&r.f32_model, &r.int8_model] {
