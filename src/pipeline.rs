@@ -81,6 +81,10 @@ pub fn keypoint_box(est: &HandEstimate) -> Detection {
     }
 }
 
+/// The smallest square the keypoint model is run on, as a share of its input side: a crop is
+/// never magnified more than 2x, however small a box or a collapsed estimate is.
+pub const MIN_SIDE_OVER_INPUT: f32 = 0.5;
+
 /// A detection matches a track when their boxes overlap this much (IoU), or the detection's
 /// centre lies inside the track's square.
 pub const TRACK_MATCH_IOU: f32 = 0.2;
@@ -137,7 +141,7 @@ pub fn detect_still(
     out: &mut HandEstimate,
 ) -> Result<f32, ModelError> {
     let size = estimator.input_size();
-    let min_side = size as f32 * 0.5;
+    let min_side = size as f32 * MIN_SIDE_OVER_INPUT;
     let mut best: Option<(Square, f32)> = None;
     for w in detection_windows(frame.width, frame.height) {
         estimator.estimate(frame, &w.crop(size, mirror), scratch)?;
@@ -148,6 +152,21 @@ pub fn detect_still(
     }
     let Some((roi, _)) = best else { return Ok(0.0) };
     estimator.estimate(frame, &roi.crop(size, mirror), out)?;
+    Ok(out.mean_confidence())
+}
+
+/// Runs the keypoint model on a detection's square (`Square::of_detection` with the smallest
+/// side the tracker uses, mirrored for a left hand), as a hand is taken up; returns the mean
+/// keypoint confidence, which the take-up level is compared with.
+pub fn estimate_on_detection(
+    estimator: &mut KeypointEstimator,
+    frame: crate::preprocess::RgbView<'_>,
+    d: &Detection,
+    out: &mut HandEstimate,
+) -> Result<f32, ModelError> {
+    let size = estimator.input_size();
+    let square = Square::of_detection(d, size as f32 * MIN_SIDE_OVER_INPUT);
+    estimator.estimate(frame, &square.crop(size, d.left), out)?;
     Ok(out.mean_confidence())
 }
 
@@ -168,8 +187,8 @@ pub fn detect_still_with(
     let pick = prefer_left.and_then(|l| dets.iter().find(|d| d.left == l)).or_else(|| dets.first()).copied();
     let Some(d) = pick else { return Ok(None) };
     let size = estimator.input_size();
-    let min_side = size as f32 * 0.5;
-    estimator.estimate(frame, &Square::of_detection(&d, min_side).crop(size, d.left), out)?;
+    let min_side = size as f32 * MIN_SIDE_OVER_INPUT;
+    estimate_on_detection(estimator, frame, &d, out)?;
     let refined = Square::around(out, min_side);
     estimator.estimate(frame, &refined.crop(size, d.left), out)?;
     Ok(Some(d.left))
@@ -422,7 +441,7 @@ impl Pipeline {
         }
         self.last_time_s = meta.time_s;
         let size = self.estimator.input_size();
-        let min_side = size as f32 * 0.5;
+        let min_side = size as f32 * MIN_SIDE_OVER_INPUT;
         let t0 = Instant::now();
         let mut conf = 0.0;
         let mut lost_now = false;
@@ -594,11 +613,8 @@ impl Pipeline {
             .or_else(|| self.dets.iter().find(strong))
             .copied();
         if let Some(d) = pick {
-            let size = self.estimator.input_size();
-            let roi = Square::of_detection(&d, min_side);
             self.track_left = d.left;
-            self.estimator.estimate(frame.view(), &roi.crop(size, d.left), &mut self.estimate)?;
-            *conf = self.estimate.mean_confidence();
+            *conf = estimate_on_detection(&mut self.estimator, frame.view(), &d, &mut self.estimate)?;
             if *conf < self.cfg.min_takeup_confidence {
                 if *conf >= self.cfg.min_hand_confidence {
                     self.takeup_refusals += 1;

@@ -972,18 +972,18 @@ impl Refiner {
         dets: &mut heapless::Vec<Detection, MAX_DETECTIONS>,
         seen: &mut heapless::Vec<(Detection, Detection, f32), MAX_DETECTIONS>,
     ) -> Result<(), DetectError> {
-        use egograsp::pipeline::{Square, keypoint_box};
+        use egograsp::pipeline::{MIN_SIDE_OVER_INPUT, Square, estimate_on_detection, keypoint_box};
         let size = self.est.input_size();
-        let min_side = size as f32 * 0.5;
+        let min_side = size as f32 * MIN_SIDE_OVER_INPUT;
         seen.clear();
         let mut kept: heapless::Vec<Detection, MAX_DETECTIONS> = heapless::Vec::new();
         for d in dets.iter() {
-            let mut square = Square::of_detection(d, min_side);
-            let mut confidence = 0.0;
-            for _ in 0..self.passes {
+            // The device's own take-up call, then, for a second pass, its tracking square.
+            let mut confidence = estimate_on_detection(&mut self.est, view, d, &mut self.out)?;
+            for _ in 1..self.passes {
+                let square = Square::around(&self.out, min_side);
                 self.est.estimate(view, &square.crop(size, d.left), &mut self.out)?;
                 confidence = self.out.mean_confidence();
-                square = Square::around(&self.out, min_side);
             }
             let b = Detection { score: d.score, left: d.left, ..keypoint_box(&self.out) };
             // Both hold at most as many as the detector gave, so neither push can fail.
