@@ -1058,6 +1058,7 @@ pub fn evaluate_with_overlays(
     let mut det = HandDetector::load(model, min_score)?;
     let mut refiner = refine.map(Refiner::load).transpose()?;
     let mut seen = heapless::Vec::new();
+    let takeups = refine.and_then(|r| r.takeups.as_deref());
     let mut takeup_lines = String::from("frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free\n");
     let mut tally = Tally::default();
     let mut dets = heapless::Vec::new();
@@ -1070,7 +1071,9 @@ pub fn evaluate_with_overlays(
         det.detect(view, &mut dets)?;
         if let Some(r) = refiner.as_mut() {
             r.refine(view, &mut dets, &mut seen)?;
-            for (raw, refined, confidence) in &seen {
+            // The CSV's lines only when it is asked for.
+            let listed = if takeups.is_some() { &seen[..] } else { &[] };
+            for (raw, refined, confidence) in listed {
                 use std::fmt::Write;
                 let _ = writeln!(
                     takeup_lines,
@@ -1115,7 +1118,7 @@ pub fn evaluate_with_overlays(
             }
         }
     }
-    if let Some(path) = refine.and_then(|r| r.takeups.as_deref()) {
+    if let Some(path) = takeups {
         std::fs::write(path, takeup_lines).map_err(io(path))?;
     }
     Ok(tally.scores(min_score))
