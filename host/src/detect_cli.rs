@@ -123,6 +123,10 @@ pub enum DetectorCommand {
         /// offset: a centre error weighed against the box's size. 0: L1 alone.
         #[arg(long, default_value_t = 0.0)]
         giou_weight: f64,
+        /// Measure the batch norms of --init's (and --soup's) weights on this many of the
+        /// training frames (at most --frames).
+        #[arg(long, default_value_t = detect::DEFAULT_BN_FRAMES)]
+        bn_frames: usize,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -183,6 +187,16 @@ pub enum DetectorCommand {
         /// --min-score: what a board's min_score and min_takeup_confidence trade.
         #[arg(long)]
         takeups: Option<PathBuf>,
+        /// Write every labelled hand to this CSV (frame, box, left, ignore, joints hidden by
+        /// the object, best IoU of any box, best score at IoU 0.5 and 0.3), at the first
+        /// --min-score: where the misses are.
+        #[arg(long)]
+        hands: Option<PathBuf>,
+        /// With --synthetic: draw the frames as a training run does (training photographs
+        /// and textures, unaugmented) with this run folder's table share and frame mix; with
+        /// --seed set to the run's seed these are its own training frames.
+        #[arg(long)]
+        as_run: Option<PathBuf>,
     },
 }
 
@@ -240,6 +254,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             reg_radius,
             init_other_size,
             giou_weight,
+            bn_frames,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-s144, det-tiny");
@@ -247,8 +262,8 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             if !(giou_weight >= 0.0 && giou_weight.is_finite()) {
                 anyhow::bail!("--giou-weight {giou_weight} must be 0 or more");
             }
-            if frames == 0 || batch == 0 || val_every == 0 {
-                anyhow::bail!("--frames, --batch and --val-every must be at least 1");
+            if frames == 0 || batch == 0 || val_every == 0 || bn_frames == 0 {
+                anyhow::bail!("--frames, --batch, --val-every and --bn-frames must be at least 1");
             }
             if !soup.is_empty() && !init.as_deref().is_some_and(egograsp_host::train::is_onnx_init) {
                 anyhow::bail!("--soup averages with --init's weights: pass --init FILE-f32.onnx");
@@ -273,6 +288,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 reg_radius,
                 init_other_size,
                 giou_weight,
+                bn_frames,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {
@@ -311,6 +327,8 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             refine_confidence,
             refine_passes,
             takeups,
+            hands,
+            as_run,
         } => {
             if takeups.is_some() && refine.is_none() {
                 anyhow::bail!(
@@ -327,11 +345,31 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 egograsp_host::eval::check_record_name(name)?;
             }
             let source = match (synthetic, labelled, hand_free) {
-                (Some(count), None, None) => Source::Synthetic { seed, count, backgrounds },
+                (Some(count), None, None) => match &as_run {
+                    Some(run) => {
+                        let c = detect::read_config(run)?;
+                        let mix = detect::frames::FrameMix {
+                            classic_share: c.classic_share,
+                            hand_free_share: c.hand_free_share,
+                            off_frame_share: c.off_frame_share,
+                        };
+                        Source::Training {
+                            seed,
+                            count,
+                            backgrounds: backgrounds.or(c.backgrounds),
+                            table: c.table,
+                            mix,
+                        }
+                    }
+                    None => Source::Synthetic { seed, count, backgrounds },
+                },
                 (None, Some(d), None) => Source::Labelled(d),
                 (None, None, Some(d)) => Source::HandFree(d),
                 _ => anyhow::bail!("give exactly one of --synthetic N, --labelled DIR, --hand-free DIR"),
             };
+            if as_run.is_some() && !matches!(source, Source::Training { .. }) {
+                anyhow::bail!("--as-run draws renders as a training run does: give --synthetic N with it");
+            }
             let mut out = Vec::new();
             for s in min_score.split(',') {
                 let t: f32 = s.trim().parse().with_context(|| format!("--min-score: `{s}` is not a number"))?;
@@ -342,7 +380,12 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 let refine_here = refine
                     .clone()
                     .map(|r| detect::Refine { takeups: if out.is_empty() { takeups.clone() } else { None }, ..r });
-                out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), dump, refine_here.as_ref())?);
+                let outputs = detect::EvalOutputs {
+                    overlays: dump,
+                    refine: refine_here.as_ref(),
+                    hands: if out.is_empty() { hands.as_deref() } else { None },
+                };
+                out.push(detect::evaluate_with_overlays(&model, &source, t, workers(w), &outputs)?);
             }
             if let Some(name) = &record_card {
                 let card = egograsp_host::eval::record_in_card(&model, &detect::score_metrics(name, &out))?;

@@ -13,7 +13,7 @@ use crate::hand::HandGeometry;
 use crate::render::{Label, Primitive, Renderer, Scene, Surface};
 use crate::rng::Rng;
 use crate::synth::look::{self, Assets};
-use crate::synth::scene::{Moment, sample_moment};
+use crate::synth::scene::{Moment, Visibility, joint_visibility, sample_moment};
 use egograsp::skeleton::NUM_JOINTS;
 
 /// The rendered frame size; the detector's input is a 2x area-averaged version of it.
@@ -33,6 +33,10 @@ pub struct HandBox {
     pub left: bool,
     /// Less than half of the box is inside the frame: neither a hand to find nor background.
     pub ignore: bool,
+    /// Of the 21 joints, how many the object, the scenery or the forearm hides from the
+    /// camera (traced as `synth::scene::joint_visibility` does); rendered frames only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hidden_by_object: Option<u8>,
 }
 
 impl HandBox {
@@ -55,7 +59,7 @@ impl HandBox {
             return None;
         }
         let inside = (cx1 - cx0) * (cy1 - cy0) / area;
-        Some(HandBox { x0: cx0, y0: cy0, x1: cx1, y1: cy1, left, ignore: inside < 0.5 })
+        Some(HandBox { x0: cx0, y0: cy0, x1: cx1, y1: cy1, left, ignore: inside < 0.5, hidden_by_object: None })
     }
 
     pub fn centre(&self) -> [f32; 2] {
@@ -227,7 +231,7 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
     if hands > 0
         && let Some(b) = HandBox::of_joints(&joints_px(&camera, &moment.joints_mm), w, h, false)
     {
-        boxes.push(b);
+        boxes.push(HandBox { hidden_by_object: Some(hidden_by_object(&renderer, &scene, &moment.joints_mm)), ..b });
     }
     if hands == 2 {
         // A second hand of the other side: another moment rendered through the same camera
@@ -246,7 +250,8 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
             [rng.range(0.55, 0.95), rng.range(0.3, 1.0)],
             rng.range(-0.35, 0.35),
         );
-        let second = Renderer::new(c2).render(&other.scene(rng.f64() < 0.85));
+        let (second_renderer, second_scene) = (Renderer::new(c2), other.scene(rng.f64() < 0.85));
+        let second = second_renderer.render(&second_scene);
         for y in 0..h {
             for x in 0..w {
                 let sx = w - 1 - x;
@@ -256,7 +261,8 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
             }
         }
         if let Some(b) = HandBox::of_joints(&joints_px(&c2, &other.joints_mm), w, h, false) {
-            let m = b.mirrored(w);
+            let hidden = hidden_by_object(&second_renderer, &second_scene, &other.joints_mm);
+            let m = HandBox { hidden_by_object: Some(hidden), ..b.mirrored(w) };
             // The pasted hand hides what it covers of the first one; a box mostly covered
             // is not asked for.
             if let Some(first) = boxes.first_mut() {
@@ -273,6 +279,27 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
         look::develop(&mut rgb, &r.camera, &mut rng);
     }
     DetFrame { rgb, hands: boxes }
+}
+
+/// How many of the hand's joints something other than the hand itself hides in `scene`: the
+/// object, the scenery, or the forearm and its sleeve (a hand seen past its own arm).
+fn hidden_by_object(renderer: &Renderer, scene: &Scene, joints_mm: &[DVec3; NUM_JOINTS]) -> u8 {
+    let cam = &renderer.camera;
+    let forearm = Label::Hand { joints: [0, 255, 255] };
+    let by_forearm = |j: usize| {
+        let p = cam.to_camera(joints_mm[j]);
+        let dist = p.length();
+        j != 0
+            && renderer.trace(scene, p / dist).is_some_and(|(t, idx, _)| {
+                scene.primitives[idx].label == forearm
+                    && t < dist - 1.5 * crate::synth::hand_geometry::joint_radius_mm(j)
+            })
+    };
+    joint_visibility(renderer, scene, joints_mm)
+        .iter()
+        .enumerate()
+        .filter(|(j, v)| **v == Visibility::OccludedByObject || (**v == Visibility::OccludedByHand && by_forearm(*j)))
+        .count() as u8
 }
 
 fn overlap(a: &HandBox, b: &HandBox) -> f32 {

@@ -23,6 +23,7 @@ use egograsp::contract::{
 };
 use egograsp::detector::{DET_CHANNELS, Detection, HandDetector, Letterbox, MAX_DETECTIONS, fill_input};
 use egograsp::preprocess::{Normalisation, RgbView};
+use egograsp::skeleton::NUM_JOINTS;
 use frames::{DetFrame, FRAME_H, FRAME_W, HandBox};
 use net::{DetBatch, DetConfig, DetNet};
 
@@ -123,6 +124,21 @@ pub struct DetTrainConfig {
     /// on size and offset; 0 in runs from before.
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub giou_weight: f64,
+    /// Training frames the batch norms are measured on when the weights come from an f32
+    /// export (`init_from`, `soup`); 64 in runs from before (session 45).
+    #[serde(default = "default_bn_frames", skip_serializing_if = "is_default_bn_frames")]
+    pub bn_frames: usize,
+}
+
+/// `DetTrainConfig::bn_frames` of every run before the option.
+pub const DEFAULT_BN_FRAMES: usize = 64;
+
+fn default_bn_frames() -> usize {
+    DEFAULT_BN_FRAMES
+}
+
+fn is_default_bn_frames(v: &usize) -> bool {
+    *v == DEFAULT_BN_FRAMES
 }
 
 fn is_zero_usize(v: &usize) -> bool {
@@ -229,6 +245,10 @@ pub struct DetScores {
     /// of `SIZE_BINS` (where the misses are; session 42).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub recall_by_size: Vec<SizeRecall>,
+    /// Recall by how many of the hand's joints the object or the scenery hides, in the bins
+    /// of `OCCLUSION_BINS`; rendered frames only (session 45).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub recall_by_occlusion: Vec<OcclusionRecall>,
 }
 
 /// Upper edges of the size bins of `DetScores::recall_by_size` (box's longer side over the
@@ -240,6 +260,20 @@ pub const SIZE_BINS: [f32; 3] = [0.1, 0.2, 0.35];
 pub struct SizeRecall {
     /// The bin's lower and upper edge (the last one's upper edge is infinite, written as 10).
     pub longer_side_over_width: [f32; 2],
+    pub hands: usize,
+    pub recall_iou50: f64,
+    pub recall_iou30: f64,
+}
+
+/// Upper edges (exclusive) of the bins of `DetScores::recall_by_occlusion`, in joints hidden
+/// by the object or the scenery (of 21): under a quarter, under a half, the rest.
+pub const OCCLUSION_BINS: [u8; 2] = [5, 11];
+
+/// Recall of the hands of one occlusion bin.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct OcclusionRecall {
+    /// The bin's first and last count of hidden joints.
+    pub hidden_joints: [u8; 2],
     pub hands: usize,
     pub recall_iou50: f64,
     pub recall_iou30: f64,
@@ -260,6 +294,8 @@ pub struct Tally {
     free_hit: usize,
     /// Per size bin: hands, matched at 0.5, overlapped at 0.3.
     by_size: [[usize; 3]; SIZE_BINS.len() + 1],
+    /// The same per occlusion bin, for hands whose occlusion is known.
+    by_occlusion: [[usize; 3]; OCCLUSION_BINS.len() + 1],
 }
 
 fn size_bin(h: &Detection, frame_w: usize) -> usize {
@@ -273,6 +309,7 @@ impl Tally {
     pub fn add(&mut self, hands: &[HandBox], dets: &[Detection], frame_w: usize) {
         self.frames += 1;
         let wanted: Vec<Detection> = hands.iter().filter(|h| !h.ignore).map(|h| h.as_detection()).collect();
+        let hidden: Vec<Option<u8>> = hands.iter().filter(|h| !h.ignore).map(|h| h.hidden_by_object).collect();
         let ignored: Vec<Detection> = hands.iter().filter(|h| h.ignore).map(|h| h.as_detection()).collect();
         if hands.is_empty() {
             self.free += 1;
@@ -316,6 +353,14 @@ impl Tally {
                 bin[1] += usize::from(taken[i]);
                 bin[2] += usize::from(loose[i]);
             }
+            if let Some(n) = hidden[i] {
+                let k = OCCLUSION_BINS.iter().position(|&edge| n < edge).unwrap_or(OCCLUSION_BINS.len());
+                if let Some(bin) = self.by_occlusion.get_mut(k) {
+                    bin[0] += 1;
+                    bin[1] += usize::from(taken[i]);
+                    bin[2] += usize::from(loose[i]);
+                }
+            }
         }
     }
 
@@ -346,6 +391,23 @@ impl Tally {
                     recall_iou30: r(loose, hands),
                 })
                 .collect(),
+            recall_by_occlusion: if self.by_occlusion.iter().all(|b| b[0] == 0) {
+                Vec::new()
+            } else {
+                self.by_occlusion
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &[hands, matched, loose])| OcclusionRecall {
+                        hidden_joints: [
+                            if k == 0 { 0 } else { OCCLUSION_BINS[k - 1] },
+                            OCCLUSION_BINS.get(k).map_or(NUM_JOINTS as u8, |e| e - 1),
+                        ],
+                        hands,
+                        recall_iou50: r(matched, hands),
+                        recall_iou30: r(loose, hands),
+                    })
+                    .collect()
+            },
         }
     }
 }
@@ -534,7 +596,8 @@ pub fn train(
     if step == 0
         && let Some(init) = cfg.init_from.as_ref().filter(|p| crate::train::is_onnx_init(p))
     {
-        let calibration: Vec<Vec<f32>> = frames.iter().take(64).map(|f| input_of(&f.rgb, &cfg.net)).collect();
+        let calibration: Vec<Vec<f32>> =
+            frames.iter().take(cfg.bn_frames).map(|f| input_of(&f.rgb, &cfg.net)).collect();
         log::info!("initialising from {} (batch norm measured on {} frames)", init.display(), calibration.len());
         let imported = crate::train::import::det_net_from_onnx(
             init,
@@ -619,6 +682,9 @@ fn lineage(cfg: &DetTrainConfig) -> String {
                     1 + files.len(),
                     files.join(", ")
                 ));
+            }
+            if cfg.bn_frames != DEFAULT_BN_FRAMES {
+                out.push_str(&format!(" (batch norms measured on {} frames)", cfg.bn_frames.min(cfg.frames)));
             }
             break;
         }
@@ -852,6 +918,10 @@ pub enum Source {
     Labelled(PathBuf),
     /// Every image of a folder, taken as hand-free (any detection is a false one).
     HandFree(PathBuf),
+    /// Frames drawn as a training run draws them (the training photographs and textures,
+    /// its table share and frame mix, unaugmented): with the run's seed, its own training
+    /// frames, to see how well a model fits what it learnt from (session 45).
+    Training { seed: u64, count: usize, backgrounds: Option<PathBuf>, table: f64, mix: frames::FrameMix },
 }
 
 #[derive(Deserialize)]
@@ -912,7 +982,7 @@ pub fn labelled_frames(dir: &Path) -> Result<Vec<(PathBuf, Vec<HandBox>)>, Detec
 /// Scores the detector model `model` (its card beside it) on `source` through the device's
 /// `HandDetector`; images that do not decode are skipped and logged.
 pub fn evaluate(model: &Path, source: &Source, min_score: f32, workers: usize) -> Result<DetScores, DetectError> {
-    evaluate_with_overlays(model, source, min_score, workers, None, None)
+    evaluate_with_overlays(model, source, min_score, workers, &EvalOutputs::default())
 }
 
 /// The device's take-up after the detector, for `detector eval --refine`: each box's square
@@ -926,10 +996,16 @@ pub struct Refine {
     pub model: PathBuf,
     pub min_confidence: f32,
     pub passes: usize,
-    /// A CSV of every box through the keypoint model: frame, score, side, mean confidence,
-    /// the box's and the keypoints' box's best IoU with a labelled hand, hand-free frame.
+    /// A CSV of every box through the keypoint model (`TAKEUPS_CSV_HEADER`).
     pub takeups: Option<PathBuf>,
 }
+
+/// Columns of `Refine::takeups`: the frame, the detector's box's score and side, the mean
+/// keypoint confidence on its square, the best IoU of the box and of the keypoints' box with
+/// a labelled hand, whether the frame is hand-free, then both boxes (centre and size, frame
+/// pixels).
+pub const TAKEUPS_CSV_HEADER: &str = "frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free,\
+     cx,cy,w,h,keypoint_cx,keypoint_cy,keypoint_w,keypoint_h\n";
 
 /// A refined box overlapping a stronger one this much (IoU) is the same hand.
 const REFINED_SAME_HAND_IOU: f32 = 0.5;
@@ -1043,23 +1119,63 @@ pub fn score_metrics(name: &str, scores: &[DetScores]) -> Vec<(String, f64)> {
     out
 }
 
+/// What `evaluate_with_overlays` does beyond the scores.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EvalOutputs<'a> {
+    /// Write every frame with its labels and detections into this folder.
+    pub overlays: Option<&'a Path>,
+    /// Take the boxes through the keypoint model first, as the device takes a hand up.
+    pub refine: Option<&'a Refine>,
+    /// A CSV of every labelled hand (`HANDS_CSV_HEADER`): where each miss is, and why.
+    pub hands: Option<&'a Path>,
+}
+
+/// Columns of `EvalOutputs::hands`: the hand's box and side, whether it is ignored, the
+/// joints the object hides (empty where unknown), the best IoU any box reaches with it, and
+/// the highest score of a box reaching IoU 0.5 and 0.3 with it (0: none), and the centre and
+/// size of the box of best IoU (0 without a box), all in frame pixels.
+pub const HANDS_CSV_HEADER: &str = "frame,x0,y0,x1,y1,left,ignore,hidden_by_object,best_iou,score_at_iou50,score_at_iou30,best_cx,best_cy,best_w,best_h\n";
+
+fn hand_line(out: &mut String, frame: usize, h: &HandBox, dets: &[Detection]) {
+    use std::fmt::Write;
+    let d = h.as_detection();
+    let best = dets.iter().map(|x| x.iou(&d)).fold(0.0f32, f32::max);
+    let nearest = dets.iter().max_by(|a, b| a.iou(&d).total_cmp(&b.iou(&d)));
+    let [cx, cy, bw, bh] = nearest.map_or([0.0; 4], |x| [x.cx, x.cy, x.w, x.h]);
+    let score_at = |t: f32| dets.iter().filter(|x| x.iou(&d) >= t).map(|x| x.score).fold(0.0f32, f32::max);
+    let hidden = h.hidden_by_object.map_or(String::new(), |n| n.to_string());
+    let _ = writeln!(
+        out,
+        "{frame},{:.1},{:.1},{:.1},{:.1},{},{},{hidden},{best:.4},{:.4},{:.4},{cx:.1},{cy:.1},{bw:.1},{bh:.1}",
+        h.x0,
+        h.y0,
+        h.x1,
+        h.y1,
+        u8::from(h.left),
+        u8::from(h.ignore),
+        score_at(0.5),
+        score_at(0.3)
+    );
+}
+
 /// `evaluate`, also writing each frame with its labelled boxes (green; yellow where ignored)
 /// and detections (red: right hand, blue: left) into `overlays` when given, and with the
 /// detections taken through the keypoint model as the device takes a hand up when `refine`
-/// is given.
+/// is given, and every hand into the `hands` CSV when given.
 pub fn evaluate_with_overlays(
     model: &Path,
     source: &Source,
     min_score: f32,
     workers: usize,
-    overlays: Option<&Path>,
-    refine: Option<&Refine>,
+    outputs: &EvalOutputs<'_>,
 ) -> Result<DetScores, DetectError> {
+    let EvalOutputs { overlays, refine, hands: hands_csv } = *outputs;
+    let mut hand_lines = String::from(HANDS_CSV_HEADER);
     let mut det = HandDetector::load(model, min_score)?;
     let mut refiner = refine.map(Refiner::load).transpose()?;
     let mut seen = heapless::Vec::new();
     let takeups = refine.and_then(|r| r.takeups.as_deref());
-    let mut takeup_lines = String::from("frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free\n");
+    let mut takeup_lines = String::from(TAKEUPS_CSV_HEADER);
     let mut tally = Tally::default();
     let mut dets = heapless::Vec::new();
     if let Some(d) = overlays {
@@ -1077,16 +1193,29 @@ pub fn evaluate_with_overlays(
                 use std::fmt::Write;
                 let _ = writeln!(
                     takeup_lines,
-                    "{index},{:.4},{},{confidence:.4},{:.4},{:.4},{}",
+                    "{index},{:.4},{},{confidence:.4},{:.4},{:.4},{},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1},{:.1}",
                     raw.score,
                     u8::from(raw.left),
                     best_iou(raw, boxes),
                     best_iou(refined, boxes),
-                    u8::from(boxes.is_empty())
+                    u8::from(boxes.is_empty()),
+                    raw.cx,
+                    raw.cy,
+                    raw.w,
+                    raw.h,
+                    refined.cx,
+                    refined.cy,
+                    refined.w,
+                    refined.h
                 );
             }
         }
         tally.add(boxes, &dets, img.width() as usize);
+        if hands_csv.is_some() {
+            for h in boxes {
+                hand_line(&mut hand_lines, index, h, &dets);
+            }
+        }
         if let Some(dir) = overlays {
             let mut o = img.clone();
             for b in boxes {
@@ -1108,6 +1237,13 @@ pub fn evaluate_with_overlays(
                 run(&f.rgb, &f.hands, &mut det)?;
             }
         }
+        Source::Training { seed, count, backgrounds, table, mix } => {
+            let (train, _) = load_assets(backgrounds.as_deref())?;
+            let train = Arc::new(Assets { table: *table, ..(*train).clone() });
+            for f in frames::render_frames(*seed, 0, *count, &train, workers, *mix) {
+                run(&f.rgb, &f.hands, &mut det)?;
+            }
+        }
         Source::Labelled(dir) | Source::HandFree(dir) => {
             let free = matches!(source, Source::HandFree(_));
             for (path, boxes) in labelled_frames(dir)? {
@@ -1120,6 +1256,9 @@ pub fn evaluate_with_overlays(
     }
     if let Some(path) = takeups {
         std::fs::write(path, takeup_lines).map_err(io(path))?;
+    }
+    if let Some(path) = hands_csv {
+        std::fs::write(path, hand_lines).map_err(io(path))?;
     }
     Ok(tally.scores(min_score))
 }
@@ -1162,7 +1301,7 @@ mod tests {
     use super::*;
 
     fn hb(x0: f32, y0: f32, x1: f32, y1: f32, left: bool) -> HandBox {
-        HandBox { x0, y0, x1, y1, left, ignore: false }
+        HandBox { x0, y0, x1, y1, left, ignore: false, hidden_by_object: None }
     }
 
     #[test]

@@ -14,12 +14,43 @@ fn model() -> PathBuf {
     root().join("models/detector-int8.onnx")
 }
 
+fn outputs(refine: Option<&detect::Refine>) -> detect::EvalOutputs<'_> {
+    detect::EvalOutputs { refine, ..Default::default() }
+}
+
 #[test]
 fn shipped_detector_on_held_out_renders() {
     // Procedural backdrops (no photographs here): harder and still unseen.
-    let s =
-        detect::evaluate(&model(), &Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None }, 0.5, 2).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("hands.csv");
+    let s = detect::evaluate_with_overlays(
+        &model(),
+        &Source::Synthetic { seed: 0x7E57, count: 120, backgrounds: None },
+        0.5,
+        2,
+        &detect::EvalOutputs { hands: Some(&csv), ..Default::default() },
+    )
+    .unwrap();
     eprintln!("{s:?}");
+    // Every labelled hand is a CSV line, its occlusion traced; the hands to find are the
+    // occlusion bins' hands, and a hand the tally matched has a box at IoU 0.5 in its line.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(detect::HANDS_CSV_HEADER.trim_end()));
+    let rows: Vec<Vec<f32>> =
+        lines.map(|l| l.split(',').map(|v| v.parse::<f32>().unwrap()).collect::<Vec<_>>()).collect();
+    let wanted: Vec<&Vec<f32>> = rows.iter().filter(|r| r[6] == 0.0).collect();
+    assert_eq!(wanted.len(), s.hands);
+    assert!(rows.iter().all(|r| r.len() == 15 && (0.0..=21.0).contains(&r[7])), "{rows:?}");
+    assert_eq!(s.recall_by_occlusion.iter().map(|b| b.hands).sum::<usize>(), s.hands);
+    let boxed = wanted.iter().filter(|r| r[9] >= 0.5).count();
+    assert!(boxed >= (s.recall_iou50 * s.hands as f64).round() as usize, "{boxed} of {}", s.hands);
+    let hidden = wanted.iter().filter(|r| r[7] >= 1.0).count();
+    assert!(
+        hidden * 5 >= s.hands && hidden < s.hands,
+        "{hidden} of {} hands have a joint hidden by an object",
+        s.hands
+    );
     assert!(s.hands >= 80, "{s:?}");
     // Measured with the shipped model (s3 of session 16): recall 0.731, side 0.962, no
     // hand-free frame with a box (s2 before it: 0.657, side 0.99; docs/detector.md); the
@@ -42,8 +73,9 @@ fn refined_through_the_keypoint_model_the_boxes_fit_and_the_take_up_level_gates_
     };
     let csv = dir.path().join("takeups.csv");
     let every =
-        detect::evaluate_with_overlays(&model(), &source, 0.5, 2, None, Some(&refine(0.0, Some(csv.clone())))).unwrap();
-    let gated = detect::evaluate_with_overlays(&model(), &source, 0.5, 2, None, Some(&refine(0.55, None))).unwrap();
+        detect::evaluate_with_overlays(&model(), &source, 0.5, 2, &outputs(Some(&refine(0.0, Some(csv.clone())))))
+            .unwrap();
+    let gated = detect::evaluate_with_overlays(&model(), &source, 0.5, 2, &outputs(Some(&refine(0.55, None)))).unwrap();
     eprintln!("raw {raw:?}\nevery {every:?}\ngated {gated:?}");
     // 400 held-out frames with photographs (docs/detector.md, "What the device takes up"):
     // raw 0.779 at mean IoU 0.76; every box refined 0.782 at 0.80; gated at 0.55 0.422 at
@@ -58,12 +90,13 @@ fn refined_through_the_keypoint_model_the_boxes_fit_and_the_take_up_level_gates_
     // One CSV line per box the detector gave, each through the keypoint model.
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("frame,score,left,confidence,box_iou,keypoint_box_iou,hand_free"));
+    assert_eq!(lines.next(), Some(detect::TAKEUPS_CSV_HEADER.trim_end()));
     let rows: Vec<Vec<f32>> =
         lines.map(|l| l.split(',').map(|v| v.parse::<f32>().unwrap()).collect::<Vec<_>>()).collect();
     assert!(rows.len() >= raw.hands / 2, "{} rows", rows.len());
     for r in &rows {
-        assert_eq!(r.len(), 7);
+        assert_eq!(r.len(), 15);
+        assert!(r[9] > 0.0 && r[10] > 0.0 && r[13] > 0.0 && r[14] > 0.0, "{r:?}");
         assert!(r[1] >= 0.5 && r[1] <= 1.0 && (0.0..=1.0).contains(&r[3]), "{r:?}");
         assert!((0.0..=1.0).contains(&r[4]) && (0.0..=1.0).contains(&r[5]), "{r:?}");
     }
@@ -78,7 +111,7 @@ fn a_refinement_out_of_range_is_refused_naming_the_model() {
     let keypoints = root().join("models/edge96-border-int8.onnx");
     for (min_confidence, passes) in [(1.5, 1), (0.5, 3), (f32::NAN, 1)] {
         let r = detect::Refine { model: keypoints.clone(), min_confidence, passes, takeups: None };
-        let e = detect::evaluate_with_overlays(&model(), &source, 0.5, 1, None, Some(&r)).unwrap_err().to_string();
+        let e = detect::evaluate_with_overlays(&model(), &source, 0.5, 1, &outputs(Some(&r))).unwrap_err().to_string();
         assert!(e.contains("edge96-border-int8.onnx") && e.contains("refine"), "{e}");
     }
 }
@@ -173,6 +206,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         reg_radius: 1,
         init_other_size: false,
         giou_weight: 0.5,
+        bn_frames: detect::DEFAULT_BN_FRAMES,
     };
     let run = dir.path().join("run");
     let mut lines = 0;
@@ -194,4 +228,28 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         let mut dets = heapless::Vec::new();
         d.detect(egograsp::preprocess::RgbView { data: &frame, width: 320, height: 240 }, &mut dets).unwrap();
     }
+}
+
+#[test]
+fn a_training_source_draws_frames_as_the_run_did() {
+    // The run's frame mix is honoured: all hand-free here, a quarter on held-out renders.
+    let mix = detect::frames::FrameMix { hand_free_share: 1.0, ..Default::default() };
+    let s = detect::evaluate(
+        &model(),
+        &Source::Training { seed: 5, count: 16, backgrounds: None, table: 0.0, mix },
+        0.5,
+        2,
+    )
+    .unwrap();
+    assert_eq!((s.frames, s.hands, s.hand_free_frames), (16, 0, 16), "{s:?}");
+    let mix = detect::frames::FrameMix { hand_free_share: 0.0, ..Default::default() };
+    let s = detect::evaluate(
+        &model(),
+        &Source::Training { seed: 5, count: 16, backgrounds: None, table: 0.0, mix },
+        0.5,
+        2,
+    )
+    .unwrap();
+    assert_eq!(s.hand_free_frames, 0, "{s:?}");
+    assert!(s.hands >= 12 && s.recall_by_occlusion.iter().map(|b| b.hands).sum::<usize>() == s.hands, "{s:?}");
 }
