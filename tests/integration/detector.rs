@@ -276,9 +276,9 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     assert!(lowest >= track, "lowest box {lowest}");
     // Measured: 48 hand frames of 76 at every track score from 0.25 to 0.5 (int8 and f32).
     assert!(hands >= 35, "{hands} hand frames");
-    // The level decides which weak tracks live: with a take-up score of 0.7, boxes between
-    // 0.35 and 0.7 on a weak track re-seed it at a track score of 0.35 and are no boxes at
-    // 0.7, where the track is dropped. Measured: 3 re-seeds and 0 drops, against 1 and 2
+    // The level decides which weak tracks live: with a high take-up score (0.7 before
+    // session 45, `HIGH` below), boxes between 0.35 and it on a weak track re-seed it at a
+    // track score of 0.35 and are no boxes at the high level, where the track is dropped. Measured: 3 re-seeds and 0 drops, against 1 and 2
     // (f32; int8: 5 and 0 against 1 and 3) with edge96-posture; 6 re-seeds and 1 drop against 2
     // and 3 with edge96-border (f32, session 35), whose one drop at 0.35 is the weak-track
     // drop the board allows on this clip (`the_pipeline_has_no_hand_on_frames_the_detector_finds_none_in`);
@@ -288,22 +288,26 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     // track is re-seeded by a box over 0.7 at both levels (1 and 0 against 1 and 0, at every
     // take-up score from 0.6 to 0.75), so this part runs the boards' int8 pair, where it gives
     // 6 and 0 against 1 and 2 (`d21`, the shipped soup of four: 6 and 0 against 2 and 1).
+    // Session 45's `d22` scores them higher still: at a take-up score of 0.7 both levels give
+    // 3 and 0, so the high level is 0.75, where it gives 2 and 0 against 1 and 1 (int8 and
+    // f32 alike; at 0.8, 1 and 0 against 0 and 1 in int8).
+    const HIGH: f32 = 0.75;
     let at = |track_min_score: f32| {
         let mut o = opts.clone();
         o.precision = Some(egograsp::contract::Precision::Int8);
         if let Some(det) = o.board.detector.as_mut() {
-            (det.min_score, det.track_min_score) = (0.7, Some(track_min_score));
+            (det.min_score, det.track_min_score) = (HIGH, Some(track_min_score));
         }
         track_scores(&o)
     };
     let (_, lowest, reseeds_low, drops_low) = at(0.35);
     assert!(lowest >= 0.35, "lowest box {lowest} at a track score of 0.35");
-    let (_, lowest, reseeds_high, drops_high) = at(0.7);
-    assert!(lowest >= 0.7, "lowest box {lowest} at a track score of 0.7");
-    eprintln!("track score 0.35: {reseeds_low} re-seeds, {drops_low} drops; 0.7: {reseeds_high}, {drops_high}");
+    let (_, lowest, reseeds_high, drops_high) = at(HIGH);
+    assert!(lowest >= HIGH, "lowest box {lowest} at a track score of {HIGH}");
+    eprintln!("track score 0.35: {reseeds_low} re-seeds, {drops_low} drops; {HIGH}: {reseeds_high}, {drops_high}");
     assert!(drops_low <= 1, "{drops_low} weak tracks dropped at a track score of 0.35");
-    assert!(drops_high > drops_low, "{drops_high} weak tracks dropped at 0.7, {drops_low} at 0.35");
-    assert!(reseeds_low > reseeds_high, "re-seeds {reseeds_low} at 0.35, {reseeds_high} at 0.7");
+    assert!(drops_high > drops_low, "{drops_high} weak tracks dropped at {HIGH}, {drops_low} at 0.35");
+    assert!(reseeds_low > reseeds_high, "re-seeds {reseeds_low} at 0.35, {reseeds_high} at {HIGH}");
     // Without the field the ratio's level holds.
     let mut ratio = opts.clone();
     if let Some(det) = ratio.board.detector.as_mut() {
