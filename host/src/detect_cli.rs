@@ -188,8 +188,8 @@ pub enum DetectorCommand {
         #[arg(long)]
         takeups: Option<PathBuf>,
         /// Write every labelled hand to this CSV (frame, box, left, ignore, joints hidden by
-        /// the object, best IoU of any box, best score at IoU 0.5 and 0.3), at the first
-        /// --min-score: where the misses are.
+        /// the object, the scenery or the forearm, best IoU of any box, best score at IoU 0.5
+        /// and 0.3, the best box), at the first --min-score: where the misses are.
         #[arg(long)]
         hands: Option<PathBuf>,
         /// With --synthetic: draw the frames as a training run does (training photographs
@@ -348,11 +348,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 (Some(count), None, None) => match &as_run {
                     Some(run) => {
                         let c = detect::read_config(run)?;
-                        let mix = detect::frames::FrameMix {
-                            classic_share: c.classic_share,
-                            hand_free_share: c.hand_free_share,
-                            off_frame_share: c.off_frame_share,
-                        };
+                        let mix = c.frame_mix();
                         Source::Training {
                             seed,
                             count,

@@ -36,7 +36,7 @@ pub struct HandBox {
     /// Of the 21 joints, how many the object, the scenery or the forearm hides from the
     /// camera (traced as `synth::scene::joint_visibility` does); rendered frames only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub hidden_by_object: Option<u8>,
+    pub hidden_joints: Option<u8>,
 }
 
 impl HandBox {
@@ -59,7 +59,7 @@ impl HandBox {
             return None;
         }
         let inside = (cx1 - cx0) * (cy1 - cy0) / area;
-        Some(HandBox { x0: cx0, y0: cy0, x1: cx1, y1: cy1, left, ignore: inside < 0.5, hidden_by_object: None })
+        Some(HandBox { x0: cx0, y0: cy0, x1: cx1, y1: cy1, left, ignore: inside < 0.5, hidden_joints: None })
     }
 
     pub fn centre(&self) -> [f32; 2] {
@@ -231,7 +231,7 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
     if hands > 0
         && let Some(b) = HandBox::of_joints(&joints_px(&camera, &moment.joints_mm), w, h, false)
     {
-        boxes.push(HandBox { hidden_by_object: Some(hidden_by_object(&renderer, &scene, &moment.joints_mm)), ..b });
+        boxes.push(HandBox { hidden_joints: Some(count_hidden_joints(&renderer, &scene, &moment.joints_mm)), ..b });
     }
     if hands == 2 {
         // A second hand of the other side: another moment rendered through the same camera
@@ -261,8 +261,8 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
             }
         }
         if let Some(b) = HandBox::of_joints(&joints_px(&c2, &other.joints_mm), w, h, false) {
-            let hidden = hidden_by_object(&second_renderer, &second_scene, &other.joints_mm);
-            let m = HandBox { hidden_by_object: Some(hidden), ..b.mirrored(w) };
+            let hidden = count_hidden_joints(&second_renderer, &second_scene, &other.joints_mm);
+            let m = HandBox { hidden_joints: Some(hidden), ..b.mirrored(w) };
             // The pasted hand hides what it covers of the first one; a box mostly covered
             // is not asked for.
             if let Some(first) = boxes.first_mut() {
@@ -283,7 +283,7 @@ pub fn render_frame_styled(seed: u64, index: u64, assets: &Assets, w: u32, h: u3
 
 /// How many of the hand's joints something other than the hand itself hides in `scene`: the
 /// object, the scenery, or the forearm and its sleeve (a hand seen past its own arm).
-fn hidden_by_object(renderer: &Renderer, scene: &Scene, joints_mm: &[DVec3; NUM_JOINTS]) -> u8 {
+fn count_hidden_joints(renderer: &Renderer, scene: &Scene, joints_mm: &[DVec3; NUM_JOINTS]) -> u8 {
     let cam = &renderer.camera;
     let forearm = Label::Hand { joints: [0, 255, 255] };
     let by_forearm = |j: usize| {

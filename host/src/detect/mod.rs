@@ -130,6 +130,17 @@ pub struct DetTrainConfig {
     pub bn_frames: usize,
 }
 
+impl DetTrainConfig {
+    /// How this run draws its training frames.
+    pub fn frame_mix(&self) -> frames::FrameMix {
+        frames::FrameMix {
+            classic_share: self.classic_share,
+            hand_free_share: self.hand_free_share,
+            off_frame_share: self.off_frame_share,
+        }
+    }
+}
+
 /// `DetTrainConfig::bn_frames` of every run before the option.
 pub const DEFAULT_BN_FRAMES: usize = 64;
 
@@ -245,7 +256,8 @@ pub struct DetScores {
     /// of `SIZE_BINS` (where the misses are; session 42).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub recall_by_size: Vec<SizeRecall>,
-    /// Recall by how many of the hand's joints the object or the scenery hides, in the bins
+    /// Recall by how many of the hand's joints the object, the scenery or the forearm hides
+    /// (`HandBox::hidden_joints`), in the bins
     /// of `OCCLUSION_BINS`; rendered frames only (session 45).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub recall_by_occlusion: Vec<OcclusionRecall>,
@@ -266,7 +278,7 @@ pub struct SizeRecall {
 }
 
 /// Upper edges (exclusive) of the bins of `DetScores::recall_by_occlusion`, in joints hidden
-/// by the object or the scenery (of 21): under a quarter, under a half, the rest.
+/// by the object, the scenery or the forearm (of 21): under a quarter, under a half, the rest.
 pub const OCCLUSION_BINS: [u8; 2] = [5, 11];
 
 /// Recall of the hands of one occlusion bin.
@@ -309,7 +321,7 @@ impl Tally {
     pub fn add(&mut self, hands: &[HandBox], dets: &[Detection], frame_w: usize) {
         self.frames += 1;
         let wanted: Vec<Detection> = hands.iter().filter(|h| !h.ignore).map(|h| h.as_detection()).collect();
-        let hidden: Vec<Option<u8>> = hands.iter().filter(|h| !h.ignore).map(|h| h.hidden_by_object).collect();
+        let hidden: Vec<Option<u8>> = hands.iter().filter(|h| !h.ignore).map(|h| h.hidden_joints).collect();
         let ignored: Vec<Detection> = hands.iter().filter(|h| h.ignore).map(|h| h.as_detection()).collect();
         if hands.is_empty() {
             self.free += 1;
@@ -586,12 +598,7 @@ pub fn train(
     // Only the training frames get tables: held-out figures stay comparable with earlier runs.
     let train_assets = Arc::new(Assets { table: cfg.table, ..(*train_assets).clone() });
     let t0 = Instant::now();
-    let mix = frames::FrameMix {
-        classic_share: cfg.classic_share,
-        hand_free_share: cfg.hand_free_share,
-        off_frame_share: cfg.off_frame_share,
-    };
-    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, mix);
+    let frames = frames::render_frames(cfg.seed, 0, cfg.frames, &train_assets, workers, cfg.frame_mix());
     log::info!("rendered {} training frames in {:.1} s", frames.len(), t0.elapsed().as_secs_f32());
     if step == 0
         && let Some(init) = cfg.init_from.as_ref().filter(|p| crate::train::is_onnx_init(p))
@@ -1134,7 +1141,7 @@ pub struct EvalOutputs<'a> {
 /// joints the object hides (empty where unknown), the best IoU any box reaches with it, and
 /// the highest score of a box reaching IoU 0.5 and 0.3 with it (0: none), and the centre and
 /// size of the box of best IoU (0 without a box), all in frame pixels.
-pub const HANDS_CSV_HEADER: &str = "frame,x0,y0,x1,y1,left,ignore,hidden_by_object,best_iou,score_at_iou50,score_at_iou30,best_cx,best_cy,best_w,best_h\n";
+pub const HANDS_CSV_HEADER: &str = "frame,x0,y0,x1,y1,left,ignore,hidden_joints,best_iou,score_at_iou50,score_at_iou30,best_cx,best_cy,best_w,best_h\n";
 
 fn hand_line(out: &mut String, frame: usize, h: &HandBox, dets: &[Detection]) {
     use std::fmt::Write;
@@ -1143,7 +1150,7 @@ fn hand_line(out: &mut String, frame: usize, h: &HandBox, dets: &[Detection]) {
     let nearest = dets.iter().max_by(|a, b| a.iou(&d).total_cmp(&b.iou(&d)));
     let [cx, cy, bw, bh] = nearest.map_or([0.0; 4], |x| [x.cx, x.cy, x.w, x.h]);
     let score_at = |t: f32| dets.iter().filter(|x| x.iou(&d) >= t).map(|x| x.score).fold(0.0f32, f32::max);
-    let hidden = h.hidden_by_object.map_or(String::new(), |n| n.to_string());
+    let hidden = h.hidden_joints.map_or(String::new(), |n| n.to_string());
     let _ = writeln!(
         out,
         "{frame},{:.1},{:.1},{:.1},{:.1},{},{},{hidden},{best:.4},{:.4},{:.4},{cx:.1},{cy:.1},{bw:.1},{bh:.1}",
@@ -1301,7 +1308,7 @@ mod tests {
     use super::*;
 
     fn hb(x0: f32, y0: f32, x1: f32, y1: f32, left: bool) -> HandBox {
-        HandBox { x0, y0, x1, y1, left, ignore: false, hidden_by_object: None }
+        HandBox { x0, y0, x1, y1, left, ignore: false, hidden_joints: None }
     }
 
     #[test]

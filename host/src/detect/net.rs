@@ -402,7 +402,7 @@ mod tests {
     fn targets_put_the_hand_on_its_side_cell_and_ignore_what_is_cut_off() {
         let lb = Letterbox::fit(320, 240, 160, 128);
         let right =
-            HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false, hidden_by_object: None };
+            HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false, hidden_joints: None };
         let t = targets(&[right], &lb, 20, 16, 8.0, 0);
         let plane = 20 * 16;
         // Centre (132, 92) → input (66.25, 50.25) → cell (8, 6).
@@ -427,7 +427,7 @@ mod tests {
     fn a_regression_radius_asks_the_neighbours_for_the_same_box_from_where_they_are() {
         let lb = Letterbox::fit(320, 240, 160, 128);
         let right =
-            HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false, hidden_by_object: None };
+            HandBox { x0: 100.0, y0: 60.0, x1: 164.0, y1: 124.0, left: false, ignore: false, hidden_joints: None };
         let (centre, plane) = (6 * 20 + 8, 20 * 16);
         let one = targets(&[right], &lb, 20, 16, 8.0, 0);
         let t = targets(&[right], &lb, 20, 16, 8.0, 1);
@@ -451,7 +451,7 @@ mod tests {
         assert!(t.reg_mask[diagonal] < t.reg_mask[right_of] && t.reg_mask[diagonal] > 0.0);
         // A hand in the corner keeps its neighbours inside the grid.
         // Centre (10, 2) → input (5, 5) → cell (0, 0): 3 x 3 of radius 2's 5 x 5 are inside.
-        let corner = HandBox { x0: 0.0, y0: 0.0, x1: 20.0, y1: 4.0, left: true, ignore: false, hidden_by_object: None };
+        let corner = HandBox { x0: 0.0, y0: 0.0, x1: 20.0, y1: 4.0, left: true, ignore: false, hidden_joints: None };
         let t = targets(&[corner], &lb, 20, 16, 8.0, 2);
         assert_eq!(t.reg_mask[..plane].iter().filter(|&&m| m > 0.0).count(), 9);
         assert_eq!(t.reg_mask[0], 1.0);
@@ -495,7 +495,7 @@ mod tests {
                 }
             }
         }
-        let b = HandBox { x0: 23.5, y0: 15.5, x1: 39.5, y1: 31.5, left: false, ignore: false, hidden_by_object: None };
+        let b = HandBox { x0: 23.5, y0: 15.5, x1: 39.5, y1: 31.5, left: false, ignore: false, hidden_joints: None };
         let mut batch = DetBatch::default();
         batch.push(&img, &targets(&[b], &lb, gw, gh, 8.0, 0));
         let mut optim = AdamWConfig::new().init();

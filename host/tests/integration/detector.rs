@@ -232,24 +232,15 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
 
 #[test]
 fn a_training_source_draws_frames_as_the_run_did() {
-    // The run's frame mix is honoured: all hand-free here, a quarter on held-out renders.
-    let mix = detect::frames::FrameMix { hand_free_share: 1.0, ..Default::default() };
-    let s = detect::evaluate(
-        &model(),
-        &Source::Training { seed: 5, count: 16, backgrounds: None, table: 0.0, mix },
-        0.5,
-        2,
-    )
-    .unwrap();
+    // The run's frame mix is honoured: every frame hand-free at a share of 1, none at 0.
+    let at = |hand_free_share: f64| {
+        let mix = detect::frames::FrameMix { hand_free_share, ..Default::default() };
+        let source = Source::Training { seed: 5, count: 16, backgrounds: None, table: 0.0, mix };
+        detect::evaluate(&model(), &source, 0.5, 2).unwrap()
+    };
+    let s = at(1.0);
     assert_eq!((s.frames, s.hands, s.hand_free_frames), (16, 0, 16), "{s:?}");
-    let mix = detect::frames::FrameMix { hand_free_share: 0.0, ..Default::default() };
-    let s = detect::evaluate(
-        &model(),
-        &Source::Training { seed: 5, count: 16, backgrounds: None, table: 0.0, mix },
-        0.5,
-        2,
-    )
-    .unwrap();
+    let s = at(0.0);
     assert_eq!(s.hand_free_frames, 0, "{s:?}");
     assert!(s.hands >= 12 && s.recall_by_occlusion.iter().map(|b| b.hands).sum::<usize>() == s.hands, "{s:?}");
 }
