@@ -127,6 +127,11 @@ pub enum DetectorCommand {
         /// training frames (at most --frames).
         #[arg(long, default_value_t = detect::DEFAULT_BN_FRAMES)]
         bn_frames: usize,
+        /// Also keep the weights every this many steps in OUT/snapshots/step-N/, each a run
+        /// folder for `detector export --run`, so that one run's late weights can be averaged
+        /// with --soup as separate runs' are (weight averaging along a run). 0: none.
+        #[arg(long, default_value_t = 0)]
+        snapshot_every: usize,
     },
     /// Export a run as `<out>-f32.onnx` and `<out>-int8.onnx` with cards and test figures.
     Export {
@@ -255,6 +260,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             init_other_size,
             giou_weight,
             bn_frames,
+            snapshot_every,
         } => {
             let Some(net) = DetConfig::named(&net) else {
                 anyhow::bail!("--net {net} is not one of det-s, det-s120, det-s144, det-tiny");
@@ -289,6 +295,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 init_other_size,
                 giou_weight,
                 bn_frames,
+                snapshot_every,
             };
             let s = detect::train(&out, &cfg, workers(w), |line| match line {
                 DetLogLine::Train { step, loss, heat_loss, reg_loss, images_per_sec, .. } if step % 50 == 0 => {

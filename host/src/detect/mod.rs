@@ -128,6 +128,11 @@ pub struct DetTrainConfig {
     /// export (`init_from`, `soup`); 64 in runs from before (session 45).
     #[serde(default = "default_bn_frames", skip_serializing_if = "is_default_bn_frames")]
     pub bn_frames: usize,
+    /// Every this many steps the weights are also kept in `snapshots/step-N/` under the run's
+    /// folder, each a run folder of its own that `export` reads, so that one run's late
+    /// weights can be averaged (`soup`) as separate runs' are; 0 (none) in runs from before.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub snapshot_every: usize,
 }
 
 impl DetTrainConfig {
@@ -479,6 +484,30 @@ fn save(
     write("state.json", serde_json::to_string(&DetState { step }).unwrap_or_default().as_bytes())
 }
 
+/// The folder `train` keeps the weights of `step` in when `snapshot_every` asks for them.
+pub fn snapshot_dir(run: &Path, step: usize) -> PathBuf {
+    run.join("snapshots").join(format!("step-{step}"))
+}
+
+/// Writes the weights of `step` as a run folder `export` reads (no optimiser: a snapshot is
+/// exported or averaged, never resumed). Its `steps` say where it stopped, so that its card
+/// tells the truth about the weights.
+fn save_snapshot(run: &Path, cfg: &DetTrainConfig, net: &DetNet, step: usize) -> Result<PathBuf, DetectError> {
+    let dir = snapshot_dir(run, step);
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let write = |name: &str, bytes: &[u8]| -> Result<(), DetectError> {
+        crate::train::write_replacing(&dir, name, bytes).map_err(|(path, source)| DetectError::Io { path, source })
+    };
+    let ck = |e: burn::store::RecordError| DetectError::Checkpoint { path: dir.clone(), message: e.to_string() };
+    let at = DetTrainConfig { snapshot_every: 0, ..cfg.clone() };
+    write("config.json", serde_json::to_string_pretty(&at).unwrap_or_default().as_bytes())?;
+    // Through `valid()`, which folds the batch norms' last update into their running
+    // statistics; a record taken straight from the training net is one update behind.
+    write("model.bpk", &net.valid().into_record().into_bytes().map_err(ck)?)?;
+    write("state.json", serde_json::to_string(&DetState { step }).unwrap_or_default().as_bytes())?;
+    Ok(dir)
+}
+
 /// Reads a run's configuration.
 pub fn read_config(dir: &Path) -> Result<DetTrainConfig, DetectError> {
     let path = dir.join("config.json");
@@ -654,6 +683,10 @@ pub fn train(
             learning_rate: lr,
             images_per_sec: cfg.batch as f32 / dt.max(1e-6),
         })?;
+        if cfg.snapshot_every > 0 && step % cfg.snapshot_every == 0 {
+            let snap = save_snapshot(dir, cfg, &net, step)?;
+            log::info!("step {step}: weights kept in {}", snap.display());
+        }
         if step % cfg.val_every == 0 || step == cfg.steps {
             last = score_net(&net.valid(), &cfg.net, &val, 0.5, &device.clone().inner());
             emit(&DetLogLine::Val { step, scores: last.clone() })?;

@@ -207,6 +207,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         init_other_size: false,
         giou_weight: 0.5,
         bn_frames: detect::DEFAULT_BN_FRAMES,
+        snapshot_every: 2,
     };
     let run = dir.path().join("run");
     let mut lines = 0;
@@ -215,6 +216,17 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     let r = detect::export(&run, &dir.path().join("m/det"), 4, 6, 2, "test").unwrap();
     assert!(r.max_abs_diff_f32_vs_burn < 1e-4, "{r:?}");
     assert!(r.int8_mean_abs_logit_diff.is_finite(), "{r:?}");
+    // Snapshots at steps 2 and 4, each a run folder that says where it stopped: the last
+    // exports to the run's own graph, the first to other weights.
+    let (s2, s4) = (detect::snapshot_dir(&run, 2), detect::snapshot_dir(&run, 4));
+    assert!(!detect::snapshot_dir(&run, 3).exists() && !s2.join("optimizer.bpk").exists());
+    assert_eq!(std::fs::read_to_string(s2.join("state.json")).unwrap().trim(), r#"{"step":2}"#);
+    let graph = |p: &std::path::Path| std::fs::read(p).unwrap();
+    let at4 = detect::export(&s4, &dir.path().join("m/snap4"), 4, 6, 2, "test").unwrap();
+    assert!(graph(&at4.f32_model) == graph(&r.f32_model), "the step-4 snapshot is not the run's weights");
+    let at2 = detect::export(&s2, &dir.path().join("m/snap2"), 4, 6, 2, "test").unwrap();
+    assert!(at2.max_abs_diff_f32_vs_burn < 1e-4, "{at2:?}");
+    assert!(graph(&at2.f32_model) != graph(&r.f32_model), "the step-2 snapshot has the last weights");
     let card = std::fs::read_to_string(egograsp::model::card_path(&r.f32_model)).unwrap();
     assert!(card.contains("about 40 % hand-free, 10 % with a second"), "{card}");
     assert!(card.contains("30 % of the one-hand frames with the hand beyond the frame's edge"), "{card}");
