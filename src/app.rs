@@ -258,7 +258,7 @@ impl RunOptions {
         let profile = self.board.detector.as_ref();
         let path = self.detector_model.clone().or_else(|| profile.map(|d| self.root.join(&d.model)))?;
         let path = self.precision.map_or(path.clone(), |p| with_precision(&path, p));
-        let min_score = profile.map_or(0.5, |d| d.min_score);
+        let min_score = profile.map_or(crate::board::DEFAULT_TAKEUP_SCORE, |d| d.min_score);
         Some(DetectorRun {
             path,
             min_score,

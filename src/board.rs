@@ -174,6 +174,11 @@ impl DetectorProfile {
 /// build.rs validates profiles with this module alone.
 pub const TRACK_SCORE_RATIO: f32 = 0.5;
 
+/// The take-up score where nothing names one (`egograsp run --detector FILE` on a profile
+/// without a `[detector]` section, `egograsp-host grasp eval --detector`): the shipped
+/// boards' `min_score` since session 46 (docs/detector.md, "The take-up score at 0.4").
+pub const DEFAULT_TAKEUP_SCORE: f32 = 0.4;
+
 /// A whole board profile.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

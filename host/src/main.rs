@@ -475,7 +475,8 @@ enum GraspCommand {
         /// go through the keypoint model's window search.
         #[arg(long)]
         detector: Option<PathBuf>,
-        #[arg(long, default_value_t = 0.5)]
+        /// The detector's take-up score (default: the shipped boards' `min_score`).
+        #[arg(long, default_value_t = egograsp::board::DEFAULT_TAKEUP_SCORE)]
         min_score: f32,
         /// `labels`: classify the frames' labelled 3-D joints (no keypoint model): the
         /// classifier's figure with a perfect pose.

@@ -290,7 +290,8 @@ fn a_track_is_confirmed_at_the_profiles_track_score() {
     // 6 and 0 against 1 and 2 (`d21`, the shipped soup of four: 6 and 0 against 2 and 1).
     // Session 45's `d22` scores them higher still: at a take-up score of 0.7 both levels give
     // 3 and 0, so the high level is 0.75, where it gives 2 and 0 against 1 and 1 (int8 and
-    // f32 alike; at 0.8, 1 and 0 against 0 and 1 in int8).
+    // f32 alike; at 0.8, 1 and 0 against 0 and 1 in int8). Session 46's `d23`, with the boards'
+    // take-up score at 0.4: 6 and 0 against 1 and 2 (int8).
     const HIGH: f32 = 0.75;
     let at = |track_min_score: f32| {
         let mut o = opts.clone();
