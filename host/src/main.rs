@@ -602,11 +602,29 @@ fn main() -> std::process::ExitCode {
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            // `{:#}`: the whole chain, so a file named in a context keeps its cause.
-            eprintln!("egograsp-host: error: {e:#}");
+            eprintln!("egograsp-host: error: {}", error_chain(&e));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The whole chain, so that a file named in a context keeps its cause, but each cause only
+/// once: the library errors already say their source (`"{path}: {source}"`), and anyhow's
+/// `{:#}` would repeat it ("...: No such file or directory (os error 2): No such file or
+/// directory (os error 2)").
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -1234,4 +1252,22 @@ fn run(cli: Cli) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn an_error_chain_names_each_cause_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        // A library error that says its source, as the host's do.
+        let lib = egograsp_host::detect::DetectError::Io { path: "runs/x/m-f32.onnx".into(), source: io() };
+        let e = anyhow::Error::new(lib);
+        assert_eq!(error_chain(&e), "runs/x/m-f32.onnx: No such file or directory (os error 2)");
+        // A context above it keeps both.
+        let e = e.context("reading the soup");
+        assert_eq!(error_chain(&e), "reading the soup: runs/x/m-f32.onnx: No such file or directory (os error 2)");
+        assert_eq!(error_chain(&anyhow::Error::new(io())), "No such file or directory (os error 2)");
+    }
 }
