@@ -467,11 +467,15 @@ struct DetState {
     step: usize,
 }
 
+/// Writes a run folder: its config, weights and step, and the optimiser where the folder is a
+/// checkpoint that resumes (`None` for a snapshot, which is exported or averaged, never
+/// resumed). The weights go through `valid()`, which folds the batch norms' last update into
+/// their running statistics: a record taken straight from the training net is one update behind.
 fn save(
     dir: &Path,
     cfg: &DetTrainConfig,
     net: &DetNet,
-    optim: &burn::optim::ModuleOptimizer,
+    optim: Option<&burn::optim::ModuleOptimizer>,
     step: usize,
 ) -> Result<(), DetectError> {
     let write = |name: &str, bytes: &[u8]| -> Result<(), DetectError> {
@@ -479,8 +483,10 @@ fn save(
     };
     let ck = |e: burn::store::RecordError| DetectError::Checkpoint { path: dir.into(), message: e.to_string() };
     write("config.json", serde_json::to_string_pretty(cfg).unwrap_or_default().as_bytes())?;
-    write("model.bpk", &net.clone().into_record().into_bytes().map_err(ck)?)?;
-    write("optimizer.bpk", &optim.into_bytes().map_err(ck)?)?;
+    write("model.bpk", &net.valid().into_record().into_bytes().map_err(ck)?)?;
+    if let Some(optim) = optim {
+        write("optimizer.bpk", &optim.into_bytes().map_err(ck)?)?;
+    }
     write("state.json", serde_json::to_string(&DetState { step }).unwrap_or_default().as_bytes())
 }
 
@@ -489,22 +495,12 @@ pub fn snapshot_dir(run: &Path, step: usize) -> PathBuf {
     run.join("snapshots").join(format!("step-{step}"))
 }
 
-/// Writes the weights of `step` as a run folder `export` reads (no optimiser: a snapshot is
-/// exported or averaged, never resumed). Its `steps` say where it stopped, so that its card
-/// tells the truth about the weights.
+/// Writes the weights of `step` as a run folder `export` reads. Its `state.json` says where
+/// it stopped, so that its card tells the truth about the weights.
 fn save_snapshot(run: &Path, cfg: &DetTrainConfig, net: &DetNet, step: usize) -> Result<PathBuf, DetectError> {
     let dir = snapshot_dir(run, step);
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let write = |name: &str, bytes: &[u8]| -> Result<(), DetectError> {
-        crate::train::write_replacing(&dir, name, bytes).map_err(|(path, source)| DetectError::Io { path, source })
-    };
-    let ck = |e: burn::store::RecordError| DetectError::Checkpoint { path: dir.clone(), message: e.to_string() };
-    let at = DetTrainConfig { snapshot_every: 0, ..cfg.clone() };
-    write("config.json", serde_json::to_string_pretty(&at).unwrap_or_default().as_bytes())?;
-    // Through `valid()`, which folds the batch norms' last update into their running
-    // statistics; a record taken straight from the training net is one update behind.
-    write("model.bpk", &net.valid().into_record().into_bytes().map_err(ck)?)?;
-    write("state.json", serde_json::to_string(&DetState { step }).unwrap_or_default().as_bytes())?;
+    save(&dir, &DetTrainConfig { snapshot_every: 0, ..cfg.clone() }, net, None, step)?;
     Ok(dir)
 }
 
@@ -690,11 +686,11 @@ pub fn train(
         if step % cfg.val_every == 0 || step == cfg.steps {
             last = score_net(&net.valid(), &cfg.net, &val, 0.5, &device.clone().inner());
             emit(&DetLogLine::Val { step, scores: last.clone() })?;
-            save(dir, cfg, &net, &optim, step)?;
+            save(dir, cfg, &net, Some(&optim), step)?;
         }
     }
     if cfg.steps == 0 || !dir.join("model.bpk").is_file() {
-        save(dir, cfg, &net, &optim, step)?;
+        save(dir, cfg, &net, Some(&optim), step)?;
     }
     Ok(last)
 }

@@ -213,6 +213,13 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     let mut lines = 0;
     detect::train(&run, &cfg, 2, |_| lines += 1).unwrap();
     assert!(lines >= 6, "{lines} log lines for 4 steps and 2 validations");
+    // Trained again, the finished run resumes from its checkpoint (weights and optimiser read
+    // back into the training net) at its last step, and writes nothing.
+    let weights = std::fs::read(run.join("model.bpk")).unwrap();
+    let mut again = 0;
+    detect::train(&run, &cfg, 2, |_| again += 1).unwrap();
+    assert_eq!(again, 0, "a finished run took {again} more steps");
+    assert!(std::fs::read(run.join("model.bpk")).unwrap() == weights);
     let r = detect::export(&run, &dir.path().join("m/det"), 4, 6, 2, "test").unwrap();
     assert!(r.max_abs_diff_f32_vs_burn < 1e-4, "{r:?}");
     assert!(r.int8_mean_abs_logit_diff.is_finite(), "{r:?}");
