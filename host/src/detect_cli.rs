@@ -123,6 +123,10 @@ pub enum DetectorCommand {
         /// offset: a centre error weighed against the box's size. 0: L1 alone.
         #[arg(long, default_value_t = 0.0)]
         giou_weight: f64,
+        /// Weigh the box term (L1 on size and offset, plus the GIoU term) this many times
+        /// against the centre maps' focal loss. 1: as every run before session 47.
+        #[arg(long, default_value_t = 1.0)]
+        reg_weight: f64,
         /// Measure the batch norms of --init's (and --soup's) weights on this many of the
         /// training frames (at most --frames).
         #[arg(long, default_value_t = detect::DEFAULT_BN_FRAMES)]
@@ -259,6 +263,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             reg_radius,
             init_other_size,
             giou_weight,
+            reg_weight,
             bn_frames,
             snapshot_every,
         } => {
@@ -267,6 +272,9 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
             };
             if !(giou_weight >= 0.0 && giou_weight.is_finite()) {
                 anyhow::bail!("--giou-weight {giou_weight} must be 0 or more");
+            }
+            if !(reg_weight > 0.0 && reg_weight.is_finite()) {
+                anyhow::bail!("--reg-weight {reg_weight} must be more than 0");
             }
             if frames == 0 || batch == 0 || val_every == 0 || bn_frames == 0 {
                 anyhow::bail!("--frames, --batch, --val-every and --bn-frames must be at least 1");
@@ -294,6 +302,7 @@ pub fn detector(cmd: DetectorCommand) -> Result<()> {
                 reg_radius,
                 init_other_size,
                 giou_weight,
+                reg_weight,
                 bn_frames,
                 snapshot_every,
             };

@@ -124,6 +124,10 @@ pub struct DetTrainConfig {
     /// on size and offset; 0 in runs from before.
     #[serde(default, skip_serializing_if = "crate::train::is_zero")]
     pub giou_weight: f64,
+    /// Weight of the whole box term (the L1 on size and offset, and the GIoU term) against
+    /// the centre maps' focal loss; 1 in runs from before (session 47).
+    #[serde(default = "default_reg_weight", skip_serializing_if = "is_default_reg_weight")]
+    pub reg_weight: f64,
     /// Training frames the batch norms are measured on when the weights come from an f32
     /// export (`init_from`, `soup`); 64 in runs from before (session 45).
     #[serde(default = "default_bn_frames", skip_serializing_if = "is_default_bn_frames")]
@@ -155,6 +159,14 @@ fn default_bn_frames() -> usize {
 
 fn is_default_bn_frames(v: &usize) -> bool {
     *v == DEFAULT_BN_FRAMES
+}
+
+fn default_reg_weight() -> f64 {
+    1.0
+}
+
+fn is_default_reg_weight(v: &f64) -> bool {
+    *v == 1.0
 }
 
 fn is_zero_usize(v: &usize) -> bool {
@@ -665,7 +677,8 @@ pub fn train(
             batch.push(&x, &net::targets(&boxes, &lb, gw, gh, stride, cfg.reg_radius));
         }
         let lr = lr_at(cfg, step);
-        let (total, heat, reg) = net::loss_with(&net, &cfg.net, &batch, &device, cfg.giou_weight as f32);
+        let (total, heat, reg) =
+            net::loss_with(&net, &cfg.net, &batch, &device, cfg.reg_weight as f32, cfg.giou_weight as f32);
         let grads = GradientsParams::from_grads(total.backward(), &net);
         net = optim.step(lr, net, grads);
         step += 1;
@@ -875,6 +888,12 @@ pub fn export(
                         }
                         if cfg.giou_weight > 0.0 {
                             s.push_str(&format!(", a GIoU term of weight {} on the boxes", cfg.giou_weight));
+                        }
+                        if cfg.reg_weight != 1.0 {
+                            s.push_str(&format!(
+                                ", the box term weighted {} x against the centre maps",
+                                cfg.reg_weight
+                            ));
                         }
                         if cfg.reg_radius > 0 {
                             s.push_str(&format!(

@@ -352,15 +352,17 @@ pub fn giou_loss(reg: Tensor<4>, reg_t: Tensor<4>, mask: Tensor<4>) -> Tensor<1>
 /// Focal loss on the centre maps (CenterNet's α = 2, β = 4) plus L1 on size and offset at the
 /// centres, both over the number of hands; returns (total, heat, regression).
 pub fn loss(net: &DetNet, cfg: &DetConfig, b: &DetBatch, device: &Device) -> (Tensor<1>, f32, f32) {
-    loss_with(net, cfg, b, device, 0.0)
+    loss_with(net, cfg, b, device, 1.0, 0.0)
 }
 
-/// `loss` with `giou_weight` x `giou_loss` (over the number of hands) added to the regression.
+/// `loss` with `giou_weight` x `giou_loss` (over the number of hands) added to the regression,
+/// and the regression (the returned figure too) weighted `reg_weight` x against the heat.
 pub fn loss_with(
     net: &DetNet,
     cfg: &DetConfig,
     b: &DetBatch,
     device: &Device,
+    reg_weight: f32,
     giou_weight: f32,
 ) -> (Tensor<1>, f32, f32) {
     let n = b.n;
@@ -382,6 +384,9 @@ pub fn loss_with(
     let mut reg_loss = ((reg.clone() - reg_t.clone()).abs() * reg_m.clone()).sum().div_scalar(norm);
     if giou_weight > 0.0 {
         reg_loss = reg_loss + giou_loss(reg, reg_t, reg_m.narrow(1, 0, 1)).mul_scalar(giou_weight / norm);
+    }
+    if reg_weight != 1.0 {
+        reg_loss = reg_loss.mul_scalar(reg_weight);
     }
     let scalar = |t: &Tensor<1>| t.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied());
     let (h, r) = (scalar(&heat_loss).unwrap_or(f32::NAN), scalar(&reg_loss).unwrap_or(f32::NAN));
@@ -478,6 +483,30 @@ mod tests {
     }
 
     #[test]
+    fn the_reg_weight_scales_the_box_term_and_leaves_the_centre_maps_alone() {
+        let cfg = DetConfig::tiny();
+        let device = Device::flex();
+        device.seed(3);
+        let net = DetNet::new(&cfg, &device);
+        let (gw, gh) = cfg.grid();
+        let lb = Letterbox::fit(cfg.input_w, cfg.input_h, cfg.input_w, cfg.input_h);
+        let b = HandBox { x0: 10.0, y0: 8.0, x1: 30.0, y1: 30.0, left: true, ignore: false, hidden_joints: None };
+        let mut batch = DetBatch::default();
+        batch.push(&vec![0.3f32; 3 * cfg.input_w * cfg.input_h], &targets(&[b], &lb, gw, gh, 8.0, 0));
+        let (_, heat1, reg1) = loss_with(&net, &cfg, &batch, &device, 1.0, 0.5);
+        let (total3, heat3, reg3) = loss_with(&net, &cfg, &batch, &device, 3.0, 0.5);
+        assert!(reg1 > 0.01, "an untrained net misses the box: {reg1}");
+        assert_eq!(heat1, heat3);
+        assert!((reg3 - 3.0 * reg1).abs() < 1e-4 * reg1.max(1.0), "{reg1} x 3 → {reg3}");
+        let total = total3.into_data().try_to_vec::<f32>().unwrap()[0];
+        assert!((total - heat3 - reg3).abs() < 1e-4 * total.max(1.0), "{total} = {heat3} + {reg3}");
+        // `loss` is weight 1 without the GIoU term.
+        let (_, heat0, reg0) = loss(&net, &cfg, &batch, &device);
+        let (_, _, plain) = loss_with(&net, &cfg, &batch, &device, 1.0, 0.0);
+        assert_eq!((heat0, reg0), (heat1, plain));
+    }
+
+    #[test]
     fn the_tiny_detector_has_the_contract_shape_and_learns_a_box() {
         use burn::optim::{AdamWConfig, GradientsParams};
         let cfg = DetConfig::tiny();
@@ -502,7 +531,7 @@ mod tests {
         let first = loss(&net, &cfg, &batch, &device).1;
         for _ in 0..60 {
             // With the GIoU term, so that its gradients are known to be finite and to help.
-            let (total, _, _) = loss_with(&net, &cfg, &batch, &device, 1.0);
+            let (total, _, _) = loss_with(&net, &cfg, &batch, &device, 1.0, 1.0);
             let grads = GradientsParams::from_grads(total.backward(), &net);
             net = optim.step(3e-3, net, grads);
         }

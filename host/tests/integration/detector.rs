@@ -206,6 +206,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
         reg_radius: 1,
         init_other_size: false,
         giou_weight: 0.5,
+        reg_weight: 2.0,
         bn_frames: detect::DEFAULT_BN_FRAMES,
         snapshot_every: 2,
     };
@@ -238,6 +239,7 @@ fn detector_train_and_export_give_a_pair_the_device_loads_also_with_a_cropped_up
     assert!(card.contains("about 40 % hand-free, 10 % with a second"), "{card}");
     assert!(card.contains("30 % of the one-hand frames with the hand beyond the frame's edge"), "{card}");
     assert!(card.contains("a GIoU term of weight 0.5 on the boxes"), "{card}");
+    assert!(card.contains("the box term weighted 2 x against the centre maps"), "{card}");
     assert!(card.contains("box size and offset learnt within 1 cell(s) of each centre"), "{card}");
     let frame = vec![90u8; 320 * 240 * 3];
     for path in [&r.f32_model, &r.int8_model] {
