@@ -17,19 +17,13 @@ recall at IoU 0.5 and 0.3 at the scores 0.5 / 0.4 / 0.3 of four decodes:
 JPEG and PIL's box filter make the figures differ from `detector eval` by a point or two;
 the variants are compared with each other on the same frames.
 """
-import json, sys, math
+import sys, math
 import numpy as np, onnxruntime as ort
-from PIL import Image
+from detector_offline import FRAME_W, INPUT_W, STRIDE as S, frames, iou, keep_strongest, model_input, sig, to_frame
 model, folder = sys.argv[1], sys.argv[2]
-labels = json.load(open(f'{folder}/boxes.json'))
 sess = ort.InferenceSession(model, providers=['CPUExecutionProvider'])
 inp = sess.get_inputs()[0].name
-S = 8.0; SC = 0.6
-def sig(x): return 1/(1+np.exp(-x))
-def iou(a, b):
-    ix = max(0, min(a[2], b[2]) - max(a[0], b[0])); iy = max(0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2]-a[0])*(a[3]-a[1]) + (b[2]-b[0])*(b[3]-b[1]) - ix*iy
-    return ix*iy/u if u > 0 else 0
+K = FRAME_W / INPUT_W  # frame pixels per input pixel
 def boxes(out, variant, min_score=0.3):
     _, gh, gw = out.shape
     found = []
@@ -60,28 +54,14 @@ def boxes(out, variant, min_score=0.3):
                         for nx in range(max(0,gx-1), min(gw,gx+2)):
                             w = sig(m[ny, nx]) ** 4; ax += w*(nx+.5); ay += w*(ny+.5); ws += w
                     cx, cy = 0.5*cx + 0.5*ax/ws, 0.5*cy + 0.5*ay/ws
-                w = math.exp(lw) * S / SC; h = math.exp(lh) * S / SC
-                fx, fy = cx*S/SC - .5, cy*S/SC - .5
+                w = math.exp(lw) * S * K; h = math.exp(lh) * S * K
+                fx, fy = to_frame(cx * S, cy * S, K)
                 found.append((float(sig(v)), side, [fx-w/2, fy-h/2, fx+w/2, fy+h/2]))
-    found.sort(key=lambda d: -d[0])
-    keep = []
-    for d in found:
-        if any(k[1] != d[1] and iou(k[2], d[2]) > 0.3 for k in keep): continue
-        keep.append(d)
-        if len(keep) == 4: break
-    return keep
+    return keep_strongest(found)
 variants = ['base', 'avg', 'avgc', 'heat']
 res = {v: [] for v in variants}
-for i, lab in enumerate(labels):
-    im = Image.open(f"{folder}/{lab['file']}").convert('RGB')
-    if i % 2 == 1:
-        im = im.transpose(Image.FLIP_LEFT_RIGHT)
-        hands = [dict(h, x0=320-h['x1'], x1=320-h['x0'], left=not h['left']) for h in lab['hands']]
-    else:
-        hands = lab['hands']
-    x = np.asarray(im.resize((192, 144), Image.BOX), dtype=np.float32) / 255.0
-    x = ((x - 0.5) / 0.25).transpose(2, 0, 1)[None]
-    out = sess.run(None, {inp: x})[0][0]
+for im, hands in frames(folder):
+    out = sess.run(None, {inp: model_input(im)})[0][0]
     for v in variants:
         dets = boxes(out, v)
         for h in hands:

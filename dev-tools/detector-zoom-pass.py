@@ -15,20 +15,15 @@ score 0.1 or more at IoU > 0.3 with the first one replaces it (`zZ`), or is aver
 takes up the same hands, and the recall at IoU 0.5 and 0.3 at 0.4 says how good each box is.
 ZOOMS defaults to 2,3,4,5.
 """
-import json, sys, math
+import sys, math
 import numpy as np, onnxruntime as ort
 from PIL import Image
+from detector_offline import FRAME_H, FRAME_W, INPUT_W, STRIDE as S, frames, iou, keep_strongest, model_input, sig, to_frame
 model, folder = sys.argv[1], sys.argv[2]
-labels = json.load(open(f'{folder}/boxes.json'))
 sess = ort.InferenceSession(model, providers=['CPUExecutionProvider']); inp = sess.get_inputs()[0].name
-S = 8.0
-def sig(x): return 1/(1+np.exp(-x))
-def iou(a, b):
-    ix = max(0, min(a[2], b[2]) - max(a[0], b[0])); iy = max(0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2]-a[0])*(a[3]-a[1]) + (b[2]-b[0])*(b[3]-b[1]) - ix*iy
-    return ix*iy/u if u > 0 else 0
-def peaks(out, k, ox, oy, min_score):
-    """boxes in frame px: input px x k + offset"""
+def peaks(out, k, origin, min_score):
+    """The boxes in frame pixels of an input covering the frame region at `origin` (pixel
+    edges), `k` frame pixels per input pixel."""
     _, gh, gw = out.shape; found = []
     for side in range(2):
         m = out[side]
@@ -38,36 +33,26 @@ def peaks(out, k, ox, oy, min_score):
                 if sig(v) < min_score: continue
                 if v < m[max(0,gy-1):gy+2, max(0,gx-1):gx+2].max(): continue
                 w = math.exp(np.clip(out[2,gy,gx],-4,6))*S*k; h = math.exp(np.clip(out[3,gy,gx],-4,6))*S*k
-                cx = (gx+.5+out[4,gy,gx])*S*k - .5*k + ox; cy = (gy+.5+out[5,gy,gx])*S*k - .5*k + oy
+                cx, cy = to_frame((gx+.5+out[4,gy,gx])*S, (gy+.5+out[5,gy,gx])*S, k, origin)
                 found.append((float(sig(v)), side, [cx-w/2, cy-h/2, cx+w/2, cy+h/2]))
-    found.sort(key=lambda d: -d[0]); keep = []
-    for d in found:
-        if any(kk[1] != d[1] and iou(kk[2], d[2]) > 0.3 for kk in keep): continue
-        keep.append(d)
-        if len(keep) == 4: break
-    return keep
+    return keep_strongest(found)
 def run(im, box=None):
-    x = np.asarray(im.resize((192, 144), Image.BOX, box=box), dtype=np.float32) / 255.0
-    return sess.run(None, {inp: ((x - 0.5) / 0.25).transpose(2, 0, 1)[None]})[0][0]
+    return sess.run(None, {inp: model_input(im, box)})[0][0]
 ZS = [float(z) for z in (sys.argv[3] if len(sys.argv) > 3 else '2,3,4,5').split(',')]
 # Enough grey around the frame for a crop 5x a frame-wide box.
 P = 1200
 res = {v: [] for v in ['base'] + [f'z{z}' for z in ZS] + [f'z{z}avg' for z in ZS]}
-for i, lab in enumerate(labels):
-    im = Image.open(f"{folder}/{lab['file']}").convert('RGB')
-    if i % 2 == 1:
-        im = im.transpose(Image.FLIP_LEFT_RIGHT)
-        hands = [dict(h, x0=320-h['x1'], x1=320-h['x0'], left=not h['left']) for h in lab['hands']]
-    else: hands = lab['hands']
-    pad = Image.new('RGB', (320+2*P, 240+2*P), (128,128,128)); pad.paste(im, (P, P))
-    base = peaks(run(im), 320/192, 0, 0, 0.4)
+for im, hands in frames(folder):
+    pad = Image.new('RGB', (FRAME_W+2*P, FRAME_H+2*P), (128,128,128)); pad.paste(im, (P, P))
+    base = peaks(run(im), FRAME_W/INPUT_W, (0.0, 0.0), 0.4)
     sets = {'base': base}
     for z in ZS:
         ref, avg = [], []
         for (s, side, b) in base:
-            cx, cy = (b[0]+b[2])/2, (b[1]+b[3])/2; W = z*max(b[2]-b[0], (b[3]-b[1])*4/3); H = W*0.75
+            # The box's centre in pixel edges, the crop's corner from it.
+            cx, cy = (b[0]+b[2])/2 + .5, (b[1]+b[3])/2 + .5; W = z*max(b[2]-b[0], (b[3]-b[1])*4/3); H = W*0.75
             x0, y0 = cx-W/2, cy-H/2
-            d2 = peaks(run(pad, (x0+P, y0+P, x0+W+P, y0+H+P)), W/192, x0, y0, 0.1)
+            d2 = peaks(run(pad, (x0+P, y0+P, x0+W+P, y0+H+P)), W/INPUT_W, (x0, y0), 0.1)
             cand = [d for d in d2 if iou(d[2], b) > 0.3]
             if cand:
                 nb = cand[0][2]; ref.append((s, side, nb)); avg.append((s, side, [(p+q)/2 for p, q in zip(nb, b)]))

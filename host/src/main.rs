@@ -616,7 +616,8 @@ fn error_chain(e: &anyhow::Error) -> String {
     let mut out = String::new();
     for cause in e.chain() {
         let text = cause.to_string();
-        if out.contains(&text) {
+        // A source its parent already named sits at the parent's end.
+        if out.ends_with(&text) {
             continue;
         }
         if !out.is_empty() {
@@ -1269,5 +1270,8 @@ mod tests {
         let e = e.context("reading the soup");
         assert_eq!(error_chain(&e), "reading the soup: runs/x/m-f32.onnx: No such file or directory (os error 2)");
         assert_eq!(error_chain(&anyhow::Error::new(io())), "No such file or directory (os error 2)");
+        // A cause whose words only appear inside another's is still said.
+        let e = anyhow::anyhow!("missing").context("missing file");
+        assert_eq!(error_chain(&e), "missing file: missing");
     }
 }

@@ -385,9 +385,7 @@ pub fn loss_with(
     if giou_weight > 0.0 {
         reg_loss = reg_loss + giou_loss(reg, reg_t, reg_m.narrow(1, 0, 1)).mul_scalar(giou_weight / norm);
     }
-    if reg_weight != 1.0 {
-        reg_loss = reg_loss.mul_scalar(reg_weight);
-    }
+    let reg_loss = reg_loss.mul_scalar(reg_weight);
     let scalar = |t: &Tensor<1>| t.clone().into_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied());
     let (h, r) = (scalar(&heat_loss).unwrap_or(f32::NAN), scalar(&reg_loss).unwrap_or(f32::NAN));
     (heat_loss + reg_loss, h, r)
